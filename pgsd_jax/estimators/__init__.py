@@ -1,0 +1,59 @@
+"""Policy-gradient estimators, interchangeable behind one signature (in the spirit of optax).
+
+An :class:`Estimator` is a value: a name, a pure ``gradient`` function and two numbers that say
+how it interacts with the system. Every estimator maps one executed window to a gradient of the
+same scale as Algorithm 1's update, ``theta <- theta - alpha * g``:
+
+    g = estimator.gradient(problem, theta, trace, key)        # (k, m)
+
+``sigma`` is the parameter noise of the policy the system executes (only REINFORCE without
+resets needs a noisy executed policy); ``replays`` counts the extra H-step windows it simulates
+per update (resets, replays, perturbations), so the cost of an update in simulator steps is
+``(1 + replays) * H``.
+
+Find PGSD in :mod:`pgsd_jax.estimators.pgsd`; the model-based gradient in
+:mod:`pgsd_jax.estimators.exact`. New estimators register a factory in ``ESTIMATORS``.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+
+
+class Estimator(NamedTuple):
+    """gradient(problem, theta (k, m), trace, key) -> g (k, m)."""
+
+    name: str
+    gradient: Callable[..., jax.Array]
+    sigma: float = 0.0
+    replays: float = 0.0
+
+
+def _registry() -> dict[str, Callable[..., Estimator]]:
+    from pgsd_jax.estimators import exact, pgsd
+
+    return {"pgsd": pgsd.pgsd, "exact": exact.exact}
+
+
+def names() -> list[str]:
+    """The registered estimator names."""
+    return sorted(_registry())
+
+
+def make(name: str, **options) -> Estimator:
+    """Build the estimator ``name`` with its options; ValueError on unknown names or options."""
+    registry = _registry()
+    if name not in registry:
+        raise ValueError(f"method: unknown estimator {name!r}; expected one of {names()}")
+    factory = registry[name]
+    allowed = list(inspect.signature(factory).parameters)
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise ValueError(
+            f"method.{name}: unknown option(s) {unknown}; {name} takes {allowed or 'no options'}"
+        )
+    return factory(**options)

@@ -1,0 +1,244 @@
+"""Running an experiment config: build the problem, learn with each method, save the results.
+
+    results.npz   per method M: M_cost (seeds, steps), M_theta (seeds, k, m), M_diverged (seeds,),
+                  M_diverged_step, M_theta_hist (seeds, updates, k, m), M_xy (seeds, steps, 2),
+                  M_eval_cost (seeds,) and M_eval_xy (eval_steps, 2); plus pd_eval_cost,
+                  pd_eval_xy, ref_xy
+    meta.json     the resolved config, versions, git commit, wall time and diverged seeds per method
+
+Seed i of every method starts from the same key, so all methods see the same control-noise
+sequence (common random numbers across methods).
+"""
+
+from __future__ import annotations
+
+import functools
+import platform
+import subprocess
+import sys
+import time
+from importlib import metadata
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import envs
+from pgsd_jax import files
+from pgsd_jax.config import ExperimentConfig, check_array, repo_root
+from pgsd_jax.learn import finish, make_learner
+from pgsd_jax.problem import Problem, make_problem
+from pgsd_jax.rollout import rollout, trace_costs
+
+
+def build_problem(cfg: ExperimentConfig) -> Problem:
+    """The task's default problem with the config's [problem] overrides, validated."""
+    base = envs.load(cfg.task).build(cfg.env)
+    p = cfg.problem
+    cost_params = dict(base.cost_params)
+    for key, value in (("Q", p.Q), ("R", p.R)):
+        if value is not None:
+            width = base.task.n if key == "Q" else base.task.m
+            shape = np.shape(value) if np.ndim(value) in (1, 2) else (width,)
+            cost_params[key] = check_array(f"problem.{key}", value, shape)
+    pick = lambda new, old: old if new is None else new  # noqa: E731
+    problem = make_problem(
+        base.task,
+        base.cost,
+        H=pick(p.H, base.H),
+        params=base.params,
+        cost_params=cost_params,
+        S=pick(p.S, base.S),
+        theta0=pick(p.theta0, base.theta0),
+        mask=pick(p.mask, base.mask),
+        noise_std=pick(p.noise_std, base.noise_std),
+        diverge_cost=float(pick(p.diverge_cost, base.diverge_cost)),
+    )
+    if cfg.steps % problem.H:
+        raise ValueError(
+            f"steps: expected a multiple of H = {problem.H} (whole updates), got {cfg.steps}"
+        )
+    return problem
+
+
+def seed_keys(cfg: ExperimentConfig) -> jax.Array:
+    """One PRNG key per seed, shared by every method."""
+    return jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.seeds)
+
+
+def _chunk(n_updates: int) -> int:
+    """The largest divisor of n_updates that is at most a tenth of it (progress granularity)."""
+    target = max(1, n_updates // 10)
+    return max(d for d in range(1, target + 1) if n_updates % d == 0)
+
+
+class Progress:
+    """Progress lines on stderr: rewritten in place on a terminal, one per chunk otherwise."""
+
+    def __init__(self, label: str, total: int, enabled: bool = True):
+        self.label, self.total, self.enabled = label, total, enabled
+        self.tty = sys.stderr.isatty()
+        self.start = time.perf_counter()
+
+    def __call__(self, done: int) -> None:
+        if not self.enabled:
+            return
+        elapsed = time.perf_counter() - self.start
+        pct = 100 * done / self.total
+        line = f"{self.label}: {done}/{self.total} steps ({pct:3.0f}%) {elapsed:6.1f} s"
+        end = "\r" if self.tty and done < self.total else "\n"
+        print(line, end=end, file=sys.stderr, flush=True)
+
+
+def learn(problem: Problem, method, keys, steps: int, progress: Progress | None = None):
+    """Run one method over all seeds. Returns (Result as numpy arrays, wall seconds)."""
+    estimator, optimizer = method.make()
+    n_updates = steps // problem.H
+    learner = make_learner(estimator, optimizer, n_updates)
+    chunk = _chunk(n_updates)
+    init = jax.jit(jax.vmap(learner.init, in_axes=(0, None)))
+    advance = jax.jit(jax.vmap(learner.advance, in_axes=(0, None, None)), static_argnums=2)
+    start = time.perf_counter()
+    # Commit the start state to its device: jit keys its cache on committedness, and every
+    # later chunk gets committed arrays back, so an uncommitted first call would compile twice.
+    state = jax.device_put(init(keys, problem), jax.devices()[0])
+    logs = []
+    for i in range(n_updates // chunk):
+        state, log = advance(state, problem, chunk)
+        logs.append(jax.device_get(log))
+        if progress:
+            progress((i + 1) * chunk * problem.H)
+    log = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *logs)
+    result = jax.device_get(finish(jax.device_get(state), log))
+    return result, time.perf_counter() - start
+
+
+@functools.partial(jax.jit, static_argnums=3)
+def evaluate(problem: Problem, theta, keys, steps: int):
+    """Run fixed parameters for ``steps`` steps from each seed's start (no learning).
+
+    theta: (seeds, k, m). Returns (mean one-step cost (seeds,), states (seeds, steps+1, n)).
+    """
+
+    def one(key, theta):
+        k_init, k_noise = jax.random.split(key)
+        x0 = problem.task.init(problem.params, k_init)
+        zero = jnp.zeros((), jnp.int32)
+        trace, _ = rollout(problem, theta, x0, zero, jnp.zeros(problem.task.m), k_noise, steps)
+        return jnp.mean(trace_costs(problem, trace)), trace.s
+
+    return jax.vmap(one)(keys, theta)
+
+
+@jax.jit
+def _positions(problem: Problem, s):
+    pos = jax.vmap(problem.task.position, (None, 0, 0))
+    return jax.vmap(lambda s: pos(problem.params, s, jnp.arange(s.shape[0])))(s)
+
+
+def positions(problem: Problem, s):
+    """The task's 2-D positions of states s (..., T, n) from step 0 -> (..., T, 2), or None."""
+    if problem.task.position is None:
+        return None
+    s = np.asarray(s)
+    flat = s.reshape(-1, *s.shape[-2:])
+    return np.asarray(_positions(problem, flat)).reshape(*s.shape[:-1], 2)
+
+
+def versions() -> dict:
+    out = {"python": platform.python_version()}
+    for pkg in ("pgsd-jax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "optax", "numpy", "scipy"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def git_commit() -> str:
+    """HEAD of the checkout, with '+dirty' when the work tree has changes; 'unknown' outside."""
+    try:
+        root = repo_root()
+        head = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=10,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.strip()
+        return head + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def eval_steps(cfg: ExperimentConfig) -> int:
+    """Steps of the evaluation run: one pass of the task's path where it has one."""
+    return int(getattr(cfg.env, "period", min(cfg.steps, 500)))
+
+
+def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True) -> dict:
+    """Learn with every method of ``cfg``, write results.npz and meta.json under ``out``.
+
+    Returns the arrays written to results.npz.
+    """
+    out = Path(out)
+    problem = build_problem(cfg)
+    keys = seed_keys(cfg)
+    arrays: dict[str, np.ndarray] = {}
+    meta = {
+        "config": cfg.to_dict(),
+        "versions": versions(),
+        "git_commit": git_commit(),
+        "devices": [str(d) for d in jax.devices()],
+        "wall_time_s": {},
+        "diverged_seeds": {},
+    }
+    n_eval = eval_steps(cfg)
+    eval_keys = jax.random.split(jax.random.PRNGKey(cfg.seed + 1), cfg.seeds)
+    theta0 = jnp.broadcast_to(problem.theta0, (cfg.seeds,) + problem.theta0.shape)
+    pd_cost, pd_s = jax.device_get(evaluate(problem, theta0, eval_keys, n_eval))
+    arrays["pd_eval_cost"] = pd_cost
+    ref = jax.vmap(problem.task.reference, (None, 0))(problem.params, jnp.arange(n_eval + 1))
+    for name, value in (
+        ("pd_eval_xy", positions(problem, pd_s[0])),
+        ("ref_xy", positions(problem, np.asarray(ref))),
+    ):
+        if value is not None:
+            arrays[name] = value
+    for name in cfg.methods:
+        label = f"[{cfg.task}] {name}"
+        result, wall = learn(
+            problem, cfg.method[name], keys, cfg.steps, Progress(label, cfg.steps, progress)
+        )
+        arrays[f"{name}_cost"] = result.cost
+        arrays[f"{name}_theta"] = result.theta
+        arrays[f"{name}_theta_hist"] = result.theta_hist
+        arrays[f"{name}_diverged"] = result.diverged
+        arrays[f"{name}_diverged_step"] = result.diverged_step
+        xy = positions(problem, result.s)
+        if xy is not None:
+            arrays[f"{name}_xy"] = xy
+        eval_cost, eval_s = jax.device_get(evaluate(problem, result.theta, eval_keys, n_eval))
+        arrays[f"{name}_eval_cost"] = eval_cost
+        if xy is not None:
+            arrays[f"{name}_eval_xy"] = positions(problem, eval_s[0])
+        bad = np.flatnonzero(result.diverged).tolist()
+        meta["wall_time_s"][name] = round(wall, 3)
+        meta["diverged_seeds"][name] = bad
+        if bad and progress:
+            steps_at = result.diverged_step[bad].tolist()
+            print(
+                f"{label}: {len(bad)} of {cfg.seeds} seeds diverged: seeds {bad} at steps "
+                f"{steps_at}; they are left out of means and plots",
+                file=sys.stderr,
+            )
+    files.save_npz(out / "results.npz", arrays)
+    files.save_json(out / "meta.json", meta)
+    return arrays
