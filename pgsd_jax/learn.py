@@ -106,10 +106,13 @@ def init_state(problem: Problem, optimizer: optax.GradientTransformation, key: A
 def update(problem: Problem, estimator: Estimator, optimizer, state: LearnState):
     """One window of H steps and one parameter update. Returns (state', (cost (H,), s (H, n)))."""
     key, k_roll, k_est = jax.random.split(state.key, 3)
-    trace, x_end = rollout(
-        problem, state.theta, state.x, state.t, state.u_prev, k_roll, problem.H, estimator.sigma
-    )
-    g = estimator.gradient(problem, state.theta, trace, k_est) * problem.mask
+    args = (problem, state.theta, state.x, state.t, state.u_prev, k_roll, problem.H)
+    if estimator.window is not None:
+        trace, x_end, g = estimator.window(*args, estimator.sigma)
+    else:
+        trace, x_end = rollout(*args, estimator.sigma)
+        g = estimator.gradient(problem, state.theta, trace, k_est)
+    g = g * problem.mask
     updates, opt_state = optimizer.update(g, state.opt_state, state.theta)
     theta = optax.apply_updates(state.theta, updates)
     costs = trace_costs(problem, trace)

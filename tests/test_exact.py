@@ -7,8 +7,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pgsd_jax.estimators.exact import exact_gradient
-from pgsd_jax.rollout import replay_cost, rollout
+from pgsd_jax import estimators
+from pgsd_jax.estimators.exact import (
+    closed_loop_jacobians,
+    exact_gradient,
+    step_jacobians_to_closed_loop,
+)
+from pgsd_jax.rollout import replay_cost, replay_jacobians, rollout
 
 
 def fd_gradient(problem, theta, trace, h=1e-6):
@@ -21,7 +26,7 @@ def fd_gradient(problem, theta, trace, h=1e-6):
     return g / problem.H
 
 
-def _check(problem, steps_before: int, key: int):
+def _check(problem, steps_before: int, key: int, modes=("per_step", "replay"), full=True):
     theta = problem.theta0 + 0.2 * jax.random.normal(
         jax.random.PRNGKey(key), problem.theta0.shape, problem.theta0.dtype
     )
@@ -41,10 +46,31 @@ def _check(problem, steps_before: int, key: int):
         problem.H,
     )
     assert trace.s.dtype == jnp.float64
-    g = np.asarray(jax.jit(exact_gradient)(problem, theta, trace))
     fd = fd_gradient(problem, theta, trace)
-    np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-9 * np.abs(fd).max())
     assert np.abs(fd).max() > 0
+    for mode in modes:
+        g = np.asarray(jax.jit(exact_gradient, static_argnums=3)(problem, theta, trace, mode))
+        np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-9 * np.abs(fd).max(), err_msg=mode)
+    if not full:
+        return
+    # The full closed-loop Jacobians, composed from per-step ones, equal the replayed jacfwd.
+    composed = step_jacobians_to_closed_loop(replay_jacobians(problem, theta, trace))
+    for a, b in zip(composed, closed_loop_jacobians(problem, theta, trace), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+    # The learner's fused pass gives the same trace and gradient as rollout + gradient.
+    est = estimators.make("exact")
+    trace2, _, g2 = est.window(
+        problem,
+        theta,
+        trace.x0,
+        trace.t[0],
+        trace.u_prev,
+        jax.random.PRNGKey(key + 2),
+        problem.H,
+        0.0,
+    )
+    np.testing.assert_array_equal(trace2.s, trace.s)
+    np.testing.assert_allclose(g2, fd, rtol=1e-6, atol=1e-9 * np.abs(fd).max())
 
 
 def test_exact_gradient_matches_finite_differences_on_the_linear_system():
@@ -69,4 +95,4 @@ def test_exact_gradient_matches_finite_differences_through_the_mjx_arm():
         problem = problem.replace(
             cost_params={"Q": jnp.array([1.0, 1.0, 0.1, 0.1]), "R": jnp.array([1e-3, 1e-3])}
         )
-        _check(problem, steps_before=37, key=4)
+        _check(problem, steps_before=37, key=4, modes=("per_step",), full=False)

@@ -9,7 +9,7 @@ same scale as Algorithm 1's update, ``theta <- theta - alpha * g``:
 ``sigma`` is the parameter noise of the policy the system executes (only REINFORCE without
 resets needs a noisy executed policy); ``replays`` counts the extra H-step windows it simulates
 per update (resets, replays, perturbations), so the cost of an update in simulator steps is
-``(1 + replays) * H``.
+``(1 + replays) * H`` (forward-mode tangents carried along a pass are not counted as steps).
 
 Find PGSD in :mod:`pgsd_jax.estimators.pgsd`; the model-based gradient in
 :mod:`pgsd_jax.estimators.exact`. New estimators register a factory in ``ESTIMATORS``.
@@ -25,12 +25,19 @@ import jax
 
 
 class Estimator(NamedTuple):
-    """gradient(problem, theta (k, m), trace, key) -> g (k, m)."""
+    """gradient(problem, theta (k, m), trace, key) -> g (k, m).
+
+    window (optional): (problem, theta, x0, t0, u_prev, key, steps, sigma) -> (trace, x_end, g),
+    executing a window and estimating in one pass; the learner uses it when present (the exact
+    estimator takes its Jacobians from the executed pass instead of replaying it). It must give
+    the same trace as ``rollout`` with that key and the same g as ``gradient`` on that trace.
+    """
 
     name: str
     gradient: Callable[..., jax.Array]
     sigma: float = 0.0
     replays: float = 0.0
+    window: Callable | None = None
 
 
 def _registry() -> dict[str, Callable[..., Estimator]]:

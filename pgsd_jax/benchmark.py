@@ -1,0 +1,74 @@
+"""Measuring throughput: the learner after compilation, native MuJoCo forward-only rollouts.
+
+Benchmarks print ratios measured side by side in one run (this machine is shared and noisy);
+nothing here asserts a speed. ``scripts/bench.py`` is the entry point.
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from pgsd_jax.learn import make_learner
+from pgsd_jax.problem import Problem
+
+
+class Rate(NamedTuple):
+    """steps_per_s: simulator (env) steps per second after compilation; compile_s: first call
+    minus a steady call; seconds: the timed call."""
+
+    steps_per_s: float
+    compile_s: float
+    seconds: float
+
+
+def best_of(fn, repeats: int = 3) -> float:
+    """The fastest of ``repeats`` timed calls of ``fn`` (blocking on its result)."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def learner_rate(problem: Problem, method, seeds: int, steps: int, repeats: int = 3) -> Rate:
+    """Env-steps/s of the full learner (execute, estimate, update) for ``method`` (a
+    MethodConfig) at ``seeds`` seeds, ``steps`` steps per seed."""
+    estimator, optimizer = method.make()
+    learner = make_learner(estimator, optimizer, steps // problem.H)
+    run = jax.jit(jax.vmap(learner.run, in_axes=(0, None)))
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    start = time.perf_counter()
+    jax.block_until_ready(run(keys, problem))
+    first = time.perf_counter() - start
+    best = best_of(lambda: run(keys, problem), repeats)
+    return Rate(seeds * (steps // problem.H) * problem.H / best, first - best, best)
+
+
+def native_rate(mj_model, batch: int, steps: int, threads: int = 2, repeats: int = 3) -> float:
+    """Forward-only steps/s of native MuJoCo C (``mujoco.rollout``, open loop, ``threads``
+    threads) for ``batch`` rollouts of ``steps`` steps with random controls."""
+    import mujoco
+    from mujoco import rollout
+
+    datas = [mujoco.MjData(mj_model) for _ in range(threads)]
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state = np.zeros(mujoco.mj_stateSize(mj_model, spec))
+    mujoco.mj_getState(mj_model, datas[0], state, spec)
+    init = np.tile(state, (batch, 1))
+    ctrl = np.random.default_rng(0).normal(size=(batch, steps, mj_model.nu)) * 0.1
+    rollout.rollout(mj_model, datas, init, ctrl[:, :2])  # warm up the thread pool
+    best = best_of(lambda: rollout.rollout(mj_model, datas, init, ctrl), repeats)
+    return batch * steps / best
+
+
+def peak_rss_gib() -> float:
+    """Peak resident memory of this process (and waited-for children), GiB."""
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return max(own, kids) / 2**20

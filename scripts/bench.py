@@ -1,0 +1,79 @@
+"""Benchmarks: throughput ratios measured side by side in one run (never asserted in tests).
+
+    python scripts/bench.py                 # every section
+    python scripts/bench.py --only arm      # one section (comma-separated list)
+
+Each section prints its measurements and the ratios its issue targets. Sections:
+    arm   learner env-steps/s (PGSD, exact) at 20 and 1000 seeds against native MuJoCo C
+          forward-only throughput on the same MJCF; wall time of the default `pgsd run`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+
+from pgsd_jax import benchmark, config, experiment
+
+
+def section_arm(args) -> None:
+    import envs.arm as arm
+
+    cfg = config.load(config.default_config_path())
+    problem = experiment.build_problem(cfg)
+    mj_model = arm.load_native()
+    print("== arm (MJX, two-link; native = mujoco.rollout, 2 threads, open loop) ==")
+    rows = {}
+    for seeds, steps in ((20, 2000), (1000, 500)):
+        native = benchmark.native_rate(mj_model, seeds, steps)
+        for name in ("pgsd", "exact"):
+            r = benchmark.learner_rate(problem, cfg.method[name], seeds, steps)
+            rows[name, seeds] = r
+            print(
+                f"{name:>6} learner  seeds={seeds:5d}  {r.steps_per_s:12,.0f} env-steps/s  "
+                f"(compile {r.compile_s:5.1f} s)  = {r.steps_per_s / native:5.2f}x native"
+            )
+        print(f"{'native':>6} forward  seeds={seeds:5d}  {native:12,.0f} steps/s")
+        rows["native", seeds] = native
+    pg = rows["pgsd", 1000].steps_per_s
+    print(
+        f"ratio PGSD learner / native forward at 1000 seeds: {pg / rows['native', 1000]:.2f} "
+        "(target >= 0.5)"
+    )
+    for seeds in (20, 1000):
+        ratio = rows["pgsd", seeds].steps_per_s / rows["exact", seeds].steps_per_s
+        print(f"ratio exact / PGSD time per step at {seeds} seeds: {ratio:.2f} (target <= 8)")
+    with tempfile.TemporaryDirectory() as out:
+        start = time.perf_counter()
+        subprocess.run(
+            [sys.executable, "-m", "pgsd_jax.cli", "run", "--out", out, "--quiet"],
+            check=True,
+            stdout=subprocess.DEVNULL,
+        )
+        wall = time.perf_counter() - start
+    print(
+        f"default `pgsd run` (20 seeds x 2000 steps x 2 methods, compile included): {wall:.1f} s "
+        "(target < 90 s)"
+    )
+    print(f"peak resident memory (this process or the run): {benchmark.peak_rss_gib():.2f} GiB")
+
+
+SECTIONS = {"arm": section_arm}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", help=f"comma-separated sections of {sorted(SECTIONS)}")
+    args = parser.parse_args()
+    chosen = args.only.split(",") if args.only else list(SECTIONS)
+    for name in chosen:
+        if name not in SECTIONS:
+            sys.exit(f"bench: unknown section {name!r}; expected some of {sorted(SECTIONS)}")
+        SECTIONS[name](args)
+
+
+if __name__ == "__main__":
+    main()
