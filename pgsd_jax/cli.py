@@ -72,6 +72,7 @@ def summary_lines(results: dict, methods, last: int) -> list[str]:
 
 
 def cmd_run(args) -> int:
+    import envs
     from pgsd_jax import experiment, plot
 
     path, cfg = resolve_config(args)
@@ -80,6 +81,9 @@ def cmd_run(args) -> int:
     results = experiment.run_experiment(cfg, out, progress=not args.quiet)
     plot.curves(out, cfg.methods, title=f"{cfg.task}: average cost, 95% CI over {cfg.seeds} seeds")
     plot.trajectories(out, cfg.methods)
+    task_figures = getattr(envs.load(cfg.task), "figures", None)
+    if task_figures is not None:  # a task's own figures and summaries, from the saved results
+        task_figures(out, cfg)
     for line in summary_lines(results, cfg.methods, min(cfg.steps, experiment.eval_steps(cfg))):
         print(line)
     print(
