@@ -89,3 +89,34 @@ def test_pgsd_run_cli_writes_results_meta_and_figures(tmp_path, capsys):
     for png in ("curves.png", "trajectory.png"):
         assert (out / png).stat().st_size > 10_000
     assert "pgsd: mean cost over the last 50 steps" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_jax_backend_agrees_with_mjx_over_a_pass_and_in_its_jacobians():
+    """The hand-written arm (envs/arm/fast.py) is the MJX arm: states over a 500-step pass of the
+    path agree to 1e-5 in float32 (to rounding in float64), and so do the per-step Jacobians that
+    the exact gradient is built from -- an independent check of MJX's derivatives."""
+    from pgsd_jax.rollout import replay_jacobians, rollout
+
+    def states(problem, theta):
+        x0 = problem.task.init(problem.params, None)
+        zero = jnp.zeros(2, theta.dtype)
+        trace, _ = rollout(problem, theta, x0, jnp.int32(0), zero, jax.random.PRNGKey(0), 500)
+        return trace
+
+    run = jax.jit(states)
+    mjx_arm, jax_arm = arm.build(arm.Config()), arm.build(arm.Config(backend="jax"))
+    theta = mjx_arm.theta0 + 0.3 * jax.random.normal(jax.random.PRNGKey(1), mjx_arm.theta0.shape)
+    a, b = run(mjx_arm, theta).s, run(jax_arm, theta).s
+    np.testing.assert_allclose(a, b, atol=1e-5, rtol=0)
+    assert np.ptp(np.asarray(a[:, 0])) > 0.5, "the pass moves the arm"
+
+    with jax.enable_x64(True):
+        mjx_arm, jax_arm = arm.build(arm.Config()), arm.build(arm.Config(backend="jax"))
+        theta = jnp.asarray(theta, jnp.float64)
+        trace = run(mjx_arm, theta)
+        short = trace._replace(s=trace.s[:6], w=trace.w[:5], eps=trace.eps[:5], t=trace.t[:6])
+        jm = jax.jit(replay_jacobians)(mjx_arm, theta, short)
+        jj = jax.jit(replay_jacobians)(jax_arm, theta, short)
+        for name, x, y in zip(jm._fields, jm, jj, strict=True):
+            np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12, err_msg=name)

@@ -26,12 +26,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs import _mjx
+from envs.arm import fast
 from pgsd_jax import costs
 from pgsd_jax.config import float_dtype
 from pgsd_jax.policy import pd_theta
 from pgsd_jax.problem import Problem, Task, make_problem
 
 XML = Path(__file__).with_name("arm.xml")
+BACKENDS = ("mjx", "jax")
 L1 = L2 = 0.5  # link lengths in arm.xml (m)
 
 
@@ -56,6 +58,9 @@ class Config:
     feature_scale: tuple[float, float, float] = (0.1, 0.5, 2.0)
     """Scales (a_q rad, a_v rad/s, a_a rad/s^2) dividing the angle, velocity and acceleration
     features."""
+    backend: str = "mjx"
+    """Physics: 'mjx' (MuJoCo MJX, the default) or 'jax' (the same arm's equations of motion
+    written in JAX, envs/arm/fast.py: a verified fast path for large sweeps)."""
 
     def __post_init__(self):
         from pgsd_jax.config import check_positive
@@ -69,14 +74,18 @@ class Config:
             check_positive(f"env.feature_scale[{i}]", a)
         for i, r in enumerate(self.radii):
             check_positive(f"env.radii[{i}]", r)
+        if self.backend not in BACKENDS:
+            raise ValueError(f"env.backend: expected one of {BACKENDS}, got {self.backend!r}")
 
 
 class Params(NamedTuple):
-    """model/data0: MJX model and blank data; ref_q, ref_v, ref_a: (period, 2) joint-space path;
-    scale: (3,) feature scales."""
+    """model/data0: MJX model and blank data (backend 'mjx'), or fast: the JAX arm's constants
+    (backend 'jax'); ref_q, ref_v, ref_a: (period, 2) joint-space path; scale: (3,) feature
+    scales."""
 
     model: object
     data0: object
+    fast: object
     ref_q: jax.Array
     ref_v: jax.Array
     ref_a: jax.Array
@@ -131,15 +140,20 @@ def _check_reachable(cfg: Config) -> None:
         )
 
 
-def make_task() -> Task:
+def make_task(backend: str = "mjx") -> Task:
     def init(params, key):
         return (params.ref_q[0], params.ref_v[0])
 
-    def step(params, x, u):
+    def step_mjx(params, x, u):
         q, v = x
         data = params.data0.replace(qpos=q, qvel=v, ctrl=u)
         data = _mjx.mjx().step(params.model, data)
         return (data.qpos, data.qvel)
+
+    def step_jax(params, x, u):
+        return fast.step(params.fast, x, u)
+
+    step = step_mjx if backend == "mjx" else step_jax
 
     def observe(params, x, t):
         return jnp.concatenate(x)
@@ -166,7 +180,7 @@ def make_task() -> Task:
     return Task("arm", 4, 2, 7, init, step, observe, reference, features, position)
 
 
-TASK = make_task()
+TASKS = {backend: make_task(backend) for backend in BACKENDS}
 
 
 def load_native():
@@ -179,10 +193,15 @@ def load_native():
 def build(cfg: Config) -> Problem:
     """The arm's Problem with the paper's defaults: H = 5, S = +1 on each joint, PD theta0."""
     _check_reachable(cfg)
-    mj_model, model, data0 = _mjx.load(XML)
+    if cfg.backend == "mjx":
+        mj_model, model, data0 = _mjx.load(XML)
+        fast_params = None
+    else:
+        mj_model, model, data0 = load_native(), None, None
+        fast_params = fast.from_mujoco(mj_model, float_dtype())
     ref_q, ref_v, ref_a = joint_reference(cfg, float(mj_model.opt.timestep))
     scale = jnp.asarray(cfg.feature_scale, float_dtype())
-    params = Params(model, data0, ref_q, ref_v, ref_a, scale)
+    params = Params(model, data0, fast_params, ref_q, ref_v, ref_a, scale)
     # u = -kp (q - q*) - kd (dq - dq*); features hold the deviations divided by their scales.
     theta0 = pd_theta(
         rows_p=(0, 1),
@@ -194,7 +213,7 @@ def build(cfg: Config) -> Problem:
     )
     S = np.array([[1, 0], [0, 1], [1, 0], [0, 1]], np.float32)
     return make_problem(
-        TASK,
+        TASKS[cfg.backend],
         costs.quadratic(),
         H=5,
         params=params,
