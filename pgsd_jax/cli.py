@@ -93,7 +93,14 @@ def cmd_run(args) -> int:
     return 0
 
 
-COMMANDS = [_add_run]
+def _add_analysis(sub) -> None:
+    from pgsd_jax.compare import _add_compare, _add_suggest_s
+
+    _add_compare(sub)
+    _add_suggest_s(sub)
+
+
+COMMANDS = [_add_run, _add_analysis]
 
 
 def main(argv=None) -> int:

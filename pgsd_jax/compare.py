@@ -1,0 +1,553 @@
+"""``pgsd compare``: every estimator against the exact gradient on the same windows of a run.
+
+A learning run of the config's learner (``--learner``, default its first method) is stopped every
+``every`` updates; at each stop the window the learner executes next is rebuilt exactly (same
+state, same key split as :func:`pgsd_jax.learn.update`) and on it, with the same noise and the
+same estimator key for all (common random numbers):
+
+    ds_du, du_du  closed-loop Jacobians (forward mode), g* = the exact gradient from them
+    g_e           each estimator's gradient (estimators with sigma > 0 see the same window
+                  executed with their parameter noise: the same control noise w)
+    cos(g_e, g*), ||g_e - g*|| / ||g*||        per window, per seed
+
+and, on the host, Theorem 1's decomposition J = D (S + E) (:mod:`pgsd_jax.analysis`) with one D
+fitted over the whole run (and one per stage), its epsilon per window, the sign agreement of S
+with each Jacobian row, and PGSD against the D-scaled gradient g~ (state cost weighted by 1/D).
+Stages of learning are fractions of the run: start, middle and end (``STAGES``).
+
+Writes ``compare.npz`` (all per-window numbers), ``compare.md`` (tables per stage) and figures
+(``compare_plot``). ``pgsd suggest-s`` (also here) proposes S from Jacobians along the initial
+policy's run.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from pgsd_jax import analysis, estimators, files, stats
+from pgsd_jax.costs import window_grads
+from pgsd_jax.estimators.exact import (
+    closed_loop_jacobians,
+    exact_control_gradients,
+    resolve_mode,
+    step_jacobians_to_closed_loop,
+)
+from pgsd_jax.estimators.pgsd import policy_gradient
+from pgsd_jax.learn import make_learner
+from pgsd_jax.rollout import rollout, trace_costs
+
+STAGES = (("start", 0.0, 0.1), ("middle", 0.45, 0.55), ("end", 0.9, 1.0))
+"""(name, from, to): the updates of each stage as fractions of the run."""
+
+
+def make_estimators(cfg, names=None) -> dict:
+    """Estimator values by name: ``names`` (default every registered one), built with the
+    config's [method.NAME] options where it has them, defaults otherwise."""
+    names = list(names) if names else estimators.names()
+    out = {}
+    for name in names:
+        options = cfg.method[name].options if name in cfg.method else {}
+        out[name] = estimators.make(name, **options)
+    return out
+
+
+def capture_states(problem, estimator, optimizer, keys, n_updates: int, every: int):
+    """Learn for n_updates, keeping the learner state before every ``every`` updates.
+
+    keys: (seeds, 2). Returns (states with leading axes (seeds, C), C = n_updates // every;
+    one-step costs (seeds, C * every * H)).
+    """
+    learner = make_learner(estimator, optimizer, n_updates)
+    init = jax.jit(jax.vmap(learner.init, in_axes=(0, None)))
+    advance = jax.jit(jax.vmap(learner.advance, in_axes=(0, None, None)), static_argnums=2)
+    state = jax.device_put(init(keys, problem), jax.devices()[0])
+    states, costs = [], []
+    for _ in range(n_updates // every):
+        states.append(jax.device_get(state))
+        state, log = advance(state, problem, every)
+        costs.append(np.asarray(log.cost).reshape(len(keys), -1))
+    stacked = jax.tree.map(lambda *xs: np.stack(xs, axis=1), *states)
+    return stacked, np.concatenate(costs, axis=1)
+
+
+def window_quantities(problem, ests: tuple, state) -> dict:
+    """Everything measured on the window a learner state executes next (one seed, unbatched).
+
+    Returns ds_du (H, n, H, m), du_du (H, m, H, m), g_s (H, n), g_u (H, m), phi (H, k),
+    exact (k, m), grads (E, k, m) for the E estimators in ``ests``, cost () of the window.
+    """
+    _, k_roll, k_est = jax.random.split(state.key, 3)  # as pgsd_jax.learn.update splits it
+    theta = state.theta
+    args = (problem, theta, state.x, state.t, state.u_prev, k_roll, problem.H)
+    if resolve_mode(problem, state.x, "auto") == "per_step":  # Jacobians in the same pass
+        trace, _, jac = rollout(*args, jacobians=True)
+        ds_du, du_du = step_jacobians_to_closed_loop(jac)
+    else:
+        trace, _ = rollout(*args)
+        ds_du, du_du = closed_loop_jacobians(problem, theta, trace)
+    cp = problem.cost_params
+    g_s, g_u = window_grads(problem.cost, cp, trace.s, trace.ref, trace.u, trace.u_prev, trace.t)
+    exact = policy_gradient(trace.phi, exact_control_gradients(ds_du, du_du, g_s, g_u))
+    grads = []
+    for est in ests:
+        tr = trace if est.sigma == 0 else rollout(*args, est.sigma)[0]
+        grads.append(est.gradient(problem, theta, tr, k_est) * problem.mask)
+    return {
+        "ds_du": ds_du,
+        "du_du": du_du,
+        "g_s": g_s,
+        "g_u": g_u,
+        "phi": trace.phi,
+        "exact": exact * problem.mask,
+        "grads": jnp.stack(grads) if grads else jnp.zeros((0,) + theta.shape),
+        "cost": jnp.sum(trace_costs(problem, trace)),
+    }
+
+
+def measure(problem, ests: dict, states) -> dict:
+    """:func:`window_quantities` for every captured state, (seeds, C) -> arrays (seeds, C, ...).
+
+    One jitted call per capture (vmapped over seeds) keeps memory flat for large tasks."""
+    fn = jax.jit(jax.vmap(lambda s: window_quantities(problem, tuple(ests.values()), s)))
+    C = jax.tree.leaves(states)[0].shape[1]
+    out = [jax.device_get(fn(jax.tree.map(lambda a, c=c: a[:, c], states))) for c in range(C)]
+    return {k: np.stack([o[k] for o in out], axis=1) for k in out[0]}
+
+
+def cosine(a, b) -> np.ndarray:
+    """Cosine between gradients over their last two axes (..., k, m) -> (...)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    num = np.sum(a * b, axis=(-2, -1))
+    den = np.linalg.norm(a, axis=(-2, -1)) * np.linalg.norm(b, axis=(-2, -1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, num / den, np.nan)
+
+
+def rel_error(a, b) -> np.ndarray:
+    """||a - b|| / ||b|| over the last two axes (..., k, m) -> (...)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    den = np.linalg.norm(b, axis=(-2, -1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, np.linalg.norm(a - b, axis=(-2, -1)) / den, np.nan)
+
+
+def stage_slices(n_captures: int, every: int) -> dict:
+    """{stage: capture indices}: the captures whose update falls in each stage's fraction."""
+    u = np.arange(n_captures) * every / (n_captures * every)
+    out = {}
+    for name, lo, hi in STAGES:
+        idx = np.flatnonzero((u >= lo) & ((u < hi) | (hi >= 1.0)))
+        out[name] = idx if idx.size else np.array([min(int(lo * n_captures), n_captures - 1)])
+    return out
+
+
+def analyse(problem, names: list[str], q: dict, diverged, every: int, run_cost) -> dict:
+    """Theorem 1 and the estimator comparison from :func:`measure`'s arrays; the arrays of
+    compare.npz. q arrays (seeds, C, ...); diverged (seeds, C) bool."""
+    S = np.asarray(problem.S, np.float64)
+    rows = analysis.cost_rows(problem)
+    seeds, C = diverged.shape
+    ok = ~diverged & np.all(np.isfinite(q["ds_du"]), axis=(2, 3, 4, 5))
+    if not ok.any():
+        raise ValueError("compare: every window diverged; nothing to analyse")
+    zero = lambda x: np.where(ok.reshape(ok.shape + (1,) * (x.ndim - 2)), x, 0.0)  # noqa: E731
+    nan = lambda x: np.where(ok.reshape(ok.shape + (1,) * (x.ndim - 2)), x, np.nan)  # noqa: E731
+    J, du_du, g_s, g_u, phi = (zero(q[k]) for k in ("ds_du", "du_du", "g_s", "g_u", "phi"))
+    D, status = analysis.fit_D(J[ok], S)
+    dec = analysis.decompose(J, S, rows, D=D)
+    agree = analysis.sign_agreement(J, S)
+    mask = np.asarray(problem.mask)
+    weights = np.where(status == "zero_row", 0.0, 1.0 / D)
+    g_tilde = analysis.scaled_gradient(J, du_du, g_s, g_u, phi, weights) * mask
+    g_paper = (
+        analysis.scaled_gradient(J, du_du, g_s, g_u, phi, np.where(status == "zero_row", 0.0, D))
+        * mask
+    )
+    out = {
+        "task": np.array(problem.task.name),
+        "learner": np.array("?"),
+        "S": S,
+        "D": D,
+        "status": status,
+        "rows": rows,
+        "lag": dec.lag,
+        "every": every,
+        "updates": np.arange(C) * every,
+        "H": problem.H,
+        "names": np.array(names),
+        "kappa": dec.kappa,
+        "kappa_cost": dec.kappa_cost,
+        "eps_window": nan(dec.eps_pair_cost.max(-1)),
+        "eps_window_all": nan(dec.eps_pair.max(-1)),
+        "eps_scale_window": nan(dec.eps_scale.max(-1)),
+        "eps_cross_window": nan(dec.eps_cross.max(-1)),
+        "eps_pair": nan(dec.eps_pair_cost),
+        "E_mean_lag": _mean_by_lag(dec.E[ok], dec.lag),
+        "agree": nan(agree.agree),
+        "sign_match": nan(agree.sign_match),
+        "ratio": nan(agree.ratio),
+        "dominant": agree.dominant,
+        "margin": nan(analysis.descent_margin(J, S, rows)),
+        "window_cost": nan(q["cost"]),
+        "run_cost": run_cost,
+        "grad_norm_exact": nan(np.linalg.norm(q["exact"], axis=(-2, -1))),
+    }
+    for i, name in enumerate(names):
+        g = q["grads"][:, :, i]
+        out[f"cos_{name}"] = nan(cosine(g, q["exact"]))
+        out[f"relerr_{name}"] = nan(rel_error(g, q["exact"]))
+    if "pgsd" in names:
+        g = q["grads"][:, :, names.index("pgsd")]
+        out["cos_pgsd_tilde"] = nan(cosine(g, g_tilde))
+        out["relerr_pgsd_tilde"] = nan(rel_error(g, g_tilde))
+        out["cos_pgsd_paper"] = nan(cosine(g, g_paper))
+        out["cos_tilde_exact"] = nan(cosine(g_tilde, q["exact"]))
+    for stage, idx in stage_slices(C, every).items():
+        sub = J[:, idx][ok[:, idx]]
+        Ds, st = analysis.fit_D(sub, S)
+        ds = analysis.decompose(sub, S, rows, D=Ds)
+        out[f"D_{stage}"], out[f"status_{stage}"] = Ds, st
+        out[f"eps_{stage}"], out[f"eps_all_{stage}"] = ds.eps_cost, ds.eps
+        out[f"kappa_cost_{stage}"] = ds.kappa_cost
+        out[f"Jbar_{stage}"] = _mean_by_lag(analysis.pairs(sub)[0] / D[:, None], dec.lag)
+        out[f"captures_{stage}"] = idx
+    return out
+
+
+def _mean_by_lag(Jp, lag) -> np.ndarray:
+    """Mean over windows and pairs of each lag: (N, P, n, m) -> (H, n, m)."""
+    Jp = np.asarray(Jp).reshape(-1, *np.shape(Jp)[-3:])
+    return np.stack([Jp[:, lag == L].mean(axis=(0, 1)) for L in range(1, lag.max() + 1)])
+
+
+def run_compare(cfg, learner: str, names, every, out: Path, progress: bool = True):
+    """Learn, capture, measure and analyse; write compare.npz. Returns the arrays.
+    every: analyse a window every so many updates (None: about 100 windows per seed)."""
+    from pgsd_jax import experiment
+
+    problem = experiment.build_problem(cfg)
+    analysis.check_s_rows(problem.S, analysis.cost_rows(problem))
+    if learner not in cfg.method:
+        raise ValueError(
+            f"--learner: no [method.{learner}] section in the config; "
+            f"expected one of {sorted(cfg.method)}"
+        )
+    n_updates = cfg.steps // problem.H
+    every = max(1, n_updates // 100) if every is None else every
+    if every < 1 or every > n_updates:
+        raise ValueError(f"--every: expected 1..{n_updates} updates, got {every}")
+    ests = make_estimators(cfg, names)
+    start = time.perf_counter()
+    estimator, optimizer = cfg.method[learner].make()
+    states, run_cost = capture_states(
+        problem, estimator, optimizer, experiment.seed_keys(cfg), n_updates, every
+    )
+    if progress:
+        print(
+            f"[{cfg.task}] compare: learned with {learner} ({cfg.seeds} seeds, {cfg.steps} "
+            f"steps) in {time.perf_counter() - start:.1f} s",
+            file=sys.stderr,
+        )
+    start = time.perf_counter()
+    q = measure(problem, ests, states)
+    if progress:
+        C = q["cost"].shape[1]
+        print(
+            f"[{cfg.task}] compare: {cfg.seeds} x {C} windows, estimators {list(ests)}, "
+            f"in {time.perf_counter() - start:.1f} s",
+            file=sys.stderr,
+        )
+    arrays = analyse(problem, list(ests), q, np.asarray(states.diverged), every, run_cost)
+    arrays["learner"] = np.array(learner)
+    files.save_npz(out / "compare.npz", arrays)
+    return arrays
+
+
+def _per_seed_median(x, idx) -> tuple[float, float, float]:
+    """mean over seeds [95% CI] of each seed's median over the captures idx."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        med = np.nanmedian(np.asarray(x)[:, idx], axis=1)
+    m, lo, hi = stats.mean_ci(med)
+    return float(m), float(lo), float(hi)
+
+
+def _fmt(x: tuple[float, float, float], f: str = ".3f") -> str:
+    return f"{x[0]:{f}} [{x[1]:{f}}, {x[2]:{f}}]"
+
+
+def report(r: dict, cfg_text: str = "") -> str:
+    """compare.md from the arrays of compare.npz."""
+    n = len(r["D"])
+    names = [str(x) for x in r["names"]]
+    rows = np.asarray(r["rows"], bool)
+    lines = [
+        f"# compare: {r['task']} (learner {r['learner']}, {r['window_cost'].shape[0]} seeds, "
+        f"a window every {int(r['every'])} updates)",
+        "",
+        cfg_text,
+        "",
+        "Theorem 1 decomposition J = D (S + E) over all t < t' of every window "
+        "(D fitted by least squares over the whole run; the stage rows refit D on that stage). "
+        f"Cost rows (states the cost weighs): {np.flatnonzero(rows).tolist()}.",
+        "",
+        "| state | S row | D (run) | status | "
+        + " | ".join(f"D ({s})" for s, _, _ in STAGES)
+        + " |",
+        "|---|---|---|---|" + "---|" * len(STAGES),
+    ]
+    for i in range(n):
+        lines.append(
+            f"| s[{i}]{' (cost)' if rows[i] else ''} | {r['S'][i].tolist()} | {r['D'][i]:.3e} | "
+            f"{r['status'][i]} | "
+            + " | ".join(f"{r[f'D_{s}'][i]:.3e}" for s, _, _ in STAGES)
+            + " |"
+        )
+    lines += [
+        "",
+        f"kappa(D) over the cost rows {float(r['kappa_cost']):.2f}, over all rows "
+        f"{float(r['kappa']):.2f}.",
+        "",
+        "Per stage: epsilon = max ||E||_2 over pairs and windows (cost rows; all rows), "
+        "the largest part from wrong scales (entries where S != 0) and from cross terms "
+        "(S == 0); the descent margin min over pairs (> 0: PGSD never points uphill for any "
+        "pair); sign agreement of S with each row's dominant entry (% of Jacobians).",
+        "",
+        "| stage | updates | eps (cost rows) | eps (all) | eps scale | eps cross | "
+        "kappa(D) cost | min margin | " + " | ".join(f"agree s[{i}]" for i in range(n)) + " |",
+        "|---|---|---|---|---|---|---|---|" + "---|" * n,
+    ]
+    upd = np.asarray(r["updates"])
+    for s, _, _ in STAGES:
+        idx = np.asarray(r[f"captures_{s}"])
+        ag = np.nanmean(np.asarray(r["agree"])[:, idx], axis=(0, 1, 2))
+        lines.append(
+            f"| {s} | {upd[idx].min()}-{upd[idx].max()} | {float(r[f'eps_{s}']):.3f} | "
+            f"{float(r[f'eps_all_{s}']):.3f} | "
+            f"{np.nanmax(r['eps_scale_window'][:, idx]):.3f} | "
+            f"{np.nanmax(r['eps_cross_window'][:, idx]):.3f} | "
+            f"{float(r[f'kappa_cost_{s}']):.2f} | {np.nanmin(r['margin'][:, idx]):+.3f} | "
+            + " | ".join("-" if np.isnan(a) else f"{100 * a:.0f}%" for a in ag)
+            + " |"
+        )
+    lag = np.asarray(r["lag"])
+    agree_lag = [
+        np.nanmean(np.asarray(r["agree"])[:, :, lag == L], axis=(0, 1, 2))
+        for L in range(1, int(r["H"]) + 1)
+    ]
+    lines += [
+        "",
+        "Sign agreement by lag t' - t (whole run):",
+        "",
+        "| lag | " + " | ".join(f"s[{i}]" for i in range(n)) + " |",
+        "|---|" + "---|" * n,
+    ]
+    for L, ag in enumerate(agree_lag, 1):
+        lines.append(
+            f"| {L} | " + " | ".join("-" if np.isnan(a) else f"{100 * a:.0f}%" for a in ag) + " |"
+        )
+    lines += [
+        "",
+        "Estimators against the exact gradient on the same windows (common random "
+        "numbers): each seed's median over the stage's windows, then the mean over seeds "
+        "with its 95% CI (Student t).",
+        "",
+        "| stage | estimator | cos(g, exact) | rel. error |",
+        "|---|---|---|---|",
+    ]
+    extra = [
+        ("pgsd vs D-scaled g~ (Q/D)", "cos_pgsd_tilde", "relerr_pgsd_tilde"),
+        ("pgsd vs paper's g~ (D Q)", "cos_pgsd_paper", None),
+        ("g~ (Q/D) vs exact", "cos_tilde_exact", None),
+    ]
+    for s, _, _ in STAGES:
+        idx = np.asarray(r[f"captures_{s}"])
+        for name in names:
+            lines.append(
+                f"| {s} | {name} | {_fmt(_per_seed_median(r[f'cos_{name}'], idx))} | "
+                f"{_fmt(_per_seed_median(r[f'relerr_{name}'], idx), '.3g')} |"
+            )
+        for label, c, e in extra:
+            if c in r:
+                err = _fmt(_per_seed_median(r[e], idx), ".3g") if e else "-"
+                lines.append(f"| {s} | {label} | {_fmt(_per_seed_median(r[c], idx))} | {err} |")
+    return "\n".join(lines) + "\n"
+
+
+def _add_compare(sub) -> None:
+    p = sub.add_parser(
+        "compare",
+        help="exact vs signed (and other) gradients on the same "
+        "windows of a learning run; Theorem 1's epsilon and kappa(D)",
+    )
+    p.add_argument("config", nargs="?", help="experiment TOML (default: configs/arm.toml)")
+    p.add_argument("--seeds", type=int, help="number of seeds (default: the config's)")
+    p.add_argument("--steps", type=int, help="simulator steps of the run (default: the config's)")
+    p.add_argument(
+        "--every",
+        type=int,
+        help="analyse a window every N updates (default: about 100 windows per seed)",
+    )
+    p.add_argument(
+        "--estimators", help="comma-separated estimators to compare (default: all registered)"
+    )
+    p.add_argument(
+        "--learner", help="the method whose run gives the windows (default: the config's first)"
+    )
+    p.add_argument("--out", help="output directory (default: runs/<config name>_compare)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override any config key (repeatable)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(handler=cmd_compare, methods=None)
+
+
+def cmd_compare(args) -> int:
+    from pgsd_jax import compare_plot
+    from pgsd_jax.cli import resolve_config
+
+    path, cfg = resolve_config(args)
+    out = Path(args.out) if args.out else Path("runs") / f"{path.stem}_compare"
+    names = [x.strip() for x in args.estimators.split(",")] if args.estimators else None
+    learner = args.learner or cfg.methods[0]
+    start = time.perf_counter()
+    r = run_compare(cfg, learner, names, args.every, out, progress=not args.quiet)
+    text = report(r, f"Config `{path}`; `pgsd compare {' '.join(sys.argv[2:])}`.")
+    files.write_atomic(out / "compare.md", text.encode())
+    figs = compare_plot.all_figures(out)
+    print(text)
+    print(
+        f"wrote {out}/compare.npz, compare.md, {', '.join(p.name for p in figs)} in "
+        f"{time.perf_counter() - start:.1f} s"
+    )
+    return 0
+
+
+def suggest_windows(cfg, problem, n_windows: int, steps: int):
+    """Learner states along a run of the *initial* policy (no update), one every
+    steps / n_windows steps: (seeds, n_windows) states for :func:`window_quantities`."""
+    n_updates = max(steps // problem.H, 1)
+    every = max(n_updates // n_windows, 1)
+    from pgsd_jax import experiment
+
+    keys = experiment.seed_keys(cfg)
+    states, _ = capture_states(
+        problem,
+        estimators.make("pgsd"),
+        optax.set_to_zero(),
+        keys,
+        every * min(n_windows, n_updates),
+        every,
+    )
+    return states
+
+
+def _add_suggest_s(sub) -> None:
+    p = sub.add_parser(
+        "suggest-s",
+        help="propose a sign matrix S from Jacobians along the "
+        "initial policy's run, with agreement statistics and warnings",
+    )
+    p.add_argument("config", nargs="?", help="experiment TOML (default: configs/arm.toml)")
+    p.add_argument("--windows", type=int, default=20, help="windows per seed (default 20)")
+    p.add_argument("--seeds", type=int, default=2, help="seeds (default 2)")
+    p.add_argument(
+        "--steps",
+        type=int,
+        help="steps of the run the windows are spread over (default: one pass of the task)",
+    )
+    p.add_argument(
+        "--perturb",
+        type=float,
+        metavar="H",
+        help="no model: Jacobians from "
+        "replays with each control perturbed by +-H (central differences)",
+    )
+    p.add_argument(
+        "--threshold",
+        type=float,
+        default=0.7,
+        help="warn when the second control "
+        "is at least this fraction of the dominant one (default 0.7)",
+    )
+    p.add_argument("--out", help="also write suggest_s.json here")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.set_defaults(handler=cmd_suggest_s, methods=None)
+
+
+def cmd_suggest_s(args) -> int:
+    from pgsd_jax import experiment
+    from pgsd_jax.cli import resolve_config
+
+    steps_arg, args.steps = args.steps, None
+    path, cfg = resolve_config(args)
+    problem = experiment.build_problem(cfg)
+    steps = steps_arg or experiment.eval_steps(cfg)
+    if args.windows < 1:
+        raise ValueError(f"--windows: expected a positive integer, got {args.windows}")
+    states = suggest_windows(cfg, problem, args.windows, steps)
+    if args.perturb is not None:
+        if not args.perturb > 0:
+            raise ValueError(f"--perturb: expected a positive step, got {args.perturb}")
+
+        def jac(state):
+            _, k_roll, _ = jax.random.split(state.key, 3)
+            trace, _ = rollout(
+                problem, state.theta, state.x, state.t, state.u_prev, k_roll, problem.H
+            )
+            return analysis.perturbation_jacobians(problem, state.theta, trace, args.perturb)
+
+        ds_du = np.asarray(jax.jit(jax.vmap(jax.vmap(jac)))(states))
+        how = f"central differences of replays, controls perturbed by +-{args.perturb}"
+    else:
+        ds_du = measure(problem, {}, states)["ds_du"]
+        how = "exact forward-mode Jacobians"
+    rows = analysis.cost_rows(problem)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sug = analysis.suggest_s(ds_du, rows, threshold=args.threshold)
+    current = analysis.sign_agreement(ds_du, problem.S).agree.reshape(-1, problem.task.n)
+    print(
+        f"{cfg.task}: S from {how}, {ds_du.shape[0]} seeds x {ds_du.shape[1]} windows of the "
+        f"initial policy, H = {problem.H}"
+    )
+    print("S = " + str(sug.S.astype(int).tolist()))
+    print(
+        "state | suggested row | mean d s/d u over pairs | 2nd/1st | agreement | config S row "
+        "| its agreement"
+    )
+    for i in range(problem.task.n):
+        cur = np.nanmean(current[:, i]) if np.isfinite(current[:, i]).any() else np.nan
+        print(
+            f"s[{i}]{' (cost)' if rows[i] else '       '} | {sug.S[i].astype(int).tolist()} | "
+            f"{np.array2string(sug.strength[i], precision=3)} | {sug.ratio[i]:.2f} | "
+            f"{100 * sug.agreement[i]:.0f}% | {np.asarray(problem.S[i]).astype(int).tolist()} "
+            f"| {100 * cur:.0f}%"
+        )
+    for w in caught:
+        print(f"pgsd: warning: {w.message}", file=sys.stderr)
+    if args.out:
+        files.save_json(
+            Path(args.out) / "suggest_s.json",
+            {
+                "S": sug.S,
+                "strength": sug.strength,
+                "ratio": sug.ratio,
+                "agreement": sug.agreement,
+                "warnings": sug.warnings,
+                "how": how,
+            },
+        )
+    return 0

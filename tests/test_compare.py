@@ -1,0 +1,136 @@
+"""`pgsd compare` / `pgsd suggest-s` on the linear system: same windows as the learner, common
+noise, any estimator list, Theorem 1's identity end to end."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pgsd_jax import cli, compare, config, estimators, experiment, files
+from pgsd_jax.estimators import Estimator
+
+D = (0.3, 2.0)
+S = ((1.0, 0.0), (0.0, -1.0))
+B = tuple(tuple(d * s for s in row) for d, row in zip(D, S, strict=True))  # B = D S
+
+
+def _cfg(**env):
+    raw = {
+        "task": "linear",
+        "seeds": 3,
+        "steps": 60,
+        "methods": ["pgsd"],
+        "env": {
+            "A": [[1.0, 0.0], [0.0, 1.0]],
+            "B": [list(r) for r in B],
+            "features": "time",
+            **env,
+        },
+        "method": {"pgsd": {"alpha": 0.05}, "exact": {"alpha": 0.05}},
+    }
+    return config.from_dict(raw)
+
+
+def _probe(sigma):
+    """A stand-in estimator: returns the window's control noise w (and a sigma > 0 policy)."""
+
+    def gradient(problem, theta, trace, key):
+        g = jnp.zeros(theta.shape).at[0].set(trace.w.sum(0)).at[1].set(trace.w[0])
+        return g.at[2, 0].set(jnp.abs(trace.eps).sum())
+
+    return Estimator("probe", gradient, sigma=sigma)
+
+
+@pytest.fixture(scope="module")
+def measured():
+    cfg = _cfg()
+    problem = experiment.build_problem(cfg)
+    est, opt = cfg.method["pgsd"].make()
+    every = 2
+    states, run_cost = compare.capture_states(
+        problem, est, opt, experiment.seed_keys(cfg), 12, every
+    )
+    ests = dict(compare.make_estimators(cfg, ["pgsd", "exact"]), probe=_probe(0.3))
+    q = compare.measure(problem, ests, states)
+    return cfg, problem, states, run_cost, every, ests, q
+
+
+def test_windows_are_the_ones_the_learner_executed_with_common_noise(measured):
+    cfg, problem, states, run_cost, every, ests, q = measured
+    H = problem.H
+    executed = run_cost.reshape(cfg.seeds, -1, every, H)[:, :, 0].sum(-1)
+    np.testing.assert_allclose(q["cost"], executed, rtol=1e-5)
+    # The probe ran with parameter noise (sigma > 0) yet saw the same control noise w as the
+    # deterministic window: the learner's own key split.
+    k_roll = jax.vmap(jax.vmap(lambda k: jax.random.split(k, 3)[1]))(states.key)
+    w = jax.vmap(
+        jax.vmap(
+            lambda k: (
+                problem.noise_std * jax.random.normal(jax.random.split(k)[0], (H, problem.task.m))
+            )
+        )
+    )(k_roll)
+    probe = q["grads"][:, :, list(ests).index("probe")]
+    np.testing.assert_allclose(probe[:, :, 0], w.sum(2), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(probe[:, :, 1], w[:, :, 0], rtol=1e-6)
+    assert np.abs(w).max() > 0 and np.all(probe[:, :, 2, 0] > 0)  # it did get parameter noise
+
+
+def test_theorem1_identity_end_to_end_and_any_estimator_list(measured):
+    cfg, problem, states, run_cost, every, ests, q = measured
+    r = compare.analyse(problem, list(ests), q, np.asarray(states.diverged), every, run_cost)
+    np.testing.assert_allclose(r["D"], D, rtol=1e-5)
+    assert np.nanmax(r["eps_window"]) < 1e-5
+    np.testing.assert_allclose(r["cos_pgsd_tilde"], 1.0, atol=1e-5)
+    assert np.nanmax(r["relerr_pgsd_tilde"]) < 1e-4
+    np.testing.assert_allclose(r["cos_exact"], 1.0, atol=1e-5)  # registry exact = Jacobians
+    assert np.nanmax(r["relerr_exact"]) < 1e-4
+    assert np.nanmax(r["cos_pgsd"]) < 0.999  # D far from identity: PGSD is not the gradient
+    assert r["cos_probe"].shape == (cfg.seeds, 6)
+    assert np.all(r["agree"][np.isfinite(r["agree"])] == 1.0)
+    text = compare.report(r)
+    for name in ("pgsd", "exact", "probe"):
+        assert f"| start | {name} |" in text
+    assert "| middle | pgsd vs D-scaled g~ (Q/D) | 1.000" in text
+
+
+def test_compare_and_suggest_s_commands(tmp_path, capsys):
+    path = tmp_path / "lin.toml"
+    path.write_text(
+        'task = "linear"\nseeds = 2\nsteps = 40\nmethods = ["pgsd"]\n'
+        f'[env]\nA = [[1.0, 0.0], [0.0, 1.0]]\nB = {[list(r) for r in B]}\nfeatures = "time"\n'
+        "[method.pgsd]\nalpha = 0.05\n"
+    )
+    out = tmp_path / "cmp"
+    rc = cli.main(["compare", str(path), "--out", str(out), "--every", "2", "--quiet"])
+    assert rc == 0
+    r = files.load_npz(out / "compare.npz")
+    assert set(estimators.names()) <= {str(x) for x in r["names"]}
+    assert (out / "compare.md").read_text().startswith("# compare: linear")
+    assert (out / "jacobians.png").stat().st_size > 0 and (out / "cosine.png").stat().st_size > 0
+
+    capsys.readouterr()
+    for extra in ([], ["--perturb", "0.05"]):
+        assert cli.main(["suggest-s", str(path), "--windows", "3"] + extra) == 0
+        printed = capsys.readouterr()
+        assert "S = [[1, 0], [0, -1]]" in printed.out
+        assert "warning" not in printed.err
+
+    assert cli.main(["compare", str(path), "--learner", "nope", "--out", str(out)]) == 2
+    assert "--learner: no [method.nope] section" in capsys.readouterr().err
+    assert cli.main(["compare", str(path), "--every", "0", "--out", str(out)]) == 2
+    assert "--every: expected 1..8 updates, got 0" in capsys.readouterr().err
+
+
+def test_suggest_s_command_warns_on_equal_controls(tmp_path, capsys):
+    path = tmp_path / "eq.toml"
+    path.write_text(
+        'task = "linear"\nseeds = 1\nsteps = 20\nmethods = ["pgsd"]\n'
+        '[env]\nA = [[1.0, 0.0], [0.0, 1.0]]\nB = [[0.2, 0.2], [0.0, 0.1]]\nfeatures = "time"\n'
+        "[method.pgsd]\nalpha = 0.05\n"
+    )
+    assert cli.main(["suggest-s", str(path), "--windows", "2"]) == 0
+    err = capsys.readouterr().err
+    assert "pgsd: warning: s[0]: two controls about equally dominant" in err
