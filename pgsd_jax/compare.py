@@ -109,6 +109,7 @@ def window_quantities(problem, ests: tuple, state) -> dict:
         "exact": exact * problem.mask,
         "grads": jnp.stack(grads) if grads else jnp.zeros((0,) + theta.shape),
         "cost": jnp.sum(trace_costs(problem, trace)),
+        "t0": state.t,
     }
 
 
@@ -197,6 +198,7 @@ def analyse(problem, names: list[str], q: dict, diverged, every: int, run_cost) 
         "dominant": agree.dominant,
         "margin": nan(analysis.descent_margin(J, S, rows)),
         "window_cost": nan(q["cost"]),
+        "t0": q["t0"],
         "run_cost": run_cost,
         "grad_norm_exact": nan(np.linalg.norm(q["exact"], axis=(-2, -1))),
     }
@@ -379,7 +381,40 @@ def report(r: dict, cfg_text: str = "") -> str:
             if c in r:
                 err = _fmt(_per_seed_median(r[e], idx), ".3g") if e else "-"
                 lines.append(f"| {s} | {label} | {_fmt(_per_seed_median(r[c], idx))} | {err} |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + poor_lines(r)) + "\n"
+
+
+def poor_lines(r: dict, level: float = 0.9) -> list[str]:
+    """Where the signed derivative is a poor approximation, stated from the arrays: cost rows
+    and lags whose sign agreement is below ``level``, the rows of S the cost does not weigh, and
+    the windows where some pair's descent margin is negative (PGSD points uphill there)."""
+    rows, lag = np.asarray(r["rows"], bool), np.asarray(r["lag"])
+    agree, H = np.asarray(r["agree"]), int(r["H"])
+    out = ["", "## Where the signed derivative is a poor approximation", ""]
+    for i in range(len(rows)):
+        by_lag = [np.nanmean(agree[:, :, lag == L, i]) for L in range(1, H + 1)]
+        bad = [f"lag {L} ({100 * a:.0f}%)" for L, a in enumerate(by_lag, 1) if a < level]
+        stages = ", ".join(
+            f"{s} {100 * np.nanmean(agree[:, np.asarray(r[f'captures_{s}'])][..., i]):.0f}%"
+            for s, _, _ in STAGES
+        )
+        where = "; disagrees at " + ", ".join(bad) if bad else f"; agrees >= {100 * level:.0f}%"
+        kind = "cost row" if rows[i] else "not weighed by the cost (its S row has no effect)"
+        out.append(f"- s[{i}] ({kind}): sign agreement {stages}{where}.")
+    neg = np.any(np.asarray(r["margin"]) < 0, axis=-1)  # (seeds, C)
+    frac = np.nanmean(neg, axis=0)
+    hit = np.flatnonzero(frac >= 0.25)
+    if hit.size:
+        steps = (np.asarray(r["updates"])[hit] * H).tolist()
+        lags = sorted({int(L) for L in lag[np.any(np.asarray(r["margin"])[:, hit] < 0, (0, 1))]})
+        out.append(
+            f"- PGSD points uphill for some pair t < t' (negative descent margin) in "
+            f"{100 * np.mean(neg):.1f}% of windows overall; in at least a quarter of the seeds at "
+            f"time steps {steps} (lags {lags})."
+        )
+    else:
+        out.append(f"- Negative descent margins in {100 * np.mean(neg):.1f}% of windows.")
+    return out
 
 
 def _add_compare(sub) -> None:

@@ -193,3 +193,41 @@ def test_suggest_s_warns_when_two_controls_are_equally_dominant_or_none_drives()
     assert not any(t.startswith("y") for t in text)
     np.testing.assert_allclose(sug.ratio[0], 1.0, rtol=1e-5)
     assert sug.S[2].tolist() == [0.0, 0.0] and sug.S[1].tolist() == [0.0, 1.0]
+
+
+def test_s_variants_and_learning_with_each_s_at_once():
+    """Variants count their wrong entries; a changed row the cost ignores changes nothing, the
+    vmapped sweep equals separate runs, and a flipped sign on a weighted state hurts."""
+    import optax
+
+    from pgsd_jax import robustness
+    from pgsd_jax.learn import make_learner
+
+    S = np.array([[1.0, 0.0], [0.0, -1.0]])
+    problem = _system(np.eye(2), np.diag([0.3, 0.2]) @ S, S, features="tracking")
+    problem = problem.replace(cost_params={"Q": jnp.array([1.0, 0.0]), "R": jnp.zeros(2)})
+    rows = np.array([True, False])
+    stack, kind, n_wrong, entry = robustness.s_variants(S, rows, jax.random.PRNGKey(0), draws=2)
+    assert kind[0] == "original" and n_wrong[0] == 0
+    assert kind[1:5].tolist() == ["flip", "zero", "add", "add"]
+    assert entry[1] == "S[0,0] +1 -> -1" and entry[4] == "S[0,1] 0 -> -1"
+    assert np.all(stack[:, 1] == S[1])  # the ignored row is never changed
+    assert n_wrong[5:].tolist() == [1, 1, 2, 2]
+    assert np.all(np.sum(stack != S, axis=(1, 2)) == n_wrong)
+
+    est, opt = estimators.make("pgsd"), optax.sgd(0.5)
+    keys = jax.random.split(jax.random.PRNGKey(1), 3)
+    ignored = S.copy()
+    ignored[1] = [1.0, 1.0]  # a row the cost does not weigh
+    variants = np.stack([S, stack[1], stack[2], ignored])  # original, flip, zero, ignored row
+    final, diverged = robustness.learn_with_each_s(problem, est, opt, keys, variants, 200, 50)
+    assert final.shape == (4, 3)
+    assert diverged.tolist() == [[False] * 3, [True] * 3, [False] * 3, [False] * 3]
+    assert np.all(np.isnan(final[1]))  # the flipped sign learns the wrong way, to divergence
+    np.testing.assert_array_equal(final[3], final[0])
+    run = jax.jit(jax.vmap(make_learner(est, opt, 40).run, in_axes=(0, None)))
+    for v in (1, 2):
+        alone = run(keys, problem.replace(S=jnp.asarray(variants[v], problem.S.dtype)))
+        np.testing.assert_array_equal(np.asarray(alone.diverged), diverged[v])
+    np.testing.assert_allclose(final[2], np.asarray(alone.cost)[:, -50:].mean(1), rtol=1e-5)
+    assert np.all(final[2] > final[0])  # no sign for state 0: its cost is not learned
