@@ -279,8 +279,8 @@ def suggest_s(
 
     Warns where the "one dominant control per state" assumption is doubtful: the second control
     is at least ``threshold`` times as strong as the first, or fewer than ``min_agreement`` of
-    the individual Jacobians have the proposed dominant entry; and where a cost row (``rows``,
-    (n,) bool) is not driven by any control.
+    the individual Jacobians have the proposed dominant entry; where a cost row (``rows``,
+    (n,) bool) is not driven by any control; and where a control is the sign of no cost row.
     """
     J = np.asarray(ds_du, np.float64)
     if J.ndim < 4 or J.shape[-4] != J.shape[-2]:
@@ -325,6 +325,12 @@ def suggest_s(
             msgs.append(
                 f"{sn[i]}: the dominant entry is {cn[j[i]]} in only "
                 f"{100 * agreement[i]:.0f}% of the Jacobians (lags and windows differ)"
+            )
+    for k in range(m):
+        if rows.any() and not np.any(S[rows, k]):
+            msgs.append(
+                f"{cn[k]}: no state the cost weighs has its sign on this control, so PGSD never "
+                "adapts its parameters; give it the row where it is second strongest"
             )
     for msg in msgs:
         warnings.warn(msg, stacklevel=2)

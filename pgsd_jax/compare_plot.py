@@ -51,7 +51,7 @@ def jacobians(out: str | Path, name: str = "jacobians.png") -> Path:
                     ax.text(j, i, f"{v:.2f}", ha="center", va="center", fontsize=7)
             ax.set_xticks(range(m), [f"u{j}" for j in range(m)], fontsize=7)
             ax.set_yticks(range(n), [f"s{i}" for i in range(n)] if col == 0 else [], fontsize=7)
-            ax.set_title(title if row == 0 or col else f"{stage}: S", fontsize=8)
+            ax.set_title(title, fontsize=8)
         axes[row, 0].set_ylabel(stage)
     fig.colorbar(im, ax=axes, shrink=0.6, label="mean D^-1 ds/du (S + E)")
     fig.suptitle(f"{r['task']}: d s_t'/d u_t scaled by the fitted D, by lag t'-t", fontsize=9)

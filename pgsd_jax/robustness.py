@@ -16,6 +16,7 @@ the last ``last`` steps of the online run; a diverged seed counts as diverged, n
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import jax
@@ -83,7 +84,10 @@ def plot(out: str | Path, name: str = "s_robustness.png") -> Path:
     out = Path(out)
     r = files.load_npz(out / "s_robustness.npz")
     final, kind, n_wrong = r["final"], r["kind"], r["n_wrong"]
-    per_variant = np.nanmean(final, axis=1)
+    with warnings.catch_warnings():  # variants whose seeds all diverged have no cost (NaN)
+        warnings.simplefilter("ignore", RuntimeWarning)
+        per_variant = np.nanmean(final, axis=1)
+        med = [np.nanmedian(per_variant[n_wrong == k]) for k in np.unique(n_wrong)]
     frac_div = r["diverged"].mean(axis=1)
     fig, (ax, ax2) = plt.subplots(
         2, 1, figsize=(7, 6.5), sharex=True, gridspec_kw={"height_ratios": [3, 1]}
@@ -101,9 +105,7 @@ def plot(out: str | Path, name: str = "s_robustness.png") -> Path:
                 label=k,
                 alpha=0.8,
             )
-    ks = np.unique(n_wrong)
-    med = [np.nanmedian(per_variant[n_wrong == k]) for k in ks]
-    ax.plot(ks, med, "k-", lw=1, label="median over variants")
+    ax.plot(np.unique(n_wrong), med, "k-", lw=1, label="median over variants")
     base = final[kind == "original"][0]
     mean, lo, hi = stats.mean_ci(base)
     ax.axhspan(lo, hi, color="gray", alpha=0.2, label="task's S, 95% CI over seeds")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import time
+import warnings
 from pathlib import Path
 
 import jax
@@ -61,6 +62,7 @@ def main(argv=None) -> int:
         },
     )
     robustness.plot(out)
+    warnings.simplefilter("ignore", RuntimeWarning)  # all seeds of a variant diverged: NaN
     print(f"{len(kind)} variants x {cfg.seeds} seeds in {time.perf_counter() - start:.1f} s")
     base = final[0]
     print(f"task's S: final cost {np.nanmean(base):.3e}")

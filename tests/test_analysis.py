@@ -231,3 +231,11 @@ def test_s_variants_and_learning_with_each_s_at_once():
         np.testing.assert_array_equal(np.asarray(alone.diverged), diverged[v])
     np.testing.assert_allclose(final[2], np.asarray(alone.cost)[:, -50:].mean(1), rtol=1e-5)
     assert np.all(final[2] > final[0])  # no sign for state 0: its cost is not learned
+
+
+def test_suggest_s_warns_when_a_control_gets_no_cost_row():
+    J = np.zeros((1, 2, 1, 2))
+    J[0, :, 0, :] = [[0.1, 0.3], [0.0, 0.2]]  # both states driven mostly by u[1]
+    with pytest.warns(UserWarning, match=r"u\[0\]: no state the cost weighs"):
+        sug = analysis.suggest_s(J)
+    assert sug.S.tolist() == [[0.0, 1.0], [0.0, 1.0]]
