@@ -19,6 +19,7 @@ and ``sample_noise(k_roll)``), so a loop outside JAX can be fed the very same no
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import jax
@@ -29,6 +30,7 @@ from pgsd_jax.rollout import sample_noise
 from pgsd_jax.trace_api import TraceUpdater, Update
 
 
+@functools.partial(jax.jit, static_argnums=2)
 def learner_noise(problem: Problem, key, n_updates: int):
     """(k_init, w): the start-state key and the control noise (n_updates, H, m) that
     ``make_learner(...).run(key, problem)`` draws for a zero-sigma estimator such as PGSD."""
@@ -62,9 +64,18 @@ class AskTell:
 
         check_positive("H", H, integer=True)
         self.updater, self.features, self.reference, self.H = updater, features, reference, H
-        self.theta = updater.check_theta(theta0)
-        self.k = self.theta.shape[0]
-        self.opt_state = updater.init(self.theta)
+        self.theta0 = updater.check_theta(theta0)
+        self.k = self.theta0.shape[0]
+        self.restart()
+
+    def restart(self, theta0=None) -> None:
+        """Start learning afresh (a new seed) from theta0 (default: the one given at creation),
+        with a new optimiser state and an empty window; compiled functions are kept."""
+        if theta0 is not None:
+            self.theta0 = self.updater.check_theta(theta0)
+            self.k = self.theta0.shape[0]
+        self.theta = self.theta0
+        self.opt_state = self.updater.init(self.theta)
         self.updates = 0
         self.last: Update | None = None
         self.reset()
@@ -72,7 +83,6 @@ class AskTell:
     @classmethod
     def from_problem(cls, problem: Problem, optimizer, theta0=None) -> AskTell:
         """An agent with a Problem's S, cost, mask, H, features and reference (jitted)."""
-        task, params = problem.task, problem.params
         updater = TraceUpdater(
             problem.S,
             optimizer,
@@ -80,9 +90,10 @@ class AskTell:
             cost_params=problem.cost_params,
             mask=problem.mask,
         )
+        theta0 = problem.theta0 if theta0 is None else theta0
+        task, params = problem.task, problem.params
         features = jax.jit(lambda s, t: task.features(params, s, t))
         reference = jax.jit(lambda t: task.reference(params, t))
-        theta0 = problem.theta0 if theta0 is None else theta0
         return cls(updater, theta0, features, problem.H, reference)
 
     def reset(self) -> None:
@@ -100,6 +111,12 @@ class AskTell:
         if not np.all(np.isfinite(a)):
             raise ValueError(f"{name}: non-finite value at step {t}: {a.tolist()}")
         return a
+
+    def policy(self, s, t: int) -> np.ndarray:
+        """u = theta^T phi(s, t), (m,), without logging anything (to evaluate theta)."""
+        s = self._row("s", s, self.updater.n, t)
+        phi = self._row("features", self.features(s, t), self.k, t)
+        return phi @ np.asarray(self.theta, np.float64)
 
     def act(self, s, t: int) -> np.ndarray:
         """The control u_t = theta^T phi(s, t), (m,). s: (n,) the state at step t."""

@@ -78,6 +78,9 @@ def pgsd_update(S, cost, cost_params, optimizer, mask, theta, opt_state, trace: 
     )
 
 
+_pgsd_update_jit = jax.jit(pgsd_update, static_argnames=("cost", "optimizer"))
+
+
 def _first_bad_row(a: np.ndarray) -> int | None:
     bad = ~np.all(np.isfinite(a), axis=tuple(range(1, a.ndim)))
     return int(np.argmax(bad)) if bad.any() else None
@@ -146,7 +149,8 @@ class TraceUpdater:
             if not np.all((mask == 0) | (mask == 1)):
                 raise ValueError("mask: expected entries 0 (forced to zero) or 1 (free)")
             self.mask = jnp.asarray(mask, float_dtype())
-        self._step = jax.jit(functools.partial(pgsd_update, cost=cost, optimizer=optimizer))
+        # One compiled program per (cost, optimizer, shapes), shared by every updater using them.
+        self._step = functools.partial(_pgsd_update_jit, cost=cost, optimizer=optimizer)
 
     @property
     def k(self) -> int | None:

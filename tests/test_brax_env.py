@@ -1,0 +1,108 @@
+"""The tasks as brax environments: shapes, reward = -cost, jit and vmap, the registry, and
+reverse mode through the MJX arm (what brax's APG needs)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pgsd_jax import brax_env
+from pgsd_jax.rollout import rollout, trace_costs
+
+
+def policy_rollout(env, theta, key, steps):
+    """Run a = theta^T obs for ``steps`` env steps; returns (rewards (steps,), obs (steps+1, .))."""
+
+    def body(state, _):
+        nxt = env.step(state, state.obs @ theta)
+        return nxt, (nxt.reward, nxt.obs)
+
+    state = env.reset(key)
+    _, (rewards, obs) = jax.lax.scan(body, state, None, length=steps)
+    return rewards, jnp.concatenate([state.obs[None], obs])
+
+
+def test_reset_and_step_shapes(linear_problem):
+    env = brax_env.make_env(problem=linear_problem)
+    k, m = linear_problem.task.k, linear_problem.task.m
+    assert (env.observation_size, env.action_size, env.backend) == (k, m, "mjx")
+    state = env.reset(jax.random.PRNGKey(0))
+    assert state.obs.shape == (k,) and state.reward.shape == () and state.done.shape == ()
+    nxt = env.step(state, jnp.ones(m))
+    assert nxt.obs.shape == (k,) and nxt.reward.shape == () and float(nxt.done) == 0.0
+    assert int(nxt.pipeline_state["t"]) == 1
+    assert not np.array_equal(nxt.info["noise_key"], state.info["noise_key"])
+    env_s = brax_env.make_env(problem=linear_problem, observation="state")
+    assert env_s.observation_size == linear_problem.task.n
+    assert env_s.reset(jax.random.PRNGKey(0)).obs.shape == (linear_problem.task.n,)
+
+
+def test_reward_is_minus_the_learners_cost_without_noise(linear_problem):
+    # With no noise the env and the learner's rollout execute the same closed loop.
+    problem = linear_problem.replace(noise_std=jnp.zeros(linear_problem.task.m))
+    env = brax_env.make_env(problem=problem)
+    theta = problem.theta0 + 0.05
+    rewards, _ = jax.jit(lambda k: policy_rollout(env, theta, k, 30))(jax.random.PRNGKey(1))
+    x0 = problem.task.init(problem.params, None)
+    trace, _ = rollout(problem, theta, x0, jnp.int32(0), jnp.zeros(2), jax.random.PRNGKey(2), 30)
+    cost = trace_costs(problem, trace)
+    assert float(cost.min()) > 1e-4
+    np.testing.assert_allclose(-rewards, cost, rtol=1e-5)
+
+
+def test_reward_is_minus_the_cost_by_hand_with_noise(linear_problem):
+    env = brax_env.make_env(problem=linear_problem, observation="state")
+    p = linear_problem
+    Q, R = np.asarray(p.cost_params["Q"]), np.asarray(p.cost_params["R"])
+    state = env.reset(jax.random.PRNGKey(3))
+    for t in range(1, 6):
+        a = jnp.array([0.3 * t, -0.2])
+        state = env.step(state, a)
+        e = np.asarray(state.obs) - np.asarray(p.task.reference(p.params, t))
+        by_hand = 0.5 * np.sum(Q * e**2) + 0.5 * np.sum(R * np.asarray(a) ** 2)
+        np.testing.assert_allclose(-float(state.reward), by_hand, rtol=1e-5)
+        np.testing.assert_allclose(float(state.metrics["cost"]), by_hand, rtol=1e-5)
+
+
+def test_jit_and_vmap_equal_a_loop(linear_problem):
+    env = brax_env.make_env(problem=linear_problem)
+    keys = jax.random.split(jax.random.PRNGKey(4), 3)
+    actions = jax.random.normal(jax.random.PRNGKey(5), (3, linear_problem.task.m))
+    states = jax.jit(jax.vmap(env.reset))(keys)
+    stepped = jax.jit(jax.vmap(env.step))(states, actions)
+    assert stepped.obs.shape == (3, linear_problem.task.k) and stepped.reward.shape == (3,)
+    for i in range(3):
+        one = env.step(env.reset(keys[i]), actions[i])
+        np.testing.assert_allclose(stepped.obs[i], one.obs, rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(stepped.reward[i], one.reward, rtol=1e-6)
+
+
+def test_tasks_are_registered_with_brax_by_name():
+    names = brax_env.register_all()
+    assert {"pgsd-arm", "pgsd-linear"} <= set(names)
+    brax_envs, _ = brax_env.brax_modules()
+    env = brax_envs.get_environment("pgsd-linear")
+    assert env.observation_size == 5 and env.action_size == 2
+    with pytest.raises(ValueError, match="observation: expected one of"):
+        brax_env.make_env("linear", observation="pixels")
+    with pytest.raises(ValueError, match="unknown task"):
+        brax_envs.get_environment("pgsd-linear").__class__(task="nope")
+
+
+@pytest.mark.slow
+def test_reverse_mode_through_the_mjx_arm_matches_forward_mode(arm_problem):
+    # APG backpropagates through env steps. The arm has no constraints (contacts off, no
+    # joint limits), so MJX never enters its constraint solver's while_loop: reverse mode works.
+    env = brax_env.make_env(problem=arm_problem)
+
+    def episode_return(theta):
+        return jnp.sum(policy_rollout(env, theta, jax.random.PRNGKey(6), 10)[0])
+
+    theta = arm_problem.theta0
+    v = jax.random.normal(jax.random.PRNGKey(7), theta.shape)
+    g_rev = jax.jit(jax.grad(episode_return))(theta)
+    d_fwd = jax.jit(lambda th: jax.jvp(episode_return, (th,), (v,))[1])(theta)
+    assert abs(float(d_fwd)) > 0
+    np.testing.assert_allclose(jnp.sum(g_rev * v), d_fwd, rtol=1e-3)
