@@ -1,7 +1,7 @@
 """PGSD against brax's APG on the arm, in one run: cost reached, simulator steps and wall time.
 
-    python scripts/apg_vs_pgsd.py [CONFIG] [--seeds 20] [--steps 2000] [--apg-seeds 3]
-        [--apg-updates 320] [--apg-lr 0.01,0.03,0.1] [--horizon 32] [--num-envs 1] [--out DIR]
+    python scripts/apg_vs_pgsd.py [CONFIG] [--seeds 20] [--steps 2000] [--apg-seeds 2]
+        [--apg-updates 320] [--apg-lr 0.03,0.1] [--horizon 32] [--num-envs 1] [--out DIR]
 
 Both learn the same policy class (a = theta^T phi, from the PD theta0) on the same MJX arm with
 the same cost and noise. PGSD: the online learner of configs/arm.toml (H = 5, SGD), one learner
@@ -60,6 +60,7 @@ def plot(out: Path) -> Path:
         ax.axhline(r["pd_cost"].mean(), color="gray", ls="--", lw=1, label="initial PD")
         ax.set_xlabel(xl)
         ax.set_xscale("symlog", linthresh=10)
+        ax.set_xlim(left=0)
         ax.set_yscale("log")
         ax.grid(True, which="both", alpha=0.3)
     a.set_ylabel("mean one-step cost of a 500-step evaluation pass")
@@ -77,9 +78,9 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, default=20)
     p.add_argument("--steps", type=int, default=2000)
     p.add_argument("--every", type=int, default=40, help="PGSD updates between evaluations")
-    p.add_argument("--apg-seeds", type=int, default=3)
+    p.add_argument("--apg-seeds", type=int, default=2)
     p.add_argument("--apg-updates", type=int, default=320)
-    p.add_argument("--apg-lr", default="0.01,0.03,0.1")
+    p.add_argument("--apg-lr", default="0.03,0.1")
     p.add_argument("--horizon", type=int, default=32)
     p.add_argument("--num-envs", type=int, default=1)
     p.add_argument("--out", default="runs/apg_vs_pgsd")
@@ -175,8 +176,10 @@ def main(argv=None) -> int:
             "num_envs": args.num_envs,
             "steps_per_learner": int(args.apg_updates * args.horizon * args.num_envs),
             "final_cost_mean_ci": ci(final),
-            "cost_at_2000_steps_brax_eval": float(
-                np.interp(cfg.steps, runs[0].steps, np.stack([r.cost for r in runs]).mean(0))
+            f"cost_at_{cfg.steps}_steps_brax_eval": (
+                float(np.interp(cfg.steps, runs[0].steps, np.stack([r.cost for r in runs]).mean(0)))
+                if runs[0].steps[-1] >= cfg.steps
+                else None
             ),
             "steps_to_reach_pgsd_final_cost": steps_needed,
             "train_wall_s": [round(float(r.train_s[-1]), 2) for r in runs],

@@ -1,0 +1,56 @@
+"""The Gymnasium loop on Pendulum-v1 (pure Python): updates every H steps, evaluation leaves theta
+alone, and the reported cost and return are those of the episode, checked by hand."""
+
+from __future__ import annotations
+
+import numpy as np
+import optax
+import pytest
+
+gym = pytest.importorskip("gymnasium")
+
+from pgsd_jax.asktell import AskTell  # noqa: E402
+from pgsd_jax.gym_adapter import GymLoop  # noqa: E402
+from pgsd_jax.trace_api import TraceUpdater  # noqa: E402
+
+
+def state(obs):
+    return np.array([np.arctan2(obs[1], obs[0]), obs[2]])
+
+
+def features(s, t):
+    return s
+
+
+@pytest.fixture(scope="module")
+def loop():
+    env = gym.make("Pendulum-v1")
+    updater = TraceUpdater([[1.0], [1.0]], optax.sgd(0.01), Q=[1.0, 0.1], R=[0.002])
+    return GymLoop(env, AskTell(updater, [[-1.0], [-0.2]], features, H=5), state)
+
+
+def test_learning_episode_updates_every_H_steps(loop):
+    loop.agent.restart()
+    ep = loop.episode(seed=0, learn=True)
+    assert ep.steps == 200 and ep.updates == 40 and loop.agent.updates == 40
+    assert not np.allclose(loop.agent.theta, [[-1.0], [-0.2]])
+
+
+def test_evaluation_leaves_theta_alone_and_reports_the_episode(loop):
+    loop.agent.restart()
+    theta = np.asarray(loop.agent.theta, np.float64)
+    ep = loop.episode(seed=3, learn=False)
+    np.testing.assert_array_equal(loop.agent.theta, theta)
+    # By hand: the same policy on a fresh env with the same seed.
+    env = gym.make("Pendulum-v1")
+    obs, _ = env.reset(seed=3)
+    s, cost, ret = state(obs), 0.0, 0.0
+    for _ in range(200):
+        u = s @ theta
+        obs, r, *_ = env.step(np.clip(u, -2, 2).astype(np.float32))
+        s = state(obs)
+        cost += 0.5 * (s[0] ** 2 + 0.1 * s[1] ** 2) + 0.5 * 0.002 * u[0] ** 2
+        ret += r
+    np.testing.assert_allclose(ep.cost, cost, rtol=1e-5)
+    np.testing.assert_allclose(ep.ret, ret, rtol=1e-6)
+    assert ep.updates == 0
