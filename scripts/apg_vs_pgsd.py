@@ -60,9 +60,10 @@ def plot(out: Path) -> Path:
         ax.axhline(r["pd_cost"].mean(), color="gray", ls="--", lw=1, label="initial PD")
         ax.set_xlabel(xl)
         ax.set_xscale("symlog", linthresh=10)
-        ax.set_xlim(left=0)
         ax.set_yscale("log")
         ax.grid(True, which="both", alpha=0.3)
+    for ax in (a, b):
+        ax.set_xlim(0, None)
     a.set_ylabel("mean one-step cost of a 500-step evaluation pass")
     a.legend(fontsize=8)
     fig.suptitle("arm: PGSD vs brax APG, same policy class, cost and noise (95% CI)")
