@@ -10,6 +10,7 @@ import importlib
 
 TASKS = {
     "arm": "envs.arm",
+    "car": "envs.car",
     "linear": "envs.linear",
 }
 

@@ -6,6 +6,9 @@
 Each section prints its measurements and the ratios its issue targets. Sections:
     arm   learner env-steps/s (PGSD, exact) at 20 and 1000 seeds against native MuJoCo C
           forward-only throughput on the same MJCF; wall time of the default `pgsd run`.
+    car   car learner control-steps/s at 10 seeds (PGSD, exact) against native MuJoCo C
+          stepping car.xml forward (control steps = substeps physics steps); wall time of
+          `pgsd run configs/car.toml`.
 """
 
 from __future__ import annotations
@@ -61,7 +64,41 @@ def section_arm(args) -> None:
     print(f"peak resident memory (this process or the run): {benchmark.peak_rss_gib():.2f} GiB")
 
 
-SECTIONS = {"arm": section_arm}
+def section_car(args) -> None:
+    import os
+
+    import envs.car as car
+
+    path = config.repo_root() / "configs" / "car.toml"
+    cfg = config.load(path)
+    problem = experiment.build_problem(cfg)
+    sub = cfg.env.substeps
+    seeds, steps = cfg.seeds, 500
+    print(f"== car (MJX, 4 sphere wheels on a plane, {sub} substeps per control step; native = "
+          "mujoco.rollout, 2 threads, open loop) ==")
+    native = benchmark.native_rate(car.native_model(cfg.env), seeds, steps * sub) / sub
+    print(f"{'native':>6} forward  seeds={seeds:3d}  {native:10,.0f} control-steps/s")
+    for name in ("pgsd", "exact"):
+        r = benchmark.learner_rate(problem, cfg.method[name], seeds, steps, repeats=2)
+        print(
+            f"{name:>6} learner  seeds={seeds:3d}  {r.steps_per_s:10,.0f} control-steps/s  "
+            f"(compile {r.compile_s:5.1f} s)  = {r.steps_per_s / native:6.3f}x native"
+        )
+    with tempfile.TemporaryDirectory() as out:
+        start = time.perf_counter()
+        subprocess.run(
+            [sys.executable, "-m", "pgsd_jax.cli", "run", str(path), "--out", out, "--quiet"],
+            check=True,
+            stdout=subprocess.DEVNULL,
+        )
+        wall = time.perf_counter() - start
+    print(
+        f"`pgsd run configs/car.toml` ({cfg.seeds} seeds x {cfg.steps} steps x 2 methods, "
+        f"compile included): {wall:.1f} s (target < 300 s); load average {os.getloadavg()[0]:.1f}"
+    )
+
+
+SECTIONS = {"arm": section_arm, "car": section_car}
 
 
 def main() -> None:

@@ -1,0 +1,382 @@
+"""The RC car of the paper's Section IV-B, simulated by MJX from ``car.xml``, on a figure eight.
+
+A 1.5 kg car (0.40 x 0.20 m, wheelbase 0.26 m, a Tamiya TRF415's size) on four sphere wheels in
+contact with a plane: rear-wheel drive through an open differential, both front wheels steered
+by a position servo. Controls u = (throttle in [-1, 1], steering angle in rad) are held for one
+control step of 0.02 s (50 Hz), over ``substeps`` MJX steps. The simulator state is
+x = (qpos (13,), qvel (12,), qacc_warmstart (12,)), all floating point.
+
+The learner sees the car relative to the desired trajectory (see :mod:`envs.car.track`): with
+the desired position p*, heading psi*, velocity v* and yaw rate w* at step t, the track frame
+T = (cos psi*, sin psi*), N = (-sin psi*, cos psi*) (N points to the left), d = p - p*:
+
+    s = (e_lon, e_lat, e_ang, de_lon, de_lat, de_ang)                       n = 6
+      e_lon = d.T (ahead > 0)   e_lat = d.N (left > 0)   e_ang = wrap(psi - psi*) (left > 0)
+      de_lon = (v - v*).T + w* e_lat   de_lat = (v - v*).N - w* e_lon   de_ang = w - w*
+      (the exact time derivatives of the three deviations; the reference s* is zero)
+
+    phi = (s / scales, v* in the car frame (forward, left), w*, deviation of the car from the
+           target 0.5 s ahead in the car frame (forward, left, angle), 1)            k = 13
+
+The pose of the car, hence every feature, is a function of (s, t). A mask keeps 16 of the 26
+parameters (MASK_ROWS): throttle sees the longitudinal terms, desired forward speed and yaw
+rate, the target ahead's forward offset and the constant; steering sees everything else but
+the longitudinal deviation and its rate. S: longitudinal deviation (and rate) by throttle with
+sign +1, lateral and angular (and rates) by steering with sign +1 (a left turn moves the car to
+the left and turns it left). Cost: 1/2 (Q_lon e_lon^2 + Q_lat e_lat^2 + Q_ang e_ang^2), plus a
+penalty on control outside its valid range and on control changing by more than a set amount
+between two steps (:func:`pgsd_jax.costs.control_range`, :func:`~pgsd_jax.costs.control_change`).
+theta0 is a PD controller with a speed feed-forward but no steering feed-forward.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs import _mjx
+from envs.car import track as track_lib
+from pgsd_jax import costs
+from pgsd_jax.config import check_positive, float_dtype
+from pgsd_jax.problem import Problem, Task, make_problem
+
+XML = Path(__file__).with_name("car.xml")
+WHEEL_RADIUS = 0.045  # m, the sphere wheels in car.xml
+N_STATE, N_CONTROL, N_FEATURE = 6, 2, 13
+FEATURES = (
+    "e_lon", "e_lat", "e_ang", "de_lon", "de_lat", "de_ang",
+    "v*_fwd", "v*_left", "w*", "ahead_fwd", "ahead_left", "ahead_ang", "const",
+)  # fmt: skip
+# Free parameters: feature rows per control (throttle, steering): 6 + 10 = 16.
+MASK_ROWS = (
+    (0, 3, 6, 8, 9, 12),
+    (1, 2, 4, 5, 6, 7, 8, 10, 11, 12),
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """The car's settings (the [env] table of a car config)."""
+
+    points: tuple = tuple(map(tuple, track_lib.figure_eight()))
+    """Control points (N >= 4, 2) of the periodic spline path, metres, in driving order; the loop
+    at x > 0 is driven at speeds[0], the loop at x < 0 at speeds[1]."""
+    speeds: tuple[float, float] = (2.0, 1.5)
+    """Desired speeds on the loop at x > 0 and on the loop at x < 0, m/s."""
+    blend: float = 0.25
+    """Width of the smooth change of speed around the crossing at x = 0, metres."""
+    control_dt: float = 0.02
+    """Control period, s (50 Hz)."""
+    substeps: int = 4
+    """MJX steps per control step (the physics timestep is control_dt / substeps)."""
+    iterations: int = 4
+    """Constraint-solver iterations per MJX step (opt.iterations), chosen by a convergence check
+    against a converged solve (see README); never 1."""
+    ls_iterations: int = 8
+    """Line-search iterations per solver iteration (opt.ls_iterations)."""
+    throttle_range: tuple[float, float] = (-1.0, 1.0)
+    """Valid throttle (actuator ctrlrange and the range penalty's bounds)."""
+    steer_range: tuple[float, float] = (-0.5, 0.5)
+    """Valid steering angle, rad (actuator ctrlrange and the range penalty's bounds)."""
+    noise_std: tuple[float, float] = (0.05, 0.03)
+    """Standard deviation of the Gaussian noise on throttle and steering at each step."""
+    init_std: tuple[float, float] = (0.05, 0.05)
+    """Standard deviation of the start pose off the trajectory: position (m), heading (rad)."""
+    lookahead: float = 0.5
+    """Time ahead of the target whose deviation is a feature, s."""
+    feature_scale: tuple[float, float, float, float] = (0.5, 0.5, 1.0, 1.0)
+    """Scales dividing the features measured in m, rad, m/s and rad/s."""
+    Q: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """Cost weights on the longitudinal (m^-2), lateral (m^-2) and angular (rad^-2) deviation."""
+    range_weight: float = 10.0
+    """Weight of the squared excess of control outside its valid range."""
+    change_weight: float = 10.0
+    """Weight of the squared excess of a control change over change_limit."""
+    change_limit: tuple[float, float] = (0.1, 0.1)
+    """Allowed change of throttle and steering between two steps without penalty."""
+    speed_gain: float = 0.3
+    """PD feed-forward: throttle per m/s of desired forward speed."""
+    kp: tuple[float, float, float] = (0.5, 0.5, 0.5)
+    """PD gains on the longitudinal (throttle per m), lateral and angular deviation (rad of
+    steering per m and per rad)."""
+    kd: tuple[float, float, float] = (0.2, 0.1, 0.05)
+    """PD gains on the rates of the three deviations (per m/s, m/s, rad/s)."""
+    diverge_cost: float = 100.0
+    """A one-step cost above this marks a seed diverged."""
+
+    def __post_init__(self):
+        track_lib.check_points(self.points)
+        if len(self.speeds) != 2 or any(not (v > 0) for v in self.speeds):
+            raise ValueError(f"env.speeds: expected two speeds > 0 (m/s), got {self.speeds}")
+        for name in ("blend", "control_dt", "lookahead", "diverge_cost"):
+            check_positive(f"env.{name}", getattr(self, name))
+        for name in ("substeps", "iterations", "ls_iterations"):
+            check_positive(f"env.{name}", getattr(self, name), integer=True)
+        if self.iterations < 2:
+            raise ValueError(
+                "env.iterations: expected >= 2 (one solver iteration changes the physics), "
+                f"got {self.iterations}"
+            )
+        for name in ("throttle_range", "steer_range"):
+            lo, hi = getattr(self, name)
+            if not lo < hi:
+                raise ValueError(f"env.{name}: expected (low, high) with low < high, got {lo, hi}")
+        for name, size in (("noise_std", 2), ("init_std", 2), ("change_limit", 2), ("Q", 3),
+                           ("kp", 3), ("kd", 3)):  # fmt: skip
+            value = getattr(self, name)
+            if len(value) != size or any(not (v >= 0) for v in value):
+                raise ValueError(f"env.{name}: expected {size} numbers >= 0, got {value}")
+        for i, a in enumerate(self.feature_scale):
+            check_positive(f"env.feature_scale[{i}]", a)
+        if len(self.feature_scale) != 4:
+            raise ValueError(f"env.feature_scale: expected 4 scales, got {self.feature_scale}")
+        for name in ("range_weight", "change_weight"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"env.{name}: expected >= 0, got {getattr(self, name)}")
+
+    @property
+    def period(self) -> int:
+        """Control steps per lap of the track."""
+        return make_track(self).xy.shape[0]
+
+
+def make_track(cfg: Config) -> track_lib.Track:
+    return track_lib.build_track(cfg.points, cfg.speeds, cfg.blend, cfg.control_dt)
+
+
+class Params(NamedTuple):
+    """model/data0: MJX model and blank data; the reference per step (P rows): xy (P, 2),
+    v (P, 2), psi (P,), omega (P,); scale (4,) feature scales; x0: start state; init_std (2,);
+    lookahead: steps ahead of the target feature (int ())."""
+
+    model: object
+    data0: object
+    xy: jax.Array
+    v: jax.Array
+    psi: jax.Array
+    omega: jax.Array
+    scale: jax.Array
+    x0: tuple
+    init_std: jax.Array
+    lookahead: jax.Array
+
+
+def wrap(a):
+    """Angle wrapped to (-pi, pi]."""
+    return jnp.arctan2(jnp.sin(a), jnp.cos(a))
+
+
+def yaw_of(quat):
+    """Heading (rotation about z) of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = quat
+    return jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def _frame(psi):
+    """(T, N): unit heading and left normal for heading psi."""
+    c, s = jnp.cos(psi), jnp.sin(psi)
+    return jnp.stack([c, s]), jnp.stack([-s, c])
+
+
+def car_pose(x):
+    """(p (2,), psi (), v (2,), w ()) of a simulator state: position and heading of the chassis,
+    its world-frame velocity and yaw rate."""
+    qpos, qvel = x[0], x[1]
+    quat = qpos[3:7]
+    w, qx, qy, qz = quat
+    # Free-joint angular velocity is in the body frame; the world z component is R[2] . omega.
+    r2 = jnp.stack([2 * (qx * qz - w * qy), 2 * (qy * qz + w * qx), 1 - 2 * (qx * qx + qy * qy)])
+    return qpos[:2], yaw_of(quat), qvel[:2], r2 @ qvel[3:6]
+
+
+def deviation(params, p, psi, v, w, t):
+    """The learner's state s (6,) for a car at position p, heading psi, velocity v, yaw rate w,
+    at step t (see the module docstring)."""
+    i = t % params.xy.shape[0]
+    T, N = _frame(params.psi[i])
+    d, dv, w_star = p - params.xy[i], v - params.v[i], params.omega[i]
+    e_lon, e_lat = d @ T, d @ N
+    return jnp.stack(
+        [e_lon, e_lat, wrap(psi - params.psi[i]), dv @ T + w_star * e_lat,
+         dv @ N - w_star * e_lon, w - w_star]
+    )  # fmt: skip
+
+
+def pose_of_state(params, s, t):
+    """(p (2,), psi ()) of the car whose deviation state at step t is s (inverse of deviation)."""
+    i = t % params.xy.shape[0]
+    T, N = _frame(params.psi[i])
+    return params.xy[i] + s[0] * T + s[1] * N, params.psi[i] + s[2]
+
+
+@functools.cache
+def make_task(substeps: int) -> Task:
+    """The car's Task with ``substeps`` MJX steps per control step (cached: one Task, hence one
+    compiled program, per value)."""
+    mjx = _mjx.mjx()
+
+    def init(params, key):
+        k_p, k_psi = jax.random.split(key)
+        qpos, qvel, warm = params.x0
+        dp = params.init_std[0] * jax.random.normal(k_p, (2,))
+        dpsi = params.init_std[1] * jax.random.normal(k_psi)
+        # Rotate the chassis about z by dpsi (quaternion product with (cos dpsi/2, 0, 0, sin)).
+        c, s = jnp.cos(dpsi / 2), jnp.sin(dpsi / 2)
+        w, qx, qy, qz = qpos[3:7]
+        quat = jnp.stack([c * w - s * qz, c * qx - s * qy, c * qy + s * qx, c * qz + s * w])
+        return (qpos.at[:2].add(dp).at[3:7].set(quat), qvel, warm)
+
+    def step(params, x, u):
+        qpos, qvel, warm = x
+        ctrl = jnp.stack([u[0], u[1], u[1]])
+        data = params.data0.replace(qpos=qpos, qvel=qvel, qacc_warmstart=warm, ctrl=ctrl)
+        data = jax.lax.fori_loop(0, substeps, lambda _, d: mjx.step(params.model, d), data)
+        return (data.qpos, data.qvel, data.qacc_warmstart)
+
+    def observe(params, x, t):
+        return deviation(params, *car_pose(x), t)
+
+    def reference(params, t):
+        return jnp.zeros(N_STATE, params.xy.dtype)
+
+    def features(params, s, t):
+        a_pos, a_ang, a_vel, a_rate = params.scale
+        P = params.xy.shape[0]
+        p, psi = pose_of_state(params, s, t)
+        h, n = _frame(psi)
+        i, j = t % P, (t + params.lookahead) % P
+        d_ahead = p - params.xy[j]
+        return jnp.concatenate(
+            [
+                s[:2] / a_pos, s[2:3] / a_ang, s[3:5] / a_vel, s[5:6] / a_rate,
+                jnp.stack([params.v[i] @ h, params.v[i] @ n]) / a_vel,
+                params.omega[i][None] / a_rate,
+                jnp.stack([d_ahead @ h, d_ahead @ n]) / a_pos,
+                wrap(psi - params.psi[j])[None] / a_ang,
+                jnp.ones(1, s.dtype),
+            ]
+        )  # fmt: skip
+
+    def position(params, s, t):
+        return pose_of_state(params, s, t)[0]
+
+    return Task("car", N_STATE, N_CONTROL, N_FEATURE, init, step, observe, reference, features,
+                position)  # fmt: skip
+
+
+def native_model(cfg: Config):
+    """The native MjModel of car.xml with the config's timestep, solver and control ranges."""
+    import mujoco
+
+    mj_model = mujoco.MjModel.from_xml_path(str(XML))
+    mj_model.opt.timestep = cfg.control_dt / cfg.substeps
+    mj_model.opt.iterations = cfg.iterations
+    mj_model.opt.ls_iterations = cfg.ls_iterations
+    mj_model.actuator_ctrlrange[0] = cfg.throttle_range
+    mj_model.actuator_ctrlrange[1:] = cfg.steer_range
+    return mj_model
+
+
+def start_state(mj_model, trk: track_lib.Track):
+    """(qpos, qvel, qacc_warmstart) numpy: the car on the trajectory at step 0, at the desired
+    velocity, wheels rolling, resting on its contacts (the height settled at rest by 0.5 s of
+    native MuJoCo)."""
+    import mujoco
+
+    data = mujoco.MjData(mj_model)
+    for _ in range(int(0.5 / mj_model.opt.timestep)):
+        mujoco.mj_step(mj_model, data)
+    qpos = data.qpos.copy()
+    psi, v = trk.psi[0], trk.v[0]
+    qpos[:2] = trk.xy[0]
+    qpos[3:7] = [np.cos(psi / 2), 0.0, 0.0, np.sin(psi / 2)]
+    qvel = np.zeros(mj_model.nv)
+    qvel[:2] = v
+    qvel[5] = trk.omega[0]
+    spin = np.linalg.norm(v) / WHEEL_RADIUS
+    for name in ("spin_fl", "spin_fr", "spin_rl", "spin_rr"):
+        qvel[mj_model.joint(name).dofadr[0]] = spin
+    return qpos, qvel, np.zeros(mj_model.nv)
+
+
+def mask_matrix() -> np.ndarray:
+    """The (13, 2) mask of free parameters (16 ones)."""
+    mask = np.zeros((N_FEATURE, N_CONTROL), np.float32)
+    for j, rows in enumerate(MASK_ROWS):
+        mask[list(rows), j] = 1.0
+    return mask
+
+
+def pd_theta0(cfg: Config) -> np.ndarray:
+    """theta0 (13, 2): throttle = speed_gain v*_fwd - kp_lon e_lon - kd_lon de_lon; steering =
+    -kp_lat e_lat - kp_ang e_ang - kd_lat de_lat - kd_ang de_ang (gains in feature units)."""
+    a_pos, a_ang, a_vel, a_rate = cfg.feature_scale
+    theta = np.zeros((N_FEATURE, N_CONTROL), np.float32)
+    theta[0, 0], theta[3, 0] = -cfg.kp[0] * a_pos, -cfg.kd[0] * a_vel
+    theta[6, 0] = cfg.speed_gain * a_vel
+    theta[1, 1], theta[2, 1] = -cfg.kp[1] * a_pos, -cfg.kp[2] * a_ang
+    theta[4, 1], theta[5, 1] = -cfg.kd[1] * a_vel, -cfg.kd[2] * a_rate
+    return theta
+
+
+S_CAR = np.array([[1, 0], [0, 1], [0, 1], [1, 0], [0, 1], [0, 1]], np.float32)
+
+
+def build(cfg: Config) -> Problem:
+    """The car's Problem: H = 25, S = S_CAR, the mask of 16 free parameters, PD theta0."""
+    f = float_dtype()
+    trk = make_track(cfg)
+    mj_model = native_model(cfg)
+    mjx = _mjx.mjx()
+    model = mjx.put_model(mj_model)
+    data0 = mjx.make_data(model)
+    x0 = tuple(jnp.asarray(a, f) for a in start_state(mj_model, trk))
+    params = Params(
+        model=model,
+        data0=data0,
+        xy=jnp.asarray(trk.xy, f),
+        v=jnp.asarray(trk.v, f),
+        psi=jnp.asarray(trk.psi, f),
+        omega=jnp.asarray(trk.omega, f),
+        scale=jnp.asarray(cfg.feature_scale, f),
+        x0=x0,
+        init_std=jnp.asarray(cfg.init_std, f),
+        lookahead=jnp.asarray(int(round(cfg.lookahead / cfg.control_dt)), jnp.int32),
+    )
+    low = (cfg.throttle_range[0], cfg.steer_range[0])
+    high = (cfg.throttle_range[1], cfg.steer_range[1])
+    cost_params = {
+        "Q": jnp.asarray(tuple(cfg.Q) + (0.0, 0.0, 0.0), f),
+        "R": jnp.zeros(N_CONTROL, f),
+        "low": jnp.asarray(low, f),
+        "high": jnp.asarray(high, f),
+        "range_weight": jnp.asarray(cfg.range_weight, f),
+        "change_weight": jnp.asarray(cfg.change_weight, f),
+        "change_limit": jnp.asarray(cfg.change_limit, f),
+    }
+    cost = costs.sum_costs(costs.quadratic(), costs.control_range(), costs.control_change())
+    return make_problem(
+        make_task(cfg.substeps),
+        cost,
+        H=25,
+        params=params,
+        cost_params=cost_params,
+        S=S_CAR,
+        theta0=pd_theta0(cfg),
+        mask=mask_matrix(),
+        noise_std=cfg.noise_std,
+        diverge_cost=cfg.diverge_cost,
+    )
+
+
+def figures(out_dir, cfg) -> None:
+    """fig7.png, fig8.png, fig9.png from out_dir/results.npz (see :mod:`envs.car.figures`)."""
+    from envs.car import figures as figs
+
+    figs.write_all(out_dir, cfg)
