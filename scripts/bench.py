@@ -74,8 +74,10 @@ def section_car(args) -> None:
     problem = experiment.build_problem(cfg)
     sub = cfg.env.substeps
     seeds, steps = cfg.seeds, 500
-    print(f"== car (MJX, 4 sphere wheels on a plane, {sub} substeps per control step; native = "
-          "mujoco.rollout, 2 threads, open loop) ==")
+    print(
+        f"== car (MJX, 4 sphere wheels on a plane, {sub} substeps per control step; native = "
+        "mujoco.rollout, 2 threads, open loop) =="
+    )
     native = benchmark.native_rate(car.native_model(cfg.env), seeds, steps * sub) / sub
     print(f"{'native':>6} forward  seeds={seeds:3d}  {native:10,.0f} control-steps/s")
     for name in ("pgsd", "exact"):

@@ -163,9 +163,7 @@ def test_the_penalties_gradients_match_finite_differences():
         # The change penalty couples u_j with u_{j-1} and u_{j+1}: by hand for the middle steps.
         d = np.diff(np.concatenate([u_prev[None], u]), axis=0)
         excess = np.maximum(np.abs(d) - np.asarray(cp["change_limit"]), 0) * np.sign(d)
-        over = np.maximum(u - 1.0 * np.array([1, 0.5]), 0) - np.maximum(
-            -np.array([1, 0.5]) - u, 0
-        )
+        over = np.maximum(u - 1.0 * np.array([1, 0.5]), 0) - np.maximum(-np.array([1, 0.5]) - u, 0)
         hand = 2 * 7.0 * (excess - np.concatenate([excess[1:], np.zeros((1, 2))])) + 2 * 10.0 * over
         np.testing.assert_allclose(g_u, hand, rtol=1e-9, atol=1e-12)
 
@@ -201,3 +199,84 @@ def test_bad_input_gives_clear_errors():
     raw["problem"]["mask"] = [[1, 0]] * 12
     with pytest.raises(ValueError, match=r"mask: expected shape \(13, 2\)"):
         experiment.build_problem(config.from_dict(raw))
+
+
+# --- MJX (slow) --------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def car_problem():
+    return car.build(CFG)
+
+
+@pytest.mark.slow
+def test_mjx_car_steps_like_native_mujoco(car_problem):
+    """Same MJCF, elliptic cone: MJX and native MuJoCo agree through 50 control steps of
+    driving on contacts (both with the config's solver settings and substeps)."""
+    import mujoco
+
+    task, params = car_problem.task, car_problem.params
+    native = car.native_model(CFG)
+    data = mujoco.MjData(native)
+    x = params.x0
+    data.qpos[:], data.qvel[:] = np.asarray(x[0]), np.asarray(x[1])
+    step = jax.jit(task.step)
+    rng = np.random.default_rng(0)
+    for k in range(50):
+        u = np.array([0.6, 0.3 * np.sin(0.2 * k)]) + rng.normal(0, 0.02, 2)
+        data.ctrl[:] = [u[0], u[1], u[1]]
+        for _ in range(CFG.substeps):
+            mujoco.mj_step(native, data)
+        x = step(params, x, jnp.asarray(u, jnp.float32))
+    assert np.linalg.norm(data.qpos[:2] - np.asarray(params.x0[0][:2])) > 1.0, "it drove"
+    np.testing.assert_allclose(np.asarray(x[0][:3]), data.qpos[:3], atol=2e-3)
+    np.testing.assert_allclose(np.asarray(x[1][:2]), data.qvel[:2], atol=2e-2)
+
+
+@pytest.mark.slow
+def test_the_exact_gradient_through_the_contacts_is_finite_and_the_cost_derivative(car_problem):
+    """Forward mode through MJX's contact solver: finite, and its directional derivative agrees
+    with central differences of the replayed window cost (same noise)."""
+    from pgsd_jax.estimators.exact import exact_gradient
+    from pgsd_jax.rollout import replay_cost, rollout
+
+    problem = car_problem
+    theta = problem.theta0
+    x0 = problem.task.init(problem.params, jax.random.PRNGKey(1))
+    zero = jnp.zeros((), jnp.int32)
+    trace, _ = jax.jit(rollout, static_argnums=6)(
+        problem, theta, x0, zero, jnp.zeros(2), jax.random.PRNGKey(2), problem.H
+    )
+    g = jax.jit(exact_gradient, static_argnums=3)(problem, theta, trace, "per_step")
+    assert np.all(np.isfinite(g)) and np.abs(g).max() > 0
+    d = jnp.asarray(np.random.default_rng(3).normal(size=theta.shape)) * problem.mask
+    d = d / jnp.linalg.norm(d)
+    J = jax.jit(replay_cost)
+    h = 1e-2
+    fd = (J(problem, theta + h * d, trace) - J(problem, theta - h * d, trace)) / (2 * h)
+    ad = problem.H * jnp.sum(g * d)
+    np.testing.assert_allclose(ad, fd, rtol=0.05)
+
+
+@pytest.mark.slow
+def test_a_short_pgsd_run_beats_pd_keeps_masked_parameters_zero_and_draws_the_figures(
+    tmp_path,
+):
+    from pgsd_jax import cli, files
+
+    out = tmp_path / "car"
+    path = config.repo_root() / "configs" / "car.toml"
+    args = ["run", str(path), "--seeds", "3", "--steps", "1000", "--methods", "pgsd"]
+    assert cli.main([*args, "--out", str(out), "--quiet"]) == 0
+    results = files.load_npz(out / "results.npz")
+    assert not results["pgsd_diverged"].any()
+    pd = results["pd_eval_cost"].mean()
+    cost = results["pgsd_cost"]
+    assert cost[:, -250:].mean() < 0.5 * pd, (cost[:, -250:].mean(), pd)
+    mask = car.mask_matrix()
+    hist = results["pgsd_theta_hist"]  # (seeds, updates, 13, 2)
+    assert np.all(hist[..., mask == 0] == 0.0), "masked parameters moved"
+    assert np.abs(hist[:, -1] - hist[:, 0])[..., mask == 1].max() > 1e-3, "free ones did not"
+    assert results["pgsd_xy"].shape == (3, 1000, 2)
+    for png in ("fig7.png", "fig8.png", "fig9.png"):
+        assert (out / png).stat().st_size > 10_000

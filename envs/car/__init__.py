@@ -4,7 +4,9 @@ A 1.5 kg car (0.40 x 0.20 m, wheelbase 0.26 m, a Tamiya TRF415's size) on four s
 contact with a plane: rear-wheel drive through an open differential, both front wheels steered
 by a position servo. Controls u = (throttle in [-1, 1], steering angle in rad) are held for one
 control step of 0.02 s (50 Hz), over ``substeps`` MJX steps. The simulator state is
-x = (qpos (13,), qvel (12,), qacc_warmstart (12,)), all floating point.
+x = (qpos (13,), qvel (12,)), all floating point (the solver's warm start is not carried across
+control steps: with 6 iterations a cold start per control step moves the path by < 1 mm in 6 s,
+against a converged solve; see README).
 
 The learner sees the car relative to the desired trajectory (see :mod:`envs.car.track`): with
 the desired position p*, heading psi*, velocity v* and yaw rate w* at step t, the track frame
@@ -73,12 +75,12 @@ class Config:
     """Width of the smooth change of speed around the crossing at x = 0, metres."""
     control_dt: float = 0.02
     """Control period, s (50 Hz)."""
-    substeps: int = 4
+    substeps: int = 2
     """MJX steps per control step (the physics timestep is control_dt / substeps)."""
-    iterations: int = 4
+    iterations: int = 6
     """Constraint-solver iterations per MJX step (opt.iterations), chosen by a convergence check
     against a converged solve (see README); never 1."""
-    ls_iterations: int = 8
+    ls_iterations: int = 10
     """Line-search iterations per solver iteration (opt.ls_iterations)."""
     throttle_range: tuple[float, float] = (-1.0, 1.0)
     """Valid throttle (actuator ctrlrange and the range penalty's bounds)."""
@@ -223,21 +225,21 @@ def make_task(substeps: int) -> Task:
 
     def init(params, key):
         k_p, k_psi = jax.random.split(key)
-        qpos, qvel, warm = params.x0
+        qpos, qvel = params.x0
         dp = params.init_std[0] * jax.random.normal(k_p, (2,))
         dpsi = params.init_std[1] * jax.random.normal(k_psi)
         # Rotate the chassis about z by dpsi (quaternion product with (cos dpsi/2, 0, 0, sin)).
         c, s = jnp.cos(dpsi / 2), jnp.sin(dpsi / 2)
         w, qx, qy, qz = qpos[3:7]
         quat = jnp.stack([c * w - s * qz, c * qx - s * qy, c * qy + s * qx, c * qz + s * w])
-        return (qpos.at[:2].add(dp).at[3:7].set(quat), qvel, warm)
+        return (qpos.at[:2].add(dp).at[3:7].set(quat), qvel)
 
     def step(params, x, u):
-        qpos, qvel, warm = x
+        qpos, qvel = x
         ctrl = jnp.stack([u[0], u[1], u[1]])
-        data = params.data0.replace(qpos=qpos, qvel=qvel, qacc_warmstart=warm, ctrl=ctrl)
+        data = params.data0.replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
         data = jax.lax.fori_loop(0, substeps, lambda _, d: mjx.step(params.model, d), data)
-        return (data.qpos, data.qvel, data.qacc_warmstart)
+        return (data.qpos, data.qvel)
 
     def observe(params, x, t):
         return deviation(params, *car_pose(x), t)
@@ -284,7 +286,7 @@ def native_model(cfg: Config):
 
 
 def start_state(mj_model, trk: track_lib.Track):
-    """(qpos, qvel, qacc_warmstart) numpy: the car on the trajectory at step 0, at the desired
+    """(qpos, qvel) numpy: the car on the trajectory at step 0, at the desired
     velocity, wheels rolling, resting on its contacts (the height settled at rest by 0.5 s of
     native MuJoCo)."""
     import mujoco
@@ -302,7 +304,7 @@ def start_state(mj_model, trk: track_lib.Track):
     spin = np.linalg.norm(v) / WHEEL_RADIUS
     for name in ("spin_fl", "spin_fr", "spin_rl", "spin_rr"):
         qvel[mj_model.joint(name).dofadr[0]] = spin
-    return qpos, qvel, np.zeros(mj_model.nv)
+    return qpos, qvel
 
 
 def mask_matrix() -> np.ndarray:

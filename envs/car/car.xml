@@ -5,12 +5,13 @@
      differential (a fixed tendon) by a DC-motor-like actuator, torque = Tmax (u - w / w_max);
      both front wheels steer by a position servo. -->
 <mujoco model="rc_car">
-  <option timestep="0.005" integrator="Euler" cone="elliptic" solver="Newton"
-          iterations="4" ls_iterations="8" gravity="0 0 -9.81"/>
+  <option timestep="0.01" integrator="Euler" cone="elliptic" solver="Newton"
+          iterations="6" ls_iterations="10" gravity="0 0 -9.81"/>
   <default>
     <geom contype="0" conaffinity="0" friction="1.0 0.005 0.0001"/>
     <default class="wheel">
-      <geom type="sphere" size="0.045" mass="0.06" contype="1" conaffinity="0" condim="3"/>
+      <geom type="sphere" size="0.045" mass="0.06" contype="1" conaffinity="0" condim="3"
+            solref="0.05 1"/>
     </default>
     <default class="spin">
       <joint type="hinge" axis="0 1 0" damping="0.0002"/>

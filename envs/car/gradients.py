@@ -21,6 +21,7 @@ Generic in the Problem; the car is where it matters (contacts). Everything is on
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -33,8 +34,9 @@ from pgsd_jax.rollout import replay_cost, rollout
 
 
 class GradientStats(NamedTuple):
-    """Per window (W windows): finite (W,), rel_noise_exact (W,), rel_noise_pgsd (W,),
-    cosine (W,), fd_error (W,); and norms (W, K) of each estimator's gradients."""
+    """Per window (W windows; :func:`measure` adds a leading seeds axis): finite (W,),
+    rel_noise_exact (W,), rel_noise_pgsd (W,), cosine (W,), fd_error (W,); and the norms
+    (W, K) of each estimator's gradients."""
 
     finite: np.ndarray
     rel_noise_exact: np.ndarray
@@ -66,9 +68,16 @@ def _masked_norm(g, mask):
     return jnp.sqrt(jnp.sum((g * mask) ** 2, axis=(-2, -1)))
 
 
-def measure(problem, theta, key, n_windows: int = 8, every: int = 100, draws: int = 8,
+def measure(problem, theta, keys, n_windows: int = 8, every: int = 100, draws: int = 8,
             h: float = 1e-2) -> GradientStats:  # fmt: skip
-    """The statistics of the module docstring for one seed's run of theta (k, m)."""
+    """The statistics of the module docstring for runs of theta (k, m), one per key (S keys):
+    every field gets a leading seeds axis S. One jitted call."""
+    one = functools.partial(_measure, n_windows=n_windows, every=every, draws=draws, h=h)
+    out = jax.jit(jax.vmap(one, (None, None, 0)))(problem, theta, keys)
+    return jax.tree.map(np.asarray, jax.device_get(out))
+
+
+def _measure(problem, theta, key, n_windows, every, draws, h) -> GradientStats:
     k_starts, k_draws, k_dir = jax.random.split(key, 3)
     xs, ts, ups = window_starts(problem, theta, k_starts, n_windows, every)
     mask = problem.mask
@@ -103,8 +112,7 @@ def measure(problem, theta, key, n_windows: int = 8, every: int = 100, draws: in
     cosine = jnp.sum(e_mean * p_mean, axis=(-2, -1)) / (
         _masked_norm(e_mean, mask) * _masked_norm(p_mean, mask)
     )
-    out = GradientStats(
+    return GradientStats(
         finite.mean(1), rel_noise(g_e), rel_noise(g_p), cosine, fd_err,
         _masked_norm(g_e, mask), _masked_norm(g_p, mask),
     )  # fmt: skip
-    return jax.tree.map(np.asarray, jax.device_get(out))

@@ -106,8 +106,14 @@ def build_track(points, speeds, blend: float, dt: float) -> Track:
     return Track(xy, v, psi, omega, float(dt), length)
 
 
-def figure_eight(big=(1.4, 1.75), small=(1.0, 1.3), squash: float = 0.9, lift: float = 0.15,
-                 smooth: float = 0.35, n: int = 32) -> np.ndarray:
+def figure_eight(
+    big=(1.4, 1.75),
+    small=(1.0, 1.3),
+    squash: float = 0.9,
+    lift: float = 0.15,
+    smooth: float = 0.35,
+    n: int = 32,
+) -> np.ndarray:
     """Control points of an irregular figure eight crossing at the origin. (n, 2), mm rounded.
 
     The outline: straights from the origin tangent to a loop of radius big[0] centred at
