@@ -26,11 +26,14 @@ def main() -> None:
     parser.add_argument("--windows", type=int, default=8)
     parser.add_argument("--draws", type=int, default=8)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--save", help="also write the raw per-window numbers to this .npz")
     args = parser.parse_args()
     cfg = config.load(config.repo_root() / "configs" / "car.toml", tuple(args.set))
     problem = experiment.build_problem(cfg)
     keys = jax.random.split(jax.random.PRNGKey(cfg.seed), args.seeds)
     r = gradients.measure(problem, problem.theta0, keys, args.windows, 100, args.draws)
+    if args.save:
+        np.savez(args.save, **r._asdict())
     n = r.finite.size
     print(f"{args.seeds} seeds x {args.windows} windows (H = {problem.H}) x {args.draws} draws")
     print(f"exact gradient finite: {r.finite.mean():.4f} of {n * args.draws} windows x draws")
