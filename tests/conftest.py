@@ -3,8 +3,17 @@ its jitted learners are built once per session and reused by every test that nee
 
 from __future__ import annotations
 
-import jax
-import pytest
+import os
+
+# XLA's multi-threaded Eigen pool on CPU wedged (all threads parked in futex, no CPU used) in 2 of
+# 4 vmapped forward-mode runs through the car's contacts here; single-threaded Eigen is the known
+# workaround. Read when the CPU backend starts, so it must be set before the first computation.
+_flags = os.environ.get("XLA_FLAGS", "")
+if "xla_cpu_multi_thread_eigen" not in _flags:
+    os.environ["XLA_FLAGS"] = f"{_flags} --xla_cpu_multi_thread_eigen=false".strip()
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 
 @pytest.fixture(scope="session")
