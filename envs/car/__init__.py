@@ -378,7 +378,7 @@ def build(cfg: Config) -> Problem:
 
 
 def figures(out_dir, cfg) -> None:
-    """fig7.png, fig8.png, fig9.png from out_dir/results.npz (see :mod:`envs.car.figures`)."""
-    from envs.car import figures as figs
+    """fig7.png, fig8.png, fig9.png from out_dir/results.npz (see :mod:`envs.car.plots`)."""
+    from envs.car import plots
 
-    figs.write_all(out_dir, cfg)
+    plots.write_all(out_dir, cfg)
