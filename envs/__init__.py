@@ -11,6 +11,7 @@ import importlib
 TASKS = {
     "arm": "envs.arm",
     "linear": "envs.linear",
+    "quadruped": "envs.quadruped",
 }
 
 

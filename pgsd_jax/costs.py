@@ -72,10 +72,13 @@ def quadratic() -> Cost:
 
 
 def l1() -> Cost:
-    """sum_i W_i |e_i|: the quadruped's pitch error. cost_params {"W": (n,)}; no control cost."""
+    """sum_i W_i |e_i|: the quadruped's pitch error. cost_params {"W": (n,)}; no control cost.
+
+    Written as e sign(e) so that its gradient is W sign(e), 0 at e = 0 (the subgradient of
+    least norm; ``jnp.abs`` would give W there, an update after a success)."""
 
     def state(cp, t, e):
-        return jnp.sum(_at(cp["W"], t) * jnp.abs(e))
+        return jnp.sum(_at(cp["W"], t) * e * jax.lax.stop_gradient(jnp.sign(e)))
 
     def check(cp, n, m):
         _check_diag("W", cp["W"], n, f"n={n} states")

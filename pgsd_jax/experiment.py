@@ -3,7 +3,8 @@
     results.npz   per method M: M_cost (seeds, steps), M_theta (seeds, k, m), M_diverged (seeds,),
                   M_diverged_step, M_theta_hist (seeds, updates, k, m), M_xy (seeds, steps, 2),
                   M_eval_cost (seeds,) and M_eval_xy (eval_steps, 2); plus pd_eval_cost,
-                  pd_eval_xy, ref_xy
+                  pd_eval_xy, ref_xy; and M_KEY (seeds, updates, ...) for each entry KEY of
+                  the task's per-update ``info`` record, where the task has one
     meta.json     the resolved config, versions, git commit, wall time and diverged seeds per method
 
 Seed i of every method starts from the same key, so all methods see the same control-noise
@@ -179,8 +180,10 @@ def git_commit() -> str:
 
 
 def eval_steps(cfg: ExperimentConfig) -> int:
-    """Steps of the evaluation run: one pass of the task's path where it has one."""
-    return int(getattr(cfg.env, "period", min(cfg.steps, 500)))
+    """Steps of the evaluation run: the task config's ``eval_steps`` where it has one, else one
+    pass of the task's path (``period``), else min(steps, 500)."""
+    default = getattr(cfg.env, "period", min(cfg.steps, 500))
+    return int(getattr(cfg.env, "eval_steps", default))
 
 
 def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True) -> dict:
@@ -222,6 +225,8 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True
         arrays[f"{name}_theta_hist"] = result.theta_hist
         arrays[f"{name}_diverged"] = result.diverged
         arrays[f"{name}_diverged_step"] = result.diverged_step
+        for key, value in (result.info or {}).items():  # the task's per-update record
+            arrays[f"{name}_{key}"] = np.asarray(value)
         xy = positions(problem, result.s)
         if xy is not None:
             arrays[f"{name}_xy"] = xy

@@ -49,11 +49,13 @@ class LearnState(NamedTuple):
 
 class Log(NamedTuple):
     """Per update (U updates): cost (U, H) one-step costs (NaN once diverged); s (U, H, n) the
-    states s_t at the start of each step; theta (U, k, m) the parameters after each update."""
+    states s_t at the start of each step; theta (U, k, m) the parameters after each update;
+    info: the task's ``info(params, x)`` after each update, leaves (U, ...), or None."""
 
     cost: Array
     s: Array
     theta: Array
+    info: Any = None
 
 
 class Learner(NamedTuple):
@@ -72,6 +74,7 @@ class Result(NamedTuple):
     cost: (T,) one-step cost per step, T = n_updates * H (NaN after divergence)
     s: (T, n) states        theta: (k, m) final parameters     theta_hist: (U, k, m)
     diverged: () bool       diverged_step: () int, -1 if the seed never diverged
+    info: the task's per-update record (dict, leaves (U, ...)), None if the task has none
     """
 
     cost: Array
@@ -80,6 +83,7 @@ class Result(NamedTuple):
     theta_hist: Array
     diverged: Array
     diverged_step: Array
+    info: Any = None
 
 
 def init_state(problem: Problem, optimizer: optax.GradientTransformation, key: Array):
@@ -150,9 +154,12 @@ def make_learner(
         return init_state(problem, optimizer, key)
 
     def advance(state, problem, n: int):
+        task = problem.task
+
         def body(state, _):
             state, (cost, s) = update(problem, estimator, optimizer, state)
-            return state, Log(cost, s, state.theta)
+            info = None if task.info is None else task.info(problem.params, state.x)
+            return state, Log(cost, s, state.theta, info)
 
         return jax.lax.scan(body, state, None, length=n)
 
@@ -172,4 +179,5 @@ def finish(state: LearnState, log: Log) -> Result:
         theta_hist=log.theta,
         diverged=state.diverged,
         diverged_step=state.diverged_step,
+        info=log.info,
     )

@@ -37,6 +37,9 @@ class Task(NamedTuple):
     reference(params, t) -> s_star              desired state at step t, (n,)
     features(params, s, t) -> phi               policy features, (k,)
     position(params, s, t) -> xy or None        a 2-D point to draw the path (plots only)
+    info(params, x) -> dict of arrays or None   what to record after each update (optional;
+                                                the learner logs it per update, ``pgsd run``
+                                                saves entry KEY as results.npz ``M_KEY``)
     """
 
     name: str
@@ -49,6 +52,7 @@ class Task(NamedTuple):
     reference: Callable[[PyTree, Array], Array]
     features: Callable[[PyTree, Array, Array], Array]
     position: Callable[[PyTree, Array, Array], Array] | None = None
+    info: Callable[[PyTree, PyTree], dict] | None = None
 
 
 @dataclasses.dataclass(frozen=True)

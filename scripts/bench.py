@@ -6,6 +6,9 @@
 Each section prints its measurements and the ratios its issue targets. Sections:
     arm   learner env-steps/s (PGSD, exact) at 20 and 1000 seeds against native MuJoCo C
           forward-only throughput on the same MJCF; wall time of the default `pgsd run`.
+    quadruped  simulated jumps (trials) per second at 20 seeds: MJX (vmapped), the PGSD,
+          exact and finite-difference learners, against native MuJoCo C (mujoco.rollout) on
+          the same MJCF and targets; wall time of `pgsd run configs/quadruped.toml`.
 """
 
 from __future__ import annotations
@@ -61,7 +64,68 @@ def section_arm(args) -> None:
     print(f"peak resident memory (this process or the run): {benchmark.peak_rss_gib():.2f} GiB")
 
 
-SECTIONS = {"arm": section_arm}
+def section_quadruped(args) -> None:
+    import jax
+    import jax.numpy as jnp
+    import mujoco
+    import numpy as np
+    from mujoco import rollout
+
+    import envs.quadruped as quadruped
+    from envs.quadruped import jump
+
+    path = config.repo_root() / "configs" / "quadruped.toml"
+    cfg = config.load(path)
+    problem = experiment.build_problem(cfg)
+    seeds, trials = 20, 10
+    print("== quadruped (MJX jump, 7 dof, sphere contacts; native = mujoco.rollout, 2 threads) ==")
+    key = jax.random.PRNGKey(0)
+    starts = jax.vmap(lambda k: quadruped.sample_start(problem.params, k))(
+        jax.random.split(key, seeds)
+    )
+    us = jnp.full((seeds,), 0.06)
+    sim = jax.jit(jax.vmap(lambda s, u: quadruped.simulate(problem.params, s, u).outcome))
+    start = time.perf_counter()
+    jax.block_until_ready(sim(starts, us))
+    first = time.perf_counter() - start
+    mjx_rate = seeds / benchmark.best_of(lambda: sim(starts, us))
+    print(f"   MJX jumps  seeds={seeds}  {mjx_rate:8.1f} trials/s  (compile {first:5.1f} s)")
+    native = quadruped.load_native(cfg.env)
+    times = np.asarray(problem.params.times)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    datas = [mujoco.MjData(native) for _ in range(2)]
+    init, ctrl = [], []
+    for s, u in zip(np.asarray(starts), np.asarray(us), strict=True):
+        d = mujoco.MjData(native)
+        d.qpos[:], d.qvel[:] = (np.asarray(a) for a in jump.stance(s[0], s[1], cfg.env.height))
+        state = np.zeros(mujoco.mj_stateSize(native, spec))
+        mujoco.mj_getState(native, d, state, spec)
+        init.append(state)
+        ctrl.append(np.asarray(jump.targets(cfg.env.script, s[0], u, times)))
+    init, ctrl = np.array(init), np.array(ctrl)
+    rollout.rollout(native, datas, init, ctrl[:, :2])
+    native_rate = seeds / benchmark.best_of(lambda: rollout.rollout(native, datas, init, ctrl))
+    print(f"native jumps  seeds={seeds}  {native_rate:8.1f} trials/s")
+    print(f"ratio MJX / native trials per second at {seeds} seeds: {mjx_rate / native_rate:.3f}")
+    for name in cfg.methods:
+        r = benchmark.learner_rate(problem, cfg.method[name], seeds, trials, repeats=1)
+        print(
+            f"{name:>11} learner seeds={seeds}  {r.steps_per_s:8.1f} trials/s  "
+            f"(compile {r.compile_s:5.1f} s) = {r.steps_per_s / native_rate:.3f}x native"
+        )
+    with tempfile.TemporaryDirectory() as out:
+        start = time.perf_counter()
+        subprocess.run(
+            [sys.executable, "-m", "pgsd_jax.cli", "run", str(path), "--out", out, "--quiet"],
+            check=True,
+            stdout=subprocess.DEVNULL,
+        )
+        wall = time.perf_counter() - start
+    print(f"`pgsd run configs/quadruped.toml` (20 seeds, compile included): {wall:.1f} s "
+          "(target < 600 s)")
+
+
+SECTIONS = {"arm": section_arm, "quadruped": section_quadruped}
 
 
 def main() -> None:

@@ -41,9 +41,9 @@ class Estimator(NamedTuple):
 
 
 def _registry() -> dict[str, Callable[..., Estimator]]:
-    from pgsd_jax.estimators import exact, pgsd
+    from pgsd_jax.estimators import exact, finite_diff, pgsd
 
-    return {"pgsd": pgsd.pgsd, "exact": exact.exact}
+    return {"pgsd": pgsd.pgsd, "exact": exact.exact, "finite_diff": finite_diff.finite_diff}
 
 
 def names() -> list[str]:

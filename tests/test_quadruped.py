@@ -1,0 +1,146 @@
+"""The quadruped jump: the outcome labels, pitch growing with the shift, the paper's sign update
+as PGSD with H = 1 and the l1 cost, bad input, and the climb counting of the summary."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+import envs.quadruped as quadruped
+from envs.quadruped import jump, report
+from pgsd_jax import config, costs, estimators
+from pgsd_jax.rollout import Trace
+
+START = (0.12, 0.1)  # torso centre 12 cm ahead of the hind foot, 0.1 m/s forward
+U_GRID = np.linspace(0.0, 0.11, 12)
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return quadruped.build(quadruped.Config())
+
+
+@pytest.fixture(scope="module")
+def sweep(problem):
+    """Jumps from START for every u of U_GRID (one compile of the MJX jump)."""
+    sim = jax.jit(jax.vmap(lambda s, u: quadruped.simulate(problem.params, s, u)[:2], (None, 0)))
+    outcome, peak = sim(jnp.asarray(START), jnp.asarray(U_GRID, jnp.float32))
+    return np.asarray(outcome), np.asarray(peak)
+
+
+@pytest.mark.slow
+def test_too_little_shift_does_not_clear_too_much_flips_and_between_succeeds(sweep):
+    outcome, peak = sweep
+    assert outcome[0] == jump.NOT_CLEARED and outcome[1] == jump.NOT_CLEARED  # u = 0, 1 cm
+    assert np.any(outcome == jump.SUCCESS)
+    assert outcome[-1] == jump.FLIPPED and outcome[-2] == jump.FLIPPED  # u = 10, 11 cm
+    ok = np.flatnonzero(outcome == jump.SUCCESS)
+    assert np.all(outcome[: ok[0]] == jump.NOT_CLEARED)
+    assert np.all(outcome[ok[-1] + 1 :] == jump.FLIPPED)
+    # The labels agree with the pitch: success between 0.3 rad and the flip threshold.
+    assert np.all(peak[outcome == jump.FLIPPED] > 1.2)
+    assert np.all((peak[ok] > 0.3) & (peak[ok] < 1.2))
+
+
+@pytest.mark.slow
+def test_peak_pitch_grows_with_the_shift_until_the_robot_flips(sweep):
+    outcome, peak = sweep
+    first_flip = int(np.flatnonzero(outcome == jump.FLIPPED)[0])
+    assert first_flip >= 4
+    assert np.all(np.diff(peak[: first_flip + 1]) > 0), peak
+    assert np.all(peak[first_flip:] > 1.2), peak
+
+
+def test_classify_on_constructed_end_states():
+    riser, tread, flip = 0.28, 0.12, 1.2
+    on_step, nose_up = jnp.array([0.35, 0.135]), jnp.array([0.3, 0.25])
+    assert jump.classify(0.7, on_step, nose_up, riser, tread, flip) == jump.SUCCESS
+    # The foot planted on the floor before the riser, or against the riser: did not clear.
+    floor, riser_face = jnp.array([0.26, 0.012]), jnp.array([0.27, 0.06])
+    assert jump.classify(0.2, floor, nose_up, riser, tread, flip) == jump.NOT_CLEARED
+    assert jump.classify(0.5, riser_face, nose_up, riser, tread, flip) == jump.NOT_CLEARED
+    # The foot on the tread but the torso's front below it (fell forward onto the step).
+    assert jump.classify(0.1, on_step, jnp.array([0.3, 0.1]), riser, tread, flip) == 1
+    # Any pitch beyond the threshold is a flip, wherever the foot ends.
+    assert jump.classify(1.5, on_step, nose_up, riser, tread, flip) == jump.FLIPPED
+
+
+def test_stance_puts_the_feet_on_the_floor_with_feet_at_rest():
+    q, dq = jump.stance(jnp.float32(0.1), jnp.float32(0.15), 0.16)
+    body = q[:2]
+    for hip_x, i, foot_x in ((-jump.HIP_X, 3, 0.0), (jump.HIP_X, 5, jump.STANCE)):
+        foot = body + jnp.array([hip_x, 0.0]) + jump.leg_fk(q[i], q[i + 1])
+        np.testing.assert_allclose(foot, [foot_x, jump.FOOT_R], atol=1e-6)
+    # Velocity: torso at v0 forward, feet still (the joint rates cancel the torso's motion).
+    assert float(dq[0]) == pytest.approx(0.15) and float(dq[1]) == 0.0
+    eps = 1e-3
+    q2, _ = jump.stance(jnp.float32(0.1 + 0.15 * eps), jnp.float32(0.0), 0.16)
+    np.testing.assert_allclose((q2 - q) / eps, dq, atol=2e-3)
+
+
+@pytest.mark.parametrize("outcome,sign", [(1, +1.0), (0, 0.0), (2, -1.0)])
+def test_pgsd_with_H_1_and_the_l1_cost_is_the_papers_sign_update(problem, outcome, sign):
+    """theta + alpha phi when it did not clear, theta on success, theta - alpha phi when it
+    flipped (our u shifts backward, so the signs are the paper's flipped)."""
+    params = problem.params
+    e = quadruped.signed_error(params, jnp.int32(outcome), jnp.float32(0.37))
+    feat = jnp.array([0.11, 0.05])
+    s0 = jnp.array([0.0, 0.11, 0.05])
+    phi = problem.task.features(params, s0, 0)
+    trace = Trace(
+        s=jnp.stack([s0, jnp.concatenate([e[None], feat])]),
+        ref=jnp.zeros((2, 3)),
+        phi=phi[None],
+        u=jnp.array([[0.05]]),
+        w=jnp.zeros((1, 1)),
+        eps=jnp.zeros((1, 3, 1)),
+        t=jnp.arange(2),
+        u_prev=jnp.zeros(1),
+        x0=None,
+    )
+    theta, alpha = jnp.array([[0.01], [-0.02], [0.04]]), 0.003
+    g = estimators.make("pgsd").gradient(problem, theta, trace, None)
+    opt = optax.sgd(alpha)
+    updates, _ = opt.update(g, opt.init(theta), theta)
+    new = optax.apply_updates(theta, updates)
+    np.testing.assert_allclose(new, theta + sign * alpha * phi[:, None], rtol=1e-6, atol=1e-9)
+    assert isinstance(problem.cost, costs.Cost) and problem.H == 1
+
+
+def test_bad_input_gives_clear_errors():
+    with pytest.raises(ValueError, match="env.step_height: expected a positive number"):
+        quadruped.Config(step_height=0.0)
+    with pytest.raises(ValueError, match="env.step_height"):
+        quadruped.Config(step_height=-0.05)
+    with pytest.raises(ValueError, match="env.feature_center: expected 2 numbers"):
+        quadruped.Config(feature_center=(0.1, 0.0, 1.0))
+    with pytest.raises(ValueError, match="env.feature_scale: expected 2 numbers"):
+        quadruped.Config(feature_scale=(0.03,))
+    with pytest.raises(ValueError, match="env.shift_range"):
+        quadruped.Config(shift_range=(0.16, 0.08))
+    raw = config.load_raw(config.repo_root() / "configs" / "quadruped.toml")
+    raw["problem"]["theta0"] = [[0.0], [0.03]]  # 2 parameters for 3 features
+    cfg = config.from_dict(raw)
+    from pgsd_jax import experiment
+
+    with pytest.raises(ValueError, match=r"theta0: expected shape \(3, 1\)"):
+        experiment.build_problem(cfg)
+
+
+def test_climbs_and_convergence_are_counted_as_documented():
+    S, N, F = jump.SUCCESS, jump.NOT_CLEARED, jump.FLIPPED
+    o = [N, S, S, F, S, S, S, N] + [S] * 30 + [S, S, N] * 10 + [S] * 30
+    done, attempts = report.climbs(o)
+    np.testing.assert_array_equal(done[:3], [6, 10, 13])  # trials 4-6 climb, then 8-10, 11-13
+    assert attempts[:4] == [(0, False), (1, False), (4, True), (7, False)]
+    r = report.seed_summary(o)
+    assert r["first_climb"] == 2  # the failures of trials 0 and 3
+    # Trials 0..19 hold 17 successes: converged at trial 19, after 3 failures (0, 3, 7).
+    assert r["converged_trial"] == 19 and r["converged"] == 3
+    # Attempts from trial 20: 6 climbs (20-37), 10 failed (38-67), then climbs: 10 of 20.
+    assert r["climbs_after"] == 10 and r["jumps_after"] == 20
+    never = report.seed_summary([N] * 50)
+    assert np.isnan(never["first_climb"]) and np.isnan(never["converged"])
