@@ -121,8 +121,10 @@ def section_quadruped(args) -> None:
             stdout=subprocess.DEVNULL,
         )
         wall = time.perf_counter() - start
-    print(f"`pgsd run configs/quadruped.toml` (20 seeds, compile included): {wall:.1f} s "
-          "(target < 600 s)")
+    print(
+        f"`pgsd run configs/quadruped.toml` (20 seeds, compile included): {wall:.1f} s "
+        "(target < 600 s)"
+    )
 
 
 SECTIONS = {"arm": section_arm, "quadruped": section_quadruped}

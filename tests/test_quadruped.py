@@ -40,9 +40,10 @@ def test_too_little_shift_does_not_clear_too_much_flips_and_between_succeeds(swe
     ok = np.flatnonzero(outcome == jump.SUCCESS)
     assert np.all(outcome[: ok[0]] == jump.NOT_CLEARED)
     assert np.all(outcome[ok[-1] + 1 :] == jump.FLIPPED)
-    # The labels agree with the pitch: success between 0.3 rad and the flip threshold.
-    assert np.all(peak[outcome == jump.FLIPPED] > 1.2)
-    assert np.all((peak[ok] > 0.3) & (peak[ok] < 1.2))
+    # The labels agree with the pitch: every jump that did not clear pitched less than every
+    # success, every success less than the flip threshold, and every flip more.
+    assert peak[outcome == jump.NOT_CLEARED].max() < peak[ok].min()
+    assert peak[ok].max() < 1.2 < peak[outcome == jump.FLIPPED].min()
 
 
 @pytest.mark.slow
@@ -144,3 +145,23 @@ def test_climbs_and_convergence_are_counted_as_documented():
     assert r["climbs_after"] == 10 and r["jumps_after"] == 20
     never = report.seed_summary([N] * 50)
     assert np.isnan(never["first_climb"]) and np.isnan(never["converged"])
+
+
+def test_the_legs_cannot_throw_the_body_off_the_ground():
+    """All four legs driven straight at once (the strongest push there is), from three crouch
+    heights: both feet stay within 5 mm of the floor (native MuJoCo, same MJCF)."""
+    import mujoco
+
+    cfg = quadruped.Config()
+    model = quadruped.load_native(cfg)
+    feet = [model.geom("hind_foot").id, model.geom("front_foot").id]
+    for height in (0.12, 0.14, cfg.height):
+        data = mujoco.MjData(model)
+        data.qpos[:] = np.asarray(jump.stance(np.float32(0.12), np.float32(0.0), height)[0])
+        lowest = []
+        for _ in range(200):
+            data.ctrl[:] = 0.0
+            mujoco.mj_step(model, data)
+            lowest.append(min(data.geom_xpos[f][2] for f in feet) - jump.FOOT_R)
+        assert max(lowest) < 0.005, (height, max(lowest))
+        assert data.qpos[1] > height + 0.01  # the legs did extend: the torso rose

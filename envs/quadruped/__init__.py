@@ -65,7 +65,7 @@ class Config:
     """Range of the start's forward velocity, m/s (uniform)."""
     flip_pitch: float = 1.2
     """A jump whose pitch exceeds this (rad) flipped backward."""
-    pitch_target: float = 0.6
+    pitch_target: float = 0.5
     """p*, the pitch the l1 cost measures the error from (rad); used by the exact gradient."""
     hand_shift: float = 0.03
     """The hand-coded policy theta0: this fixed shift (m) whatever the state."""
@@ -80,30 +80,33 @@ class Config:
     gradient through contact (gradients.npz); 0 skips it."""
     t_shift: float = 0.3
     """Duration of the weight shift, s."""
-    t_kick: float = 0.0565
+    t_kick: float = 0.0564
     """Duration of the front legs' push-off that starts the lift, s."""
-    t_lift: float = 0.2628
+    t_lift: float = 0.2076
     """Duration of each front-leg move (fold up, reach), s."""
-    t_push: float = 0.2062
+    t_push: float = 0.1723
     """Duration of the hind legs' push, s."""
-    t_reach: float = 0.2459
+    t_reach: float = 0.2412
     """Time from the lift to the start of the front legs' reach, s."""
     t_jump: float = 0.7
     """Time from the lift to the end of the trial (the outcome is read then), s."""
-    push: tuple[float, float] = (-0.1098, -0.5553)
+    push: tuple[float, float] = (0.0324, -0.5299)
     """Hind (hip, knee) targets of the push, rad."""
-    kick: tuple[float, float] = (-0.3744, -0.384)
+    kick: tuple[float, float] = (-0.8397, -0.1707)
     """Front (hip, knee) targets of the push-off, rad."""
-    tuck: tuple[float, float] = (1.8838, 1.9238)
+    tuck: tuple[float, float] = (2.0291, 2.0846)
     """Front (hip, knee) folded up, rad."""
-    reach: tuple[float, float] = (1.3868, 0.6514)
+    reach: tuple[float, float] = (1.6509, 0.8074)
     """Front (hip, knee) reaching onto the step, rad."""
     servo_kp: float = 80.0
     """Position servo stiffness, N m / rad."""
     servo_kv: float = 1.5
     """Position servo damping, N m s / rad."""
-    servo_force: float = 5.0
+    servo_force: float = 3.6
     """Servo torque limit, N m (per sagittal leg, i.e. per pair of legs)."""
+    joint_damping: float = 0.18
+    """Viscous damping of the leg joints, N m s / rad (the geared motors' drag: with it the
+    legs cannot throw the body off the ground)."""
     iterations: int = 4
     """Constraint solver iterations (MuJoCo opt.iterations)."""
     ls_iterations: int = 8
@@ -131,8 +134,9 @@ class Config:
             _pair(name, getattr(self, name))
         for i, a in enumerate(_pair("feature_scale", self.feature_scale)):
             check_positive(f"env.feature_scale[{i}]", a)
-        if self.servo_kv < 0:
-            raise ValueError(f"env.servo_kv: expected >= 0, got {self.servo_kv}")
+        for name in ("servo_kv", "joint_damping"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"env.{name}: expected >= 0, got {getattr(self, name)}")
         if self.hand_shift < 0:
             raise ValueError(f"env.hand_shift: expected >= 0, got {self.hand_shift}")
         if self.height + 0.025 > 2 * jump.L + jump.FOOT_R:
@@ -313,6 +317,7 @@ def load_native(cfg: Config):
     model.actuator_biasprm[:, 1] = -cfg.servo_kp
     model.actuator_biasprm[:, 2] = -cfg.servo_kv
     model.actuator_forcerange[:] = [-cfg.servo_force, cfg.servo_force]
+    model.dof_damping[3:] = cfg.joint_damping  # the 4 leg joints (the root joints have none)
     model.opt.iterations = cfg.iterations
     model.opt.ls_iterations = cfg.ls_iterations
     return model

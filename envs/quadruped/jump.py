@@ -65,9 +65,7 @@ def rot(a, v):
 
 def leg_fk(q_h, q_k):
     """Foot minus hip in the torso frame, (2,)."""
-    return L * jnp.stack(
-        [jnp.sin(q_h) + jnp.sin(q_h + q_k), -jnp.cos(q_h) - jnp.cos(q_h + q_k)]
-    )
+    return L * jnp.stack([jnp.sin(q_h) + jnp.sin(q_h + q_k), -jnp.cos(q_h) - jnp.cos(q_h + q_k)])
 
 
 def leg_ik(p, knee_sign):

@@ -26,11 +26,14 @@ def _methods(results):
     return [k[: -len("_outcome")] for k in results if k.endswith("_outcome")]
 
 
-def success_rate(out: Path, results: dict) -> Path:
-    """success_rate.png: fraction of successful jumps per bin of BIN trials, mean and 95% CI."""
+def success_rate(out: Path, outcomes: dict) -> Path:
+    """success_rate.png: fraction of successful jumps per bin of BIN trials, mean and 95% CI.
+    outcomes: per method the (seeds, trials) outcomes of the seeds kept."""
     fig, ax = plt.subplots(figsize=(7, 4.2))
-    for name in _methods(results):
-        ok = (results[f"{name}_outcome"] == jump.SUCCESS).astype(float)
+    for name, outcome in outcomes.items():
+        if not len(outcome):
+            continue
+        ok = (outcome == jump.SUCCESS).astype(float)
         per_seed = stats.binned(ok, BIN)
         mean, lo, hi = stats.mean_ci(per_seed)
         t = (np.arange(per_seed.shape[1]) + 0.5) * BIN
@@ -49,7 +52,7 @@ def success_rate(out: Path, results: dict) -> Path:
     return out / "success_rate.png"
 
 
-def failures_histogram(out: Path, results: dict, summaries: dict) -> Path:
+def failures_histogram(out: Path, summaries: dict) -> Path:
     """failures_hist.png: failures before the first full three-step climb, per method."""
     from envs.quadruped.report import PAPER
 

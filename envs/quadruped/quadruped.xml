@@ -5,12 +5,12 @@
      The step's height and position are set by envs/quadruped at build time. -->
 <mujoco model="sagittal_quadruped">
   <compiler angle="radian"/>
-  <option timestep="0.005" integrator="implicitfast" gravity="0 0 -9.81" cone="elliptic"
+  <option timestep="0.005" integrator="implicitfast" gravity="0 0 -9.81" cone="pyramidal"
           iterations="4" ls_iterations="8"/>
   <default>
-    <joint type="hinge" axis="0 -1 0" damping="0.05" armature="0.005"/>
+    <joint type="hinge" axis="0 -1 0" damping="0.18" armature="0.005"/>
     <geom contype="0" conaffinity="0" friction="1.0 0.005 0.0001" solref="0.005 1"/>
-    <position ctrllimited="false" kp="80" kv="1.5" forcelimited="true" forcerange="-5 5"/>
+    <position ctrllimited="false" kp="80" kv="1.5" forcelimited="true" forcerange="-3.6 3.6"/>
   </default>
   <worldbody>
     <geom name="floor" type="plane" size="3 1 0.1" contype="2" conaffinity="0"/>

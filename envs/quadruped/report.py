@@ -14,7 +14,8 @@ at the bottom, after a climb too.
                                   ends at its first failure or at its third success), how
                                   many climbed all three steps (the paper's "13 of 20")
 
-Seeds that never reach an event are counted and left out of that mean.
+Seeds that never reach an event are counted and left out of that mean. Seeds whose learner
+diverged (a non-finite gradient, e.g.) are left out entirely and counted in the table.
 """
 
 from __future__ import annotations
@@ -83,6 +84,13 @@ def methods_in(results: dict) -> list[str]:
     return [k[: -len("_outcome")] for k in results if k.endswith("_outcome")]
 
 
+def kept_outcomes(results: dict, name: str) -> np.ndarray:
+    """The (kept seeds, trials) outcomes of a method: seeds that diverged are left out."""
+    outcome = np.asarray(results[f"{name}_outcome"])
+    diverged = np.asarray(results.get(f"{name}_diverged", np.zeros(len(outcome), bool)), bool)
+    return outcome[~diverged]
+
+
 def _fmt(x) -> str:
     x = np.asarray(x, float)
     n = int(np.isfinite(x).sum())
@@ -94,7 +102,7 @@ def _fmt(x) -> str:
     return f"{mean:.1f}{ci}{missing}"
 
 
-def summary_markdown(results: dict, survey: dict | None = None) -> str:
+def summary_markdown(results: dict, survey: str | None = None) -> str:
     """summary.md: per method the counts with 95% CIs beside the paper's numbers."""
     lines = [
         "# Quadruped front-leg jump onto three steps (paper Section IV-C)",
@@ -112,21 +120,26 @@ def summary_markdown(results: dict, survey: dict | None = None) -> str:
         f"{PAPER['climbs_after']} | - | - |",
     ]
     for name in methods_in(results):
-        outcome = results[f"{name}_outcome"]
+        outcome = kept_outcomes(results, name)
+        n_all = len(results[f"{name}_outcome"])
+        if len(outcome) == 0:
+            lines.append(f"| {name} | all {n_all} seeds diverged | | | | |")
+            continue
         s = method_summary(outcome)
         early = np.mean(outcome[:, :WINDOW] == jump.SUCCESS, axis=1)
+        gone = f", {n_all - len(outcome)} diverged" if len(outcome) < n_all else ""
         lines.append(
-            f"| {name} ({outcome.shape[0]} seeds, {outcome.shape[1]} trials) | "
+            f"| {name} ({len(outcome)} seeds{gone}, {outcome.shape[1]} trials) | "
             f"{_fmt(s['first_climb'])} | {_fmt(s['converged'])} | {_fmt(s['climbs_after'])} | "
             f"{_fmt(s['jumps_after'])} | {_fmt(100 * early)} % |"
         )
     lines += ["", "Outcomes over all trials (success / did not clear / flipped), all seeds:", ""]
     for name in methods_in(results):
-        o = results[f"{name}_outcome"]
+        o = kept_outcomes(results, name)
         counts = [int(np.sum(o == k)) for k in range(3)]
         lines.append(f"- {name}: {counts[0]} / {counts[1]} / {counts[2]}")
     if survey:
-        lines += ["", "## The exact gradient through contact", "", survey["text"]]
+        lines += ["", "## The exact gradient through contact", "", survey]
     return "\n".join(lines) + "\n"
 
 
@@ -137,9 +150,9 @@ def write_all(out: Path, cfg) -> None:
     results = files.load_npz(out / "results.npz")
     if not methods_in(results):
         return
-    plots.success_rate(out, results)
-    plots.failures_histogram(out, results, {m: method_summary(results[f"{m}_outcome"])
-                                            for m in methods_in(results)})
+    kept = {m: kept_outcomes(results, m) for m in methods_in(results)}
+    plots.success_rate(out, kept)
+    plots.failures_histogram(out, {m: method_summary(o) for m, o in kept.items() if len(o)})
     plots.strip(out, results, cfg.env)
     survey = None
     if (out / "gradients.npz").exists():
