@@ -1,8 +1,11 @@
 <!-- A sagittal-plane LittleDog-like quadruped (about 30 cm body, 2.6 kg) in front of one step.
      The front and the hind "leg" each stand for a left-right pair of legs moving together.
-     Only the feet (spheres) and a rear bumper (sphere) collide, with the floor (plane) and the
+     Only the feet and the torso's two ends (spheres) collide, with the floor (plane) and the
      step (box): sphere-plane and sphere-box pairs only, filtered by contype/conaffinity.
-     The step's height and position are set by envs/quadruped at build time. -->
+     The step's height and position, the servos, the joint drag and the solver iterations are
+     set by envs/quadruped from its Config at build time. The friction cone is pyramidal: with
+     the elliptic cone MJX's forward-mode tangents are NaN from the first step (feet resting
+     on the floor), so the exact gradient could not be taken. -->
 <mujoco model="sagittal_quadruped">
   <compiler angle="radian"/>
   <option timestep="0.005" integrator="implicitfast" gravity="0 0 -9.81" cone="pyramidal"
