@@ -98,7 +98,7 @@ def _fmt(x) -> str:
         return f"not reached (0 of {x.size} seeds)"
     mean, lo, hi = stats.mean_ci(x)
     ci = f" [{lo:.1f}, {hi:.1f}]" if n > 1 else ""
-    missing = f", {x.size - n} of {x.size} seeds never" if n < x.size else ""
+    missing = f", n/a on {x.size - n} of {x.size} seeds" if n < x.size else ""
     return f"{mean:.1f}{ci}{missing}"
 
 
@@ -111,7 +111,8 @@ def summary_markdown(results: dict, survey: str | None = None) -> str:
         "row from the bottom (a failure restarts at the bottom). Converged = the first trial at",
         f"which at least {CONVERGED_OF} of the last {WINDOW} jumps succeeded. Climbs after",
         f"convergence = how many of the next {ATTEMPTS} climb attempts climbed all three steps.",
-        "Mean [95% CI, Student t] over seeds.",
+        "Mean [95% CI, Student t] over seeds; n/a: the seed never got there, or (last two",
+        "columns) had too few trials left after converging.",
         "",
         "| method | failures to first climb | failures to convergence | climbs of 20 after "
         "convergence | successful jumps of 20 after convergence | first trials' success |",
