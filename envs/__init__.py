@@ -12,6 +12,7 @@ TASKS = {
     "arm": "envs.arm",
     "car": "envs.car",
     "linear": "envs.linear",
+    "quadruped": "envs.quadruped",
 }
 
 
