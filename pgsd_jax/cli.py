@@ -93,7 +93,13 @@ def cmd_run(args) -> int:
     return 0
 
 
-COMMANDS = [_add_run]
+def _add_tune(sub) -> None:
+    from pgsd_jax.tune import _add_tune as add
+
+    add(sub)
+
+
+COMMANDS = [_add_run, _add_tune]
 
 
 def main(argv=None) -> int:

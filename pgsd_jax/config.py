@@ -11,6 +11,7 @@ A config file (see ``configs/arm.toml``)::
     [problem]                     # overrides of the task's defaults: H, S, Q, R, theta0, mask, ...
     [method.pgsd]                 # per method: alpha (step size), optimizer, estimator options
     alpha = 0.1
+    [method.lqr]                  # a controller (pgsd_jax.controllers): options only, no alpha
 
 Every error names the offending field, what was expected and what was given.
 """
@@ -59,20 +60,49 @@ def check_array(name: str, value, shape: tuple[int, ...], what: str = ""):
     return jnp.asarray(arr, float_dtype())
 
 
+def is_controller(name: str) -> bool:
+    """True for a non-learning controller (``pgsd_jax.controllers``), False for an estimator."""
+    from pgsd_jax import controllers
+
+    return name in controllers.names()
+
+
+def check_method_name(name: str) -> None:
+    """ValueError unless ``name`` is a registered estimator or controller."""
+    from pgsd_jax import controllers, estimators
+
+    if name not in estimators.names() and name not in controllers.names():
+        raise ValueError(
+            f"method: unknown method {name!r}; expected an estimator of {estimators.names()} "
+            f"or a controller of {controllers.names()}"
+        )
+
+
 @dataclass(frozen=True)
 class MethodConfig:
-    """One estimator and the optimiser that applies its gradient."""
+    """One estimator and the optimiser that applies its gradient, or a non-learning controller."""
 
     name: str
-    """Estimator name (see ``pgsd_jax.estimators.names()``)."""
-    alpha: float
-    """Step size: SGD does theta <- theta - alpha * g, with g already averaged over H."""
+    """Estimator or controller name (``pgsd_jax.estimators.names()``, ``controllers.names()``)."""
+    alpha: float | None = None
+    """Step size: SGD does theta <- theta - alpha * g, with g already averaged over H. Required
+    for estimators; controllers take none."""
     optimizer: str = "sgd"
     """'sgd' (the paper's update) or 'adam' (optax)."""
     options: dict[str, Any] = field(default_factory=dict)
-    """Estimator options (e.g. sigma, K for REINFORCE); checked by the estimator's factory."""
+    """Estimator options (e.g. sigma, K for REINFORCE) or controller options; checked by the
+    factory."""
 
     def __post_init__(self):
+        if is_controller(self.name):
+            if self.alpha is not None:
+                raise ValueError(
+                    f"method.{self.name}.alpha: {self.name} is a controller and takes no step "
+                    f"size, got {self.alpha!r}"
+                )
+            return
+        if self.alpha is None:
+            raise ValueError(f"method.{self.name}.alpha: missing; expected a positive step size")
         check_positive(f"method.{self.name}.alpha", self.alpha)
         if self.optimizer not in OPTIMIZERS:
             raise ValueError(
@@ -88,6 +118,12 @@ class MethodConfig:
 
         opt = optax.sgd(self.alpha) if self.optimizer == "sgd" else optax.adam(self.alpha)
         return estimators.make(self.name, **self.options), opt
+
+    def make_controller(self):
+        """The :class:`~pgsd_jax.controllers.Controller` of a controller method."""
+        from pgsd_jax import controllers
+
+        return controllers.make(self.name, **self.options)
 
 
 @dataclass(frozen=True)
@@ -126,7 +162,8 @@ class ExperimentConfig:
     seed: int = 0
     """Root PRNG seed; seed i of every method uses the same key (common random numbers)."""
     methods: tuple[str, ...] = ("pgsd", "exact")
-    """Methods to run, in order; each needs a [method.NAME] section."""
+    """Methods to run, in order; each estimator needs a [method.NAME] section (controllers such
+    as lqr may omit theirs)."""
     env: Any = None
     """The task's own Config (a frozen dataclass of envs.<task>)."""
     problem: ProblemConfig = ProblemConfig()
@@ -147,7 +184,12 @@ class ExperimentConfig:
         from pgsd_jax import estimators
 
         for name in self.methods:
-            estimators.make(name, **(self.method[name].options if name in self.method else {}))
+            check_method_name(name)
+            options = self.method[name].options if name in self.method else {}
+            if is_controller(name):
+                MethodConfig(name, options=options).make_controller()
+                continue
+            estimators.make(name, **options)
             if name not in self.method:
                 raise ValueError(
                     f"method.{name}: no settings for method {name!r}; add a [method.{name}] "
@@ -199,7 +241,7 @@ def from_dict(raw: dict) -> ExperimentConfig:
                 f"method.{name}: expected a table like [method.{name}], got {section!r}"
             )
         section = dict(section)
-        if "alpha" not in section:
+        if "alpha" not in section and not is_controller(name):
             raise ValueError(f"method.{name}.alpha: missing; expected a positive step size")
         known = {f.name for f in dataclasses.fields(MethodConfig)} - {"name", "options"}
         options = {k: v for k, v in section.items() if k not in known}

@@ -4,10 +4,14 @@
                   M_diverged_step, M_theta_hist (seeds, updates, k, m), M_xy (seeds, steps, 2),
                   M_eval_cost (seeds,) and M_eval_xy (eval_steps, 2); plus pd_eval_cost,
                   pd_eval_xy, ref_xy
-    meta.json     the resolved config, versions, git commit, wall time and diverged seeds per method
+    meta.json     the resolved config, versions, git commit, wall time and diverged seeds per
+                  method, simulator steps per update, parameter count, time per update after
+                  compiling
 
 Seed i of every method starts from the same key, so all methods see the same control-noise
-sequence (common random numbers across methods).
+sequence (common random numbers across methods). Non-learning controllers (``lqr``, see
+:mod:`pgsd_jax.controllers`) write the same keys; their theta is their plan (M_theta_hist has one
+entry) and they see the learners' noise.
 """
 
 from __future__ import annotations
@@ -25,11 +29,11 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from pgsd_jax import files
-from pgsd_jax.config import ExperimentConfig, check_array, repo_root
-from pgsd_jax.learn import finish, make_learner
+from pgsd_jax import controllers, estimators, files
+from pgsd_jax.config import ExperimentConfig, MethodConfig, check_array, is_controller, repo_root
+from pgsd_jax.learn import Result, finish, make_learner
 from pgsd_jax.problem import Problem, make_problem
-from pgsd_jax.rollout import rollout, trace_costs
+from pgsd_jax.rollout import rollout, sample_noise, trace_costs
 
 
 def build_problem(cfg: ExperimentConfig) -> Problem:
@@ -91,8 +95,13 @@ class Progress:
         print(line, end=end, file=sys.stderr, flush=True)
 
 
-def learn(problem: Problem, method, keys, steps: int, progress: Progress | None = None):
-    """Run one method over all seeds. Returns (Result as numpy arrays, wall seconds)."""
+def learn(
+    problem: Problem, method, keys, steps: int, progress: Progress | None = None, timing=None
+):
+    """Run one method over all seeds. Returns (Result as numpy arrays, wall seconds).
+
+    timing: an optional dict, filled with ``update_s``: seconds per update (all seeds at once)
+    over the chunks after the first (which compiles), or NaN when there is only one chunk."""
     estimator, optimizer = method.make()
     n_updates = steps // problem.H
     learner = make_learner(estimator, optimizer, n_updates)
@@ -107,11 +116,55 @@ def learn(problem: Problem, method, keys, steps: int, progress: Progress | None 
     for i in range(n_updates // chunk):
         state, log = advance(state, problem, chunk)
         logs.append(jax.device_get(log))
+        if i == 0:
+            after_first = time.perf_counter()
         if progress:
             progress((i + 1) * chunk * problem.H)
     log = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *logs)
     result = jax.device_get(finish(jax.device_get(state), log))
+    if timing is not None:
+        rest = n_updates - chunk
+        timing["update_s"] = (time.perf_counter() - after_first) / rest if rest else float("nan")
     return result, time.perf_counter() - start
+
+
+def control(problem: Problem, method: MethodConfig, keys, steps: int, progress=None):
+    """Run a non-learning controller over all seeds with the learners' noise.
+
+    Returns (Result as numpy arrays, wall seconds, the controller, its gains). Costs read NaN
+    from the window where a seed's cost first exceeds ``problem.diverge_cost`` (as learners)."""
+    controller = method.make_controller()
+    start = time.perf_counter()
+    gains = controller.plan(problem, steps)
+    n_updates = steps // problem.H
+    run = jax.jit(
+        jax.vmap(
+            lambda key, problem, gains: controllers.execute(
+                problem, controller, gains, key, n_updates
+            ),
+            in_axes=(0, None, None),
+        )
+    )
+    cost, s = jax.device_get(run(keys, problem, gains))
+    cost = np.array(cost)
+    bad = ~np.isfinite(cost) | (cost > float(problem.diverge_cost))
+    diverged = bad.any(axis=1)
+    first = np.where(diverged, bad.argmax(axis=1) // problem.H * problem.H, -1)
+    for i in np.flatnonzero(diverged):
+        cost[i, first[i] :] = np.nan
+    one = np.asarray(controller.theta(gains))
+    theta = np.broadcast_to(one, (len(keys),) + one.shape)
+    result = Result(
+        cost=cost,
+        s=np.asarray(s),
+        theta=theta,
+        theta_hist=theta[:, None],
+        diverged=diverged,
+        diverged_step=first.astype(np.int32),
+    )
+    if progress:
+        progress(steps)
+    return result, time.perf_counter() - start, controller, gains
 
 
 @functools.partial(jax.jit, static_argnums=3)
@@ -129,6 +182,22 @@ def evaluate(problem: Problem, theta, keys, steps: int):
         return jnp.mean(trace_costs(problem, trace)), trace.s
 
     return jax.vmap(one)(keys, theta)
+
+
+@functools.partial(jax.jit, static_argnums=(1, 4))
+def evaluate_controller(problem: Problem, controller, gains, keys, steps: int):
+    """:func:`evaluate` for a controller: the same start states and noise, the plan's gains.
+
+    Returns (mean one-step cost (seeds,), states (seeds, steps+1, n))."""
+
+    def one(key):
+        k_init, k_noise = jax.random.split(key)
+        x0 = problem.task.init(problem.params, k_init)
+        w, _ = sample_noise(problem, k_noise, steps)
+        cost, s, _ = controller.run(problem, gains, x0, jnp.zeros((), jnp.int32), w)
+        return jnp.mean(cost), s
+
+    return jax.vmap(one)(keys)
 
 
 @jax.jit
@@ -199,6 +268,9 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True
         "devices": [str(d) for d in jax.devices()],
         "wall_time_s": {},
         "diverged_seeds": {},
+        "steps_per_update": {},
+        "n_params": {},
+        "update_time_ms": {},
     }
     n_eval = eval_steps(cfg)
     eval_keys = jax.random.split(jax.random.PRNGKey(cfg.seed + 1), cfg.seeds)
@@ -214,9 +286,26 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True
             arrays[name] = value
     for name in cfg.methods:
         label = f"[{cfg.task}] {name}"
-        result, wall = learn(
-            problem, cfg.method[name], keys, cfg.steps, Progress(label, cfg.steps, progress)
-        )
+        method = cfg.method.get(name) or MethodConfig(name)
+        if is_controller(name):
+            result, wall, controller, gains = control(
+                problem, method, keys, cfg.steps, Progress(label, cfg.steps, progress)
+            )
+            meta["steps_per_update"][name] = problem.H  # the plant only; no update
+            meta["n_params"][name] = controller.n_params(gains)
+            meta["update_time_ms"][name] = None
+        else:
+            timing = {}
+            result, wall = learn(
+                problem, method, keys, cfg.steps, Progress(label, cfg.steps, progress), timing
+            )
+            estimator = method.make()[0]
+            meta["steps_per_update"][name] = estimators.steps_per_update(estimator, problem)
+            meta["n_params"][name] = int(np.sum(np.asarray(problem.mask)))
+            per_update = timing["update_s"]
+            meta["update_time_ms"][name] = (
+                None if np.isnan(per_update) else round(1e3 * per_update, 4)
+            )
         arrays[f"{name}_cost"] = result.cost
         arrays[f"{name}_theta"] = result.theta
         arrays[f"{name}_theta_hist"] = result.theta_hist
@@ -225,7 +314,12 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True
         xy = positions(problem, result.s)
         if xy is not None:
             arrays[f"{name}_xy"] = xy
-        eval_cost, eval_s = jax.device_get(evaluate(problem, result.theta, eval_keys, n_eval))
+        if is_controller(name):
+            eval_cost, eval_s = jax.device_get(
+                evaluate_controller(problem, controller, gains, eval_keys, n_eval)
+            )
+        else:
+            eval_cost, eval_s = jax.device_get(evaluate(problem, result.theta, eval_keys, n_eval))
         arrays[f"{name}_eval_cost"] = eval_cost
         if xy is not None:
             arrays[f"{name}_eval_xy"] = positions(problem, eval_s[0])

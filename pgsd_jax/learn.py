@@ -103,9 +103,18 @@ def init_state(problem: Problem, optimizer: optax.GradientTransformation, key: A
     )
 
 
+def window_keys(key: Array) -> tuple[Array, Array, Array]:
+    """The learner's key schedule for one update: (next key, rollout key, estimator key).
+
+    Non-learning controllers (:mod:`pgsd_jax.controllers`) follow it too, so that seed i of
+    every method sees the same control noise."""
+    key, k_roll, k_est = jax.random.split(key, 3)
+    return key, k_roll, k_est
+
+
 def update(problem: Problem, estimator: Estimator, optimizer, state: LearnState):
     """One window of H steps and one parameter update. Returns (state', (cost (H,), s (H, n)))."""
-    key, k_roll, k_est = jax.random.split(state.key, 3)
+    key, k_roll, k_est = window_keys(state.key)
     args = (problem, state.theta, state.x, state.t, state.u_prev, k_roll, problem.H)
     if estimator.window is not None:
         trace, x_end, g = estimator.window(*args, estimator.sigma)

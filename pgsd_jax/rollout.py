@@ -51,12 +51,15 @@ class Trace(NamedTuple):
 
 
 def sample_noise(problem: Problem, key: Array, steps: int, sigma: float = 0.0):
-    """(w, eps): control noise (steps, m) and parameter noise (steps, k, m) for one window."""
+    """(w, eps): control noise (steps, m) and parameter noise (steps, k, m) for one window.
+
+    eps is zero on parameters the mask forces to zero (noise there would break the structure).
+    """
     k_w, k_eps = jax.random.split(key)
     task = problem.task
     w = problem.noise_std * jax.random.normal(k_w, (steps, task.m))
     if sigma > 0:
-        eps = sigma * jax.random.normal(k_eps, (steps, task.k, task.m))
+        eps = sigma * jax.random.normal(k_eps, (steps, task.k, task.m)) * problem.mask
     else:
         eps = jnp.zeros((steps, task.k, task.m))
     return w, eps

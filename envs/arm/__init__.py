@@ -204,3 +204,10 @@ def build(cfg: Config) -> Problem:
         noise_std=cfg.noise_std,
         diverge_cost=10.0,
     )
+
+
+def figures(out, cfg) -> None:
+    """The paper's Fig. 4 and 5 and summary.md for a run (``pgsd run`` calls this)."""
+    from pgsd_jax import report
+
+    report.report(out, cfg)

@@ -10,9 +10,13 @@ same scale as Algorithm 1's update, ``theta <- theta - alpha * g``:
 resets needs a noisy executed policy); ``replays`` counts the extra H-step windows it simulates
 per update (resets, replays, perturbations), so the cost of an update in simulator steps is
 ``(1 + replays) * H`` (forward-mode tangents carried along a pass are not counted as steps).
+``replays`` may also be a function of the problem (coordinate-wise finite differences replay
+2 k m windows); :func:`steps_per_update` reads either.
 
 Find PGSD in :mod:`pgsd_jax.estimators.pgsd`; the model-based gradient in
-:mod:`pgsd_jax.estimators.exact`. New estimators register a factory in ``ESTIMATORS``.
+:mod:`pgsd_jax.estimators.exact`; the likelihood-ratio baselines in
+:mod:`pgsd_jax.estimators.reinforce`; finite differences in :mod:`pgsd_jax.estimators.finite_diff`.
+New estimators register a factory in ``_registry``.
 """
 
 from __future__ import annotations
@@ -36,14 +40,27 @@ class Estimator(NamedTuple):
     name: str
     gradient: Callable[..., jax.Array]
     sigma: float = 0.0
-    replays: float = 0.0
+    replays: float | Callable[..., float] = 0.0
     window: Callable | None = None
 
 
-def _registry() -> dict[str, Callable[..., Estimator]]:
-    from pgsd_jax.estimators import exact, pgsd
+def steps_per_update(estimator: Estimator, problem) -> float:
+    """Simulator steps one update costs: (1 + replays) * H, resets and replays included."""
+    replays = estimator.replays
+    replays = replays(problem) if callable(replays) else replays
+    return (1.0 + float(replays)) * problem.H
 
-    return {"pgsd": pgsd.pgsd, "exact": exact.exact}
+
+def _registry() -> dict[str, Callable[..., Estimator]]:
+    from pgsd_jax.estimators import exact, finite_diff, pgsd, reinforce
+
+    return {
+        "pgsd": pgsd.pgsd,
+        "exact": exact.exact,
+        "reinforce": reinforce.reinforce,
+        "reinforce_noreset": reinforce.reinforce_noreset,
+        "finite_diff": finite_diff.finite_diff,
+    }
 
 
 def names() -> list[str]:

@@ -1,0 +1,69 @@
+"""Finite differences of the H-step cost with common random numbers (PEGASUS), with resets.
+
+Each update resets the simulator to the executed window's start (trace.x0 at step trace.t[0],
+with trace.u_prev) and replays the window with perturbed parameters and the window's own
+recorded noise trace.w: both sides of every difference see identical noise (Ng & Jordan's
+PEGASUS), so the difference measures theta alone. J(theta) is the replayed window cost.
+
+* ``directions="coordinate"``: central differences along each of the k m parameters,
+      g_ij = (J(theta + h E_ij) - J(theta - h E_ij)) / (2 h) / H,      h = sigma,
+  2 k m replays per update; with CRN this is the exact gradient of the window up to O(h^2).
+* ``directions="random"`` (weight perturbation): K Gaussian directions delta ~ N(0, sigma^2 I)
+  (zero on masked parameters),
+      g = 1/K sum_k (J(theta + delta_k) - J(theta - delta_k)) / (2 sigma^2) delta_k / H,
+  2 K replays; E[g] is the exact g where J is quadratic in theta (E[delta delta^T] = sigma^2 I).
+
+The 1/H puts g on Algorithm 1's scale, like every estimator here.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from pgsd_jax.estimators import Estimator
+from pgsd_jax.estimators.reinforce import check_count, check_sigma
+from pgsd_jax.rollout import replay_cost
+
+Array = jax.Array
+DIRECTIONS = ("coordinate", "random")
+
+
+def two_sided_costs(problem, theta, trace, deltas) -> tuple[Array, Array]:
+    """(J(theta + delta_i), J(theta - delta_i)) for each delta_i, both replaying trace.w from
+    trace.x0 (common random numbers). deltas: (N, k, m) -> two (N,) arrays."""
+    J = jax.vmap(lambda d: replay_cost(problem, theta + d, trace))
+    return J(deltas), J(-deltas)
+
+
+def coordinate_deltas(problem, h: float) -> Array:
+    """h E_ij for every parameter (i, j): (k m, k, m)."""
+    k, m = problem.theta0.shape
+    return h * jnp.eye(k * m, dtype=problem.theta0.dtype).reshape(k * m, k, m)
+
+
+def finite_diff(sigma: float = 0.01, K: int = 7, directions: str = "coordinate") -> Estimator:
+    """Central finite differences with CRN. sigma: perturbation size (> 0): the step h of
+    coordinate differences, or the standard deviation of random directions; K: random directions
+    per update (>= 1, used with directions='random'); directions: 'coordinate' or 'random'."""
+    sigma = check_sigma("finite_diff", sigma)
+    K = check_count("finite_diff", "K", K, 1)
+    if directions not in DIRECTIONS:
+        raise ValueError(
+            f"method.finite_diff.directions: expected one of {DIRECTIONS}, got {directions!r}"
+        )
+
+    def gradient(problem, theta, trace, key):
+        H = problem.H
+        if directions == "coordinate":
+            deltas = coordinate_deltas(problem, sigma)
+            plus, minus = two_sided_costs(problem, theta, trace, deltas)
+            return ((plus - minus) / (2 * sigma * H)).reshape(theta.shape)
+        deltas = sigma * jax.random.normal(key, (K,) + theta.shape, theta.dtype) * problem.mask
+        plus, minus = two_sided_costs(problem, theta, trace, deltas)
+        return jnp.einsum("n,nkm->km", plus - minus, deltas) / (2 * K * sigma**2 * H)
+
+    def replays(problem):
+        return 2.0 * problem.theta0.size if directions == "coordinate" else 2.0 * K
+
+    return Estimator("finite_diff", gradient, sigma=0.0, replays=replays)

@@ -1,0 +1,169 @@
+"""The paper's comparison figures and a summary table, from a run's saved results (no recompute).
+
+    fig4.png    average cost vs time for PGSD and the model-free baselines (REINFORCE with and
+                without resets, finite differences): the paper's Fig. 4
+    fig5.png    PGSD vs the exact gradient vs LQR: the paper's Fig. 5
+    summary.md  per method: parameters, mean cost over the last pass with its 95% CI, steps to
+                reach half the initial cost (per seed, mean with 95% CI), simulator steps per
+                update, wall time, time per update after compiling, diverged seeds
+
+"Initial cost" is the initial PD controller's mean one-step cost over one evaluation pass
+(pd_eval_cost); a seed reaches half of it at the end of the first 20-step bin whose mean cost
+is at most half. Each figure is drawn when at least two of its methods are in the run.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from pgsd_jax import files, plot, stats  # noqa: E402
+from pgsd_jax.config import is_controller  # noqa: E402
+
+FIG4 = ("pgsd", "reinforce", "reinforce_noreset", "finite_diff")
+FIG5 = ("pgsd", "exact", "lqr")
+BIN = 20
+
+
+def _figure(out: Path, results, methods, name: str, title: str):
+    present = [m for m in methods if f"{m}_cost" in results]
+    if len(present) < 2:
+        return None
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    plot.plot_curves(ax, results, present, BIN)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(out / name, dpi=120)
+    plt.close(fig)
+    return out / name
+
+
+def figures(out: str | Path, seeds: int) -> list[Path]:
+    """Write fig4.png and fig5.png (where their methods ran) from out/results.npz."""
+    out = Path(out)
+    results = files.load_npz(out / "results.npz")
+    made = [
+        _figure(
+            out,
+            results,
+            FIG4,
+            "fig4.png",
+            f"PGSD vs model-free estimators: average cost, 95% CI over {seeds} seeds",
+        ),
+        _figure(
+            out,
+            results,
+            FIG5,
+            "fig5.png",
+            f"PGSD vs model-based methods: average cost, 95% CI over {seeds} seeds",
+        ),
+    ]
+    return [p for p in made if p is not None]
+
+
+def steps_to_half(cost, initial: float, bin: int = BIN):
+    """Per seed, the step at the end of the first bin whose mean cost is <= initial / 2, NaN if
+    never (or diverged). cost: (seeds, T) -> (seeds,)."""
+    per_bin = stats.binned(np.asarray(cost, np.float64), bin)
+    with np.errstate(invalid="ignore"):
+        hit = per_bin <= initial / 2
+    first = np.where(hit.any(axis=1), hit.argmax(axis=1), -1)
+    return np.where(first >= 0, (first + 1) * bin, np.nan).astype(np.float64)
+
+
+def _ci(x, fmt="{:.3e}"):
+    mean, lo, hi = stats.mean_ci(np.asarray(x, np.float64))
+    if not np.isfinite(mean):
+        return "n/a"
+    if not np.isfinite(lo):
+        return fmt.format(mean)
+    return f"{fmt.format(mean)} ({fmt.format(lo)}..{fmt.format(hi)})"
+
+
+def summary_table(results: dict, meta: dict, last: int) -> list[str]:
+    """The summary's markdown table, one row per method in the run's order."""
+    methods = meta["config"]["methods"]
+    initial = float(np.mean(results["pd_eval_cost"]))
+    head = (
+        f"| method | parameters | mean cost, last {last} steps (95% CI) | steps to half the "
+        "initial cost (95% CI) | simulator steps per update | wall time (s) | time per update "
+        "after compiling (ms, all seeds) | diverged seeds |"
+    )
+    lines = [head, "|" + "---|" * 8]
+    for name in methods:
+        cost = np.array(results[f"{name}_cost"], np.float64)
+        diverged = np.asarray(results[f"{name}_diverged"], bool)
+        cost[diverged] = np.nan
+        final = cost[:, -last:].mean(axis=1)
+        half = steps_to_half(cost, initial)
+        never = int(np.sum(np.isnan(half) & ~diverged))
+        half_text = _ci(half[~np.isnan(half)], "{:.0f}") + (f"; {never} never" if never else "")
+        per_update = meta.get("update_time_ms", {}).get(name)
+        steps = meta.get("steps_per_update", {}).get(name)
+        if is_controller(name):
+            per_update_text, steps_text = "— (no updates)", "— (planned once from the model)"
+        else:
+            per_update_text = "n/a" if per_update is None else f"{per_update:.3g}"
+            steps_text = "n/a" if steps is None else f"{steps:g}"
+        lines.append(
+            f"| {name} | {meta.get('n_params', {}).get(name, 'n/a')} | {_ci(final)} | "
+            f"{half_text} | {steps_text} | {meta['wall_time_s'][name]:.1f} | "
+            f"{per_update_text} | {int(diverged.sum())} of {len(diverged)} |"
+        )
+    return lines
+
+
+def write_summary(out: str | Path, last: int) -> Path:
+    """Write out/summary.md from results.npz and meta.json. last: steps of the last pass."""
+    out = Path(out)
+    results = files.load_npz(out / "results.npz")
+    meta = json.loads((out / "meta.json").read_text())
+    cfg = meta["config"]
+    initial = float(np.mean(results["pd_eval_cost"]))
+    lines = [
+        f"# {cfg['task']}: {', '.join(cfg['methods'])}",
+        "",
+        f"{cfg['seeds']} seeds x {cfg['steps']} steps (H = {_horizon(meta)}), root seed "
+        f"{cfg['seed']}; git {meta['git_commit']}. Initial PD controller: mean one-step cost "
+        f"{initial:.3e} over one pass.",
+        "",
+        *summary_table(results, meta, last),
+        "",
+        "Mean cost over the last pass: per seed, the mean one-step cost over the last "
+        f"{last} steps, then mean and Student-t 95% CI over the seeds that did not diverge. "
+        "Steps to half the initial cost: per seed, the end of the first 20-step bin whose mean "
+        "cost is at most half the PD controller's. Simulator steps per update: (1 + replays) H, "
+        "resets, replays and finite-difference perturbations included (forward-mode tangents of "
+        "the exact gradient are not steps). Wall time: the method's whole run over all seeds, "
+        "compiling included; time per update: the chunks after the first, all seeds at once. "
+        "Parameters: the policy's free entries; for lqr, its time-varying gains and feedforward "
+        "(T m (n + 1)).",
+    ]
+    lines += ["", "Settings:"]
+    for name in cfg["methods"]:
+        m = cfg["method"].get(name, {})
+        shown = {"alpha": m.get("alpha"), "optimizer": m.get("optimizer")} | m.get("options", {})
+        shown = {k: v for k, v in shown.items() if v is not None}
+        lines.append(f"- {name}: " + (", ".join(f"{k} = {v}" for k, v in shown.items()) or "-"))
+    (out / "summary.md").write_text("\n".join(lines) + "\n")
+    return out / "summary.md"
+
+
+def _horizon(meta) -> str:
+    H = meta["config"].get("problem", {}).get("H")
+    return str(H) if H is not None else "the task's"
+
+
+def report(out: str | Path, cfg) -> list[Path]:
+    """fig4.png, fig5.png and summary.md for a finished run of ``cfg`` in ``out``."""
+    from pgsd_jax.experiment import eval_steps
+
+    paths = figures(out, cfg.seeds)
+    paths.append(write_summary(out, min(cfg.steps, eval_steps(cfg))))
+    return paths

@@ -1,0 +1,274 @@
+"""``pgsd tune``: step sizes (and estimator options) by a procedure, not by hand.
+
+The paper hand-optimised every free parameter "to give the fastest convergence that didn't
+cause any divergence issues". Here that is a grid search:
+
+    alphas   alpha0 * 2^j, j = -3..3 (alpha0: the config's step size; --factors changes the j)
+    options  the product of the --grid values, e.g. --grid sigma=0.03,0.1,0.3 --grid K=5,20
+    cells    every (alpha, options), each run on --seeds tuning seeds for the config's steps
+    score    the mean one-step cost over the whole run (the area under the learning curve: low
+             when the cost falls fast and stays low), averaged over seeds
+    choice   the lowest score among cells where no seed diverged; if its alpha is the largest or
+             smallest of the grid, the grid extends by the same number of factors of 2 on that
+             side (at most --extend times), so the optimum is bracketed
+
+Tuning seeds come from root seed ``cfg.seed + 1000`` (``--seed``), not the experiment's, so the
+final run is not scored on the seeds it was tuned on. All alphas of one option setting share one
+compiled learner: ``optax.inject_hyperparams`` makes the learning rate part of the optimiser
+state, and (alpha, seed) pairs are vmapped. ``--write`` puts the choice into the config's
+``[method.NAME]`` table with a comment saying how it was chosen.
+"""
+
+from __future__ import annotations
+
+import itertools
+import re
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from pgsd_jax import estimators
+from pgsd_jax.learn import finish, make_learner
+
+TUNE_SEED_OFFSET = 1000
+COMMENT = "# tune: "
+
+
+def grid_learner(problem, method, options: dict, n_updates: int):
+    """A jitted function (alphas (A,), keys (S, 2)) -> (cost (A, S, T), diverged (A, S)) running
+    ``method`` with ``options`` at every step size in one compiled call."""
+    estimator = estimators.make(method.name, **options)
+    base = optax.sgd if method.optimizer == "sgd" else optax.adam
+    learner = make_learner(estimator, optax.inject_hyperparams(base)(learning_rate=1.0), n_updates)
+
+    def one(alpha, key, problem):
+        state = learner.init(key, problem)
+        hyper = dict(state.opt_state.hyperparams)
+        hyper["learning_rate"] = jnp.asarray(alpha, hyper["learning_rate"].dtype)
+        state = state._replace(opt_state=state.opt_state._replace(hyperparams=hyper))
+        state, log = learner.advance(state, problem, n_updates)
+        result = finish(state, log)
+        return result.cost, result.diverged
+
+    batched = jax.vmap(jax.vmap(one, (None, 0, None)), (0, None, None))
+    return jax.jit(lambda alphas, keys: batched(alphas, keys, problem))
+
+
+def scores(cost, diverged):
+    """(score (A,), diverged seeds (A,)): mean cost over run and seeds; inf where any diverged."""
+    cost = np.asarray(cost, np.float64)
+    n_bad = np.asarray(diverged).sum(axis=1)
+    with np.errstate(invalid="ignore"):
+        score = np.where(n_bad > 0, np.inf, cost.mean(axis=(1, 2)))
+    return score, n_bad
+
+
+def parse_grid(items) -> dict[str, list]:
+    """['sigma=0.1,0.3', 'K=5,10'] -> {'sigma': [0.1, 0.3], 'K': [5, 10]} (ints stay ints)."""
+    import tomllib
+
+    grid = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--grid: expected NAME=V1,V2,... (e.g. sigma=0.1,0.3), got {item!r}")
+        key, text = item.split("=", 1)
+        values = []
+        for v in text.split(","):
+            try:
+                values.append(tomllib.loads(f"v = {v.strip()}")["v"])
+            except tomllib.TOMLDecodeError:
+                values.append(v.strip())
+        grid[key.strip()] = values
+    return grid
+
+
+def tune(cfg, name: str, grid: dict, seeds: int, factors, extend: int, seed: int, log=print):
+    """Run the grid for method ``name`` of ``cfg``. Returns a dict with the choice and the table.
+
+    grid: option name -> values; factors: exponents j of alpha0 * 2^j."""
+    from pgsd_jax import experiment
+
+    method = cfg.method[name]
+    problem = experiment.build_problem(cfg)
+    n_updates = cfg.steps // problem.H
+    keys = jax.random.split(jax.random.PRNGKey(seed), seeds)
+    factors = sorted(factors)
+    rows = []  # (alpha, options, score, n_bad)
+    names = list(grid)
+    for combo in itertools.product(*(grid[k] for k in names)):
+        options = dict(method.options) | dict(zip(names, combo, strict=True))
+        start = time.perf_counter()
+        run = grid_learner(problem, method, options, n_updates)
+        exps = list(factors)
+        tried = []
+        for round_ in range(extend + 1):
+            alphas = method.alpha * 2.0 ** np.asarray(exps, np.float64)
+            score, n_bad = scores(*jax.device_get(run(jnp.asarray(alphas), keys)))
+            tried += list(zip(exps, alphas, score, n_bad, strict=True))
+            tried.sort()
+            best = min(tried, key=lambda r: r[2])
+            if not np.isfinite(best[2]) or round_ == extend:
+                break
+            width = len(factors)
+            if best[0] == tried[-1][0] and n_bad[-1] == 0:  # best at the top edge: go up
+                exps = [tried[-1][0] + i for i in range(1, width + 1)]
+            elif best[0] == tried[0][0]:  # best at the bottom edge: go down
+                exps = [tried[0][0] - i for i in range(width, 0, -1)]
+            else:
+                break
+        for _, alpha, sc, bad in tried:
+            rows.append((float(alpha), options, float(sc), int(bad)))
+        log(
+            f"[{name}] {_fmt_options(dict(zip(names, combo, strict=True))) or 'alpha only'}: "
+            f"{len(tried)} step sizes x {seeds} seeds in {time.perf_counter() - start:.1f} s"
+        )
+    finite = [r for r in rows if np.isfinite(r[2])]
+    if not finite:
+        raise ValueError(
+            f"tune: every setting of {name} diverged on some seed; widen the grid (--factors)"
+        )
+    alpha, options, score, _ = min(finite, key=lambda r: r[2])
+    return {"alpha": alpha, "options": options, "score": score, "rows": rows, "grid": grid}
+
+
+def _fmt_options(options: dict) -> str:
+    return ", ".join(f"{k} = {_toml_value(v)}" for k, v in options.items())
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        text = f"{v:.6g}"
+        return text if any(c in text for c in ".ein") else text + ".0"  # stays a TOML float
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise ValueError(f"tune: cannot write {v!r} to TOML")
+
+
+def write_method_table(path: str | Path, name: str, values: dict, comment: list[str]) -> None:
+    """Set ``values`` in the ``[method.NAME]`` table of the TOML file at ``path``, keeping its
+    other keys and the rest of the file; replace the ``# tune:`` comment above the table by
+    ``comment`` (or append the table when it is missing). A text edit: tomllib cannot write."""
+    from pgsd_jax import files
+
+    path = Path(path)
+    lines = path.read_text().splitlines()
+    header = re.compile(rf"^\[method\.{re.escape(name)}\]\s*(#.*)?$")
+    start = next((i for i, line in enumerate(lines) if header.match(line.strip())), None)
+    new_comment = [COMMENT + c for c in comment]
+    if start is None:
+        body = [f"{k} = {_toml_value(v)}" for k, v in values.items()]
+        lines += [""] + new_comment + [f"[method.{name}]"] + body
+    else:
+        end = next(
+            (i for i in range(start + 1, len(lines)) if lines[i].lstrip().startswith("[")),
+            len(lines),
+        )
+        top = start
+        while top > 0 and lines[top - 1].startswith(COMMENT):
+            top -= 1
+        body, done = [], set()
+        for line in lines[start + 1 : end]:
+            key = line.split("=", 1)[0].strip() if "=" in line else None
+            if key in values:
+                body.append(f"{key} = {_toml_value(values[key])}")
+                done.add(key)
+            else:
+                body.append(line)
+        extra = [f"{k} = {_toml_value(v)}" for k, v in values.items() if k not in done]
+        insert_at = len(body)  # new keys go before the table's trailing blank lines
+        while insert_at > 0 and not body[insert_at - 1].strip():
+            insert_at -= 1
+        body[insert_at:insert_at] = extra
+        lines = lines[:top] + new_comment + [lines[start]] + body + lines[end:]
+    files.write_atomic(path, ("\n".join(lines) + "\n").encode())
+
+
+def _add_tune(sub) -> None:
+    p = sub.add_parser(
+        "tune", help="grid-search a method's step size (and options); pick the fastest stable"
+    )
+    p.add_argument("config", nargs="?", help="experiment TOML (default: configs/arm.toml)")
+    p.add_argument("--method", required=True, help="the method to tune (an estimator)")
+    p.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="NAME=V1,V2",
+        help="estimator option values to try, e.g. --grid sigma=0.03,0.1 (repeatable)",
+    )
+    p.add_argument("--seeds", type=int, default=5, help="tuning seeds per cell (default 5)")
+    p.add_argument("--steps", type=int, help="steps per run (default: the config's)")
+    p.add_argument(
+        "--factors",
+        default="-3,-2,-1,0,1,2,3",
+        help="exponents j of the step sizes alpha0 * 2^j (default -3..3)",
+    )
+    p.add_argument(
+        "--extend", type=int, default=2, help="extensions of an edge optimum (default 2)"
+    )
+    p.add_argument("--seed", type=int, help="root seed of the tuning seeds (default seed + 1000)")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key"
+    )
+    p.add_argument("--write", action="store_true", help="write the choice into the config file")
+    p.set_defaults(handler=cmd_tune)
+
+
+def cmd_tune(args) -> int:
+    from pgsd_jax import config
+    from pgsd_jax.cli import resolve_config
+
+    args.methods = args.method
+    path, cfg = resolve_config(args)
+    name = args.method
+    if config.is_controller(name):
+        raise ValueError(f"--method: {name} is a controller; it has no step size to tune")
+    if args.seeds < 1:
+        raise ValueError(f"--seeds: expected a positive integer, got {args.seeds}")
+    try:
+        factors = [int(f) for f in args.factors.split(",")]
+    except ValueError:
+        raise ValueError(
+            f"--factors: expected integers like -2,-1,0,1,2, got {args.factors!r}"
+        ) from None
+    grid = parse_grid(args.grid)
+    estimators.make(name, **(cfg.method[name].options | {k: v[0] for k, v in grid.items()}))
+    seed = cfg.seed + TUNE_SEED_OFFSET if args.seed is None else args.seed
+    res = tune(cfg, name, grid, args.seeds, factors, args.extend, seed, log=_err)
+    print(f"{'alpha':>12} {'options':<28} {'mean cost':>11} diverged")
+    for alpha, options, score, bad in sorted(res["rows"], key=lambda r: (str(r[1]), r[0])):
+        shown = _fmt_options({k: options[k] for k in grid})
+        print(f"{alpha:12.5g} {shown:<28} {score:11.4e} {bad}/{args.seeds}")
+    chosen = {"alpha": res["alpha"]} | {k: res["options"][k] for k in grid}
+    print(f"chosen for {name}: {_fmt_options(chosen)} (mean cost {res['score']:.4e})")
+    if args.write:
+        command = f"pgsd tune {path} --method {name}" + "".join(f" --grid {g}" for g in args.grid)
+        if args.seeds != 5:
+            command += f" --seeds {args.seeds}"
+        grid_text = "; ".join(f"{k} in {{{', '.join(map(str, v))}}}" for k, v in grid.items())
+        comment = [
+            f"`{command}` chose these: the lowest mean cost over {cfg.steps} steps,",
+            f"averaged over {args.seeds} tuning seeds (root seed {seed}), among settings with",
+            f"no diverged seed; step sizes {cfg.method[name].alpha:g} * 2^j, j in "
+            f"{min(factors)}..{max(factors)} (extended at an edge)"
+            + (f"; {grid_text}" if grid_text else "")
+            + ".",
+        ]
+        write_method_table(path, name, chosen, comment)
+        print(f"wrote [method.{name}] of {path}")
+    return 0
+
+
+def _err(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
