@@ -4,12 +4,12 @@
                 without resets, finite differences): the paper's Fig. 4
     fig5.png    PGSD vs the exact gradient vs LQR: the paper's Fig. 5
     summary.md  per method: parameters, mean cost over the last pass with its 95% CI, steps to
-                reach half the initial cost (per seed, mean with 95% CI), simulator steps per
+                stay below half the initial cost (per seed, mean with 95% CI), simulator steps per
                 update, wall time, time per update after compiling, diverged seeds
 
 "Initial cost" is the initial PD controller's mean one-step cost over one evaluation pass
-(pd_eval_cost); a seed reaches half of it at the end of the first 20-step bin whose mean cost
-is at most half. Each figure is drawn when at least two of its methods are in the run.
+(pd_eval_cost); a seed has reached half of it after the last 20-step bin whose mean cost is
+above half. Each figure is drawn when at least two of its methods are in the run.
 """
 
 from __future__ import annotations
@@ -68,13 +68,17 @@ def figures(out: str | Path, seeds: int) -> list[Path]:
 
 
 def steps_to_half(cost, initial: float, bin: int = BIN):
-    """Per seed, the step at the end of the first bin whose mean cost is <= initial / 2, NaN if
-    never (or diverged). cost: (seeds, T) -> (seeds,)."""
+    """Per seed, the step after which the cost stays at most initial / 2: the end of the last
+    bin whose mean cost is above it (0 if none); NaN if the last bin is above (never) or the seed
+    diverged. cost: (seeds, T) -> (seeds,). (Staying below, not first touching: the arm starts
+    on its path, so even the initial controller's first bins are cheap.)"""
     per_bin = stats.binned(np.asarray(cost, np.float64), bin)
     with np.errstate(invalid="ignore"):
-        hit = per_bin <= initial / 2
-    first = np.where(hit.any(axis=1), hit.argmax(axis=1), -1)
-    return np.where(first >= 0, (first + 1) * bin, np.nan).astype(np.float64)
+        above = ~(per_bin <= initial / 2)  # NaN (diverged) counts as above
+    n = per_bin.shape[1]
+    last_above = np.where(above.any(axis=1), n - 1 - np.argmax(above[:, ::-1], axis=1), -1)
+    out = ((last_above + 1) * bin).astype(np.float64)
+    return np.where(above[:, -1], np.nan, out)
 
 
 def _ci(x, fmt="{:.3e}"):
@@ -137,8 +141,9 @@ def write_summary(out: str | Path, last: int) -> Path:
         "",
         "Mean cost over the last pass: per seed, the mean one-step cost over the last "
         f"{last} steps, then mean and Student-t 95% CI over the seeds that did not diverge. "
-        "Steps to half the initial cost: per seed, the end of the first 20-step bin whose mean "
-        "cost is at most half the PD controller's. Simulator steps per update: (1 + replays) H, "
+        "Steps to half the initial cost: per seed, the step after which every 20-step bin's mean "
+        "cost stays at most half the PD controller's (the arm starts on its path, so first "
+        "bins are cheap for any controller). Simulator steps per update: (1 + replays) H, "
         "resets, replays and finite-difference perturbations included (forward-mode tangents of "
         "the exact gradient are not steps). Wall time: the method's whole run over all seeds, "
         "compiling included; time per update: the chunks after the first, all seeds at once. "
@@ -148,7 +153,9 @@ def write_summary(out: str | Path, last: int) -> Path:
     lines += ["", "Settings:"]
     for name in cfg["methods"]:
         m = cfg["method"].get(name, {})
-        shown = {"alpha": m.get("alpha"), "optimizer": m.get("optimizer")} | m.get("options", {})
+        shown = {"alpha": m.get("alpha")} | m.get("options", {})
+        if not is_controller(name):
+            shown["optimizer"] = m.get("optimizer")
         shown = {k: v for k, v in shown.items() if v is not None}
         lines.append(f"- {name}: " + (", ".join(f"{k} = {v}" for k, v in shown.items()) or "-"))
     (out / "summary.md").write_text("\n".join(lines) + "\n")
