@@ -8,9 +8,12 @@ cause any divergence issues". Here that is a grid search:
     cells    every (alpha, options), each run on --seeds tuning seeds for the config's steps
     score    the mean one-step cost over the whole run (the area under the learning curve: low
              when the cost falls fast and stays low), averaged over seeds
-    choice   the lowest score among cells where no seed diverged; if its alpha is the largest or
-             smallest of the grid, the grid extends by the same number of factors of 2 on that
-             side (at most --extend times), so the optimum is bracketed
+    stable   below the smallest step size at which a tuning seed diverged, and not the largest
+             of those (a margin: the final run has more seeds than the tuning)
+    bracket  if the best stable alpha is the largest or smallest tried, the grid extends by as
+             many factors of 2 on that side (at most --extend times)
+    refine   then the same number of step sizes in quarter octaves (2^(1/4)) around the best
+    choice   the lowest score among stable cells, over all option settings
 
 Tuning seeds come from root seed ``cfg.seed + 1000`` (``--seed``), not the experiment's, so the
 final run is not scored on the seeds it was tuned on. All alphas of one option setting share one
@@ -24,6 +27,7 @@ from __future__ import annotations
 import itertools
 import re
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -87,52 +91,70 @@ def parse_grid(items) -> dict[str, list]:
     return grid
 
 
-def tune(cfg, name: str, grid: dict, seeds: int, factors, extend: int, seed: int, log=print):
-    """Run the grid for method ``name`` of ``cfg``. Returns a dict with the choice and the table.
+def pick(tried: dict) -> float | None:
+    """The exponent with the lowest score among stable ones, or None. tried: exponent ->
+    (alpha, score, diverged seeds). Stable: below the smallest step size at which any tuning
+    seed diverged, and not the largest of those (a margin against seeds the tuning did not
+    see); all are stable when none diverged."""
+    exps = sorted(tried)
+    bad = [j for j in exps if tried[j][2] > 0]
+    ok = exps if not bad else [j for j in exps if j < bad[0]][:-1]
+    return min(ok, key=lambda j: tried[j][1]) if ok else None
 
-    grid: option name -> values; factors: exponents j of alpha0 * 2^j."""
+
+def tune(cfg, name: str, grid: dict, seeds: int, factors, extend: int, seed: int, log=print):
+    """Run the grid for method ``name`` of ``cfg`` (module docstring). Returns a dict with the
+    choice ("alpha", "options", "score") and "rows": (alpha, options, score, diverged, chosen
+    candidate) per cell. grid: option name -> values; factors: exponents j of alpha0 * 2^j."""
     from pgsd_jax import experiment
 
     method = cfg.method[name]
     problem = experiment.build_problem(cfg)
     n_updates = cfg.steps // problem.H
     keys = jax.random.split(jax.random.PRNGKey(seed), seeds)
-    factors = sorted(factors)
-    rows = []  # (alpha, options, score, n_bad)
+    factors = sorted(float(f) for f in factors)
+    width = len(factors)
+    fine = [(i - (width - 1) / 2) / 4 for i in range(width)]  # quarter octaves, same block size
+    rows, best_rows = [], []
     names = list(grid)
     for combo in itertools.product(*(grid[k] for k in names)):
         options = dict(method.options) | dict(zip(names, combo, strict=True))
         start = time.perf_counter()
         run = grid_learner(problem, method, options, n_updates)
-        exps = list(factors)
-        tried = []
-        for round_ in range(extend + 1):
+        tried: dict[float, tuple] = {}
+
+        def evaluate(exps, run=run, tried=tried):
             alphas = method.alpha * 2.0 ** np.asarray(exps, np.float64)
             score, n_bad = scores(*jax.device_get(run(jnp.asarray(alphas), keys)))
-            tried += list(zip(exps, alphas, score, n_bad, strict=True))
-            tried.sort()
-            best = min(tried, key=lambda r: r[2])
-            if not np.isfinite(best[2]) or round_ == extend:
-                break
-            width = len(factors)
-            if best[0] == tried[-1][0] and n_bad[-1] == 0:  # best at the top edge: go up
-                exps = [tried[-1][0] + i for i in range(1, width + 1)]
-            elif best[0] == tried[0][0]:  # best at the bottom edge: go down
-                exps = [tried[0][0] - i for i in range(width, 0, -1)]
+            for e, a, sc, bad in zip(exps, alphas, score, n_bad, strict=True):
+                tried.setdefault(e, (float(a), float(sc), int(bad)))
+
+        evaluate(factors)
+        for _ in range(extend):  # bracket the optimum
+            best, exps = pick(tried), sorted(tried)
+            if best is not None and best == exps[-1]:
+                evaluate([exps[-1] + i for i in range(1, width + 1)])
+            elif best is not None and best == exps[0]:
+                evaluate([exps[0] - i for i in range(width, 0, -1)])
             else:
                 break
-        for _, alpha, sc, bad in tried:
-            rows.append((float(alpha), options, float(sc), int(bad)))
+        best = pick(tried)
+        if best is not None:  # refine around it in quarter octaves
+            evaluate([best + f for f in fine])
+            best = pick(tried)
+        for j in sorted(tried):
+            rows.append(tried[j][:1] + (options,) + tried[j][1:] + (j == best,))
+        if best is not None:
+            best_rows.append((tried[best][0], options, tried[best][1]))
         log(
             f"[{name}] {_fmt_options(dict(zip(names, combo, strict=True))) or 'alpha only'}: "
             f"{len(tried)} step sizes x {seeds} seeds in {time.perf_counter() - start:.1f} s"
         )
-    finite = [r for r in rows if np.isfinite(r[2])]
-    if not finite:
+    if not best_rows:
         raise ValueError(
             f"tune: every setting of {name} diverged on some seed; widen the grid (--factors)"
         )
-    alpha, options, score, _ = min(finite, key=lambda r: r[2])
+    alpha, options, score = min(best_rows, key=lambda r: r[2])
     return {"alpha": alpha, "options": options, "score": score, "rows": rows, "grid": grid}
 
 
@@ -247,9 +269,10 @@ def cmd_tune(args) -> int:
     seed = cfg.seed + TUNE_SEED_OFFSET if args.seed is None else args.seed
     res = tune(cfg, name, grid, args.seeds, factors, args.extend, seed, log=_err)
     print(f"{'alpha':>12} {'options':<28} {'mean cost':>11} diverged")
-    for alpha, options, score, bad in sorted(res["rows"], key=lambda r: (str(r[1]), r[0])):
+    for alpha, options, score, bad, best in res["rows"]:
         shown = _fmt_options({k: options[k] for k in grid})
-        print(f"{alpha:12.5g} {shown:<28} {score:11.4e} {bad}/{args.seeds}")
+        mark = "  <- best of these options" if best else ""
+        print(f"{alpha:12.5g} {shown:<28} {score:11.4e} {bad}/{args.seeds}{mark}")
     chosen = {"alpha": res["alpha"]} | {k: res["options"][k] for k in grid}
     print(f"chosen for {name}: {_fmt_options(chosen)} (mean cost {res['score']:.4e})")
     if args.write:
@@ -257,14 +280,17 @@ def cmd_tune(args) -> int:
         if args.seeds != 5:
             command += f" --seeds {args.seeds}"
         grid_text = "; ".join(f"{k} in {{{', '.join(map(str, v))}}}" for k, v in grid.items())
-        comment = [
-            f"`{command}` chose these: the lowest mean cost over {cfg.steps} steps,",
-            f"averaged over {args.seeds} tuning seeds (root seed {seed}), among settings with",
-            f"no diverged seed; step sizes {cfg.method[name].alpha:g} * 2^j, j in "
-            f"{min(factors)}..{max(factors)} (extended at an edge)"
+        text = (
+            f"`{command}` chose these: the lowest mean cost over {cfg.steps} steps, averaged "
+            f"over {args.seeds} tuning seeds (root seed {seed}), among stable settings (below "
+            f"the smallest step size where a seed diverged, less the largest of those); "
+            f"step sizes "
+            f"{cfg.method[name].alpha:g} * 2^j, j = {min(factors)}..{max(factors)}, extended "
+            f"at an edge, then refined in quarter octaves"
             + (f"; {grid_text}" if grid_text else "")
-            + ".",
-        ]
+            + f". Mean cost of the choice: {res['score']:.3e}."
+        )
+        comment = textwrap.wrap(text, 100 - len(COMMENT))
         write_method_table(path, name, chosen, comment)
         print(f"wrote [method.{name}] of {path}")
     return 0

@@ -6,6 +6,8 @@
 Each section prints its measurements and the ratios its issue targets. Sections:
     arm   learner env-steps/s (PGSD, exact) at 20 and 1000 seeds against native MuJoCo C
           forward-only throughput on the same MJCF; wall time of the default `pgsd run`.
+    baselines  per method of Fig. 4/5 on the arm at 20 seeds: simulator steps and wall time per
+          update (after compiling), as ratios to PGSD, measured in one run; LQR's planning time.
 """
 
 from __future__ import annotations
@@ -61,7 +63,46 @@ def section_arm(args) -> None:
     print(f"peak resident memory (this process or the run): {benchmark.peak_rss_gib():.2f} GiB")
 
 
-SECTIONS = {"arm": section_arm}
+def section_baselines(args) -> None:
+    import jax
+
+    from pgsd_jax import controllers, estimators
+    from pgsd_jax.config import MethodConfig
+
+    cfg = config.load(config.default_config_path())
+    problem = experiment.build_problem(cfg)
+    seeds, steps = 20, 1000
+    updates = steps // problem.H
+    print(f"== baselines (arm, {seeds} seeds x {steps} steps; per update = all seeds at once) ==")
+    rows = {}
+    for name in ("pgsd", "exact", "reinforce", "reinforce_noreset", "finite_diff"):
+        method = cfg.method[name]
+        r = benchmark.learner_rate(problem, method, seeds, steps)
+        sim = estimators.steps_per_update(method.make()[0], problem)
+        rows[name] = (sim, r.seconds / updates)
+        print(
+            f"{name:>18}  {sim:6.0f} sim steps/update  {1e3 * r.seconds / updates:8.3f} ms/update"
+            f"  (compile {r.compile_s:5.1f} s)"
+        )
+    sim0, t0 = rows["pgsd"]
+    for name, (sim, t) in rows.items():
+        print(f"ratio to PGSD  {name:>18}: sim steps {sim / sim0:6.1f}x  wall time {t / t0:6.2f}x")
+    ctrl = MethodConfig("lqr", options=dict(cfg.method["lqr"].options)).make_controller()
+    start = time.perf_counter()
+    gains = ctrl.plan(problem, steps)
+    plan_s = time.perf_counter() - start
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    run = jax.jit(jax.vmap(lambda k: controllers.execute(problem, ctrl, gains, k, updates)))
+    jax.block_until_ready(run(keys))
+    best = benchmark.best_of(lambda: run(keys))
+    print(
+        f"lqr: plan (linearise {steps} steps + Riccati, compile included) {plan_s:.1f} s; "
+        f"execution {1e3 * best / updates:.3f} ms per {problem.H} steps, "
+        f"{best / updates / t0:.2f}x PGSD's update"
+    )
+
+
+SECTIONS = {"arm": section_arm, "baselines": section_baselines}
 
 
 def main() -> None:

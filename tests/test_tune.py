@@ -33,15 +33,26 @@ def test_grid_scores_equal_separate_runs_and_diverged_cells_are_out(tmp_path):
     cfg = config.load(path)
     # 1.0 * 2^j: 0.25 and 0.5 learn; 2^7 = 128 and 256 diverge on the linear system.
     res = tune.tune(cfg, "pgsd", {}, seeds=2, factors=[-2, -1, 7, 8], extend=0, seed=5)
-    rows = {alpha: (score, bad) for alpha, _, score, bad in res["rows"]}
+    rows = {alpha: (score, bad) for alpha, _, score, bad, _ in res["rows"]}
     assert rows[128.0][1] > 0 and rows[256.0][1] > 0 and not np.isfinite(rows[128.0][0])
+    assert len(rows) == 8  # 4 step sizes, then 4 more in quarter octaves around the best
     keys = jax.random.split(jax.random.PRNGKey(5), 2)
     problem = experiment.build_problem(cfg)
-    for alpha in (0.25, 0.5):
+    for alpha in (0.25, 0.5, res["alpha"]):
         method = config.MethodConfig("pgsd", alpha=alpha)
         result, _ = experiment.learn(problem, method, keys, cfg.steps)
         np.testing.assert_allclose(rows[alpha][0], result.cost.mean(), rtol=1e-5)
-    assert res["alpha"] == min((0.25, 0.5), key=lambda a: rows[a][0])
+    # Stable: below the smallest diverging step size (128), less the largest of those (0.5).
+    stable = sorted(a for a in rows if a < 128.0)[:-1]
+    assert 0.5 not in stable and res["alpha"] == min(stable, key=lambda a: rows[a][0])
+
+
+def test_stable_step_sizes_stay_a_grid_point_below_the_first_divergence():
+    tried = {0.0: (1.0, 0.5, 0), 1.0: (2.0, 0.3, 0), 2.0: (4.0, 0.2, 1), 3.0: (8.0, 0.1, 0)}
+    assert tune.pick(tried) == 0.0  # 2.0 diverged, 1.0 is next to it, 3.0 is above it
+    tried[2.0] = (4.0, 0.2, 0)
+    assert tune.pick(tried) == 3.0  # nothing diverged: the lowest score wins
+    assert tune.pick({0.0: (1.0, np.inf, 2)}) is None
 
 
 def test_an_edge_optimum_extends_the_grid_and_the_choice_is_written(tmp_path, capsys):
@@ -62,7 +73,7 @@ def test_an_edge_optimum_extends_the_grid_and_the_choice_is_written(tmp_path, ca
     # Tuning again (around the new alpha) replaces the comment instead of stacking another.
     assert cli.main(args + ["--extend", "0", "--write"]) == 0
     assert path.read_text().count("# tune: `pgsd tune") == 1
-    np.testing.assert_allclose(config.load(path).method["pgsd"].alpha, chosen * 2.0**-11, 1e-5)
+    assert config.load(path).method["pgsd"].alpha < chosen  # the new grid is all below it
 
 
 def test_tune_rejects_bad_input(tmp_path, capsys):

@@ -1,0 +1,50 @@
+"""The baselines on the MJX arm end to end: `pgsd run` with REINFORCE, finite differences and
+LQR writes the core's result keys, the paper's Fig. 4 and 5 and summary.md."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from pgsd_jax import cli, files
+
+METHODS = ["pgsd", "reinforce", "reinforce_noreset", "finite_diff", "lqr"]
+
+
+@pytest.mark.slow
+def test_pgsd_run_with_the_baselines_writes_figures_and_summary(tmp_path):
+    out = tmp_path / "run"
+    seeds, steps = 2, 50
+    args = ["run", "--seeds", str(seeds), "--steps", str(steps), "--methods", ",".join(METHODS)]
+    assert cli.main(args + ["--out", str(out), "--quiet"]) == 0
+    results = files.load_npz(out / "results.npz")
+    meta = json.loads((out / "meta.json").read_text())
+    for m in METHODS:
+        assert results[f"{m}_cost"].shape == (seeds, steps)
+        assert results[f"{m}_diverged"].shape == (seeds,)
+        assert results[f"{m}_eval_cost"].shape == (seeds,)
+        assert results[f"{m}_xy"].shape == (seeds, steps, 2)
+        assert results[f"{m}_theta_hist"].shape[:1] == (seeds,)
+    assert results["pgsd_theta"].shape == (seeds, 7, 2)
+    assert results["lqr_theta"].shape == (seeds, steps, 4 + 1, 2)
+    H = 5
+    K = meta["config"]["method"]["reinforce"]["options"]["K"]
+    assert meta["steps_per_update"] == {
+        "pgsd": H,
+        "reinforce": (1 + K) * H,
+        "reinforce_noreset": H,
+        "finite_diff": (1 + 2 * 14) * H,
+        "lqr": H,
+    }
+    assert meta["n_params"] == {"pgsd": 14, "reinforce": 14, "reinforce_noreset": 14,
+                                "finite_diff": 14, "lqr": steps * 2 * (4 + 1)}  # fmt: skip
+    # LQR on the model it linearised: far below the initial PD controller (noise floor).
+    assert np.all(results["lqr_eval_cost"] < 0.01 * results["pd_eval_cost"])
+    assert not results["lqr_diverged"].any()
+    for png in ("fig4.png", "fig5.png"):
+        assert (out / png).stat().st_size > 10_000
+    summary = (out / "summary.md").read_text()
+    for m in METHODS:
+        assert f"| {m} |" in summary
