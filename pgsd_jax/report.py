@@ -150,6 +150,7 @@ def write_summary(out: str | Path, last: int) -> Path:
         "Parameters: the policy's free entries; for lqr, its time-varying gains and feedforward "
         "(T m (n + 1)).",
     ]
+    lines += comparisons(results, cfg["methods"])
     lines += ["", "Settings:"]
     for name in cfg["methods"]:
         m = cfg["method"].get(name, {})
@@ -160,6 +161,34 @@ def write_summary(out: str | Path, last: int) -> Path:
         lines.append(f"- {name}: " + (", ".join(f"{k} = {v}" for k, v in shown.items()) or "-"))
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     return out / "summary.md"
+
+
+def comparisons(results: dict, methods, reference: str = "pgsd", bin: int = BIN) -> list[str]:
+    """Lines comparing ``reference``'s curve with each other method's: in how many 20-step bins
+    its mean lies inside the other's 95% CI band, and the ratio of mean costs over the run."""
+    if f"{reference}_cost" not in results:
+        return []
+
+    def curve(name):
+        cost = np.array(results[f"{name}_cost"], np.float64)
+        cost[np.asarray(results[f"{name}_diverged"], bool)] = np.nan
+        return cost, stats.mean_ci(stats.binned(cost, bin))
+
+    ref_cost, (ref_mean, _, _) = curve(reference)
+    lines = ["", f"Curves against {reference} ({bin}-step bins):", ""]
+    for name in methods:
+        if name == reference:
+            continue
+        cost, (mean, lo, hi) = curve(name)
+        inside = int(np.sum((ref_mean >= lo) & (ref_mean <= hi)))
+        ratio = np.nanmean(ref_cost) / np.nanmean(cost) if np.isfinite(cost).any() else np.nan
+        lines.append(
+            f"- {reference}'s mean inside {name}'s 95% band in {inside} of {len(mean)} bins; "
+            f"below the band in {int(np.sum(ref_mean < lo))}, above in "
+            f"{int(np.sum(ref_mean > hi))}; mean cost over the run {reference} / {name} = "
+            f"{ratio:.3g}"
+        )
+    return lines
 
 
 def _horizon(meta) -> str:

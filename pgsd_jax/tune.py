@@ -10,10 +10,10 @@ cause any divergence issues". Here that is a grid search:
              when the cost falls fast and stays low), averaged over seeds
     stable   below the smallest step size at which a tuning seed diverged, and not the largest
              of those (a margin: the final run has more seeds than the tuning)
-    bracket  if the best stable alpha is the largest or smallest tried, the grid extends by as
-             many factors of 2 on that side (at most --extend times)
-    refine   then the same number of step sizes in quarter octaves (2^(1/4)) around the best
-    choice   the lowest score among stable cells, over all option settings
+    bracket  if the best alpha below the first divergence is the largest or smallest tried, the
+             grid extends by as many factors of 2 on that side (at most --extend times)
+    refine   then the same number of step sizes in quarter octaves (2^(1/4)) around that best
+    choice   the lowest score among stable cells (after refining), over all option settings
 
 Tuning seeds come from root seed ``cfg.seed + 1000`` (``--seed``), not the experiment's, so the
 final run is not scored on the seeds it was tuned on. All alphas of one option setting share one
@@ -91,14 +91,14 @@ def parse_grid(items) -> dict[str, list]:
     return grid
 
 
-def pick(tried: dict) -> float | None:
+def pick(tried: dict, margin: bool = True) -> float | None:
     """The exponent with the lowest score among stable ones, or None. tried: exponent ->
     (alpha, score, diverged seeds). Stable: below the smallest step size at which any tuning
-    seed diverged, and not the largest of those (a margin against seeds the tuning did not
-    see); all are stable when none diverged."""
+    seed diverged and, with ``margin``, not the largest of those (against seeds the tuning did
+    not see); all are stable when none diverged."""
     exps = sorted(tried)
     bad = [j for j in exps if tried[j][2] > 0]
-    ok = exps if not bad else [j for j in exps if j < bad[0]][:-1]
+    ok = exps if not bad else [j for j in exps if j < bad[0]][: -1 if margin else None]
     return min(ok, key=lambda j: tried[j][1]) if ok else None
 
 
@@ -131,15 +131,15 @@ def tune(cfg, name: str, grid: dict, seeds: int, factors, extend: int, seed: int
 
         evaluate(factors)
         for _ in range(extend):  # bracket the optimum
-            best, exps = pick(tried), sorted(tried)
+            best, exps = pick(tried, margin=False), sorted(tried)
             if best is not None and best == exps[-1]:
                 evaluate([exps[-1] + i for i in range(1, width + 1)])
             elif best is not None and best == exps[0]:
                 evaluate([exps[0] - i for i in range(width, 0, -1)])
             else:
                 break
-        best = pick(tried)
-        if best is not None:  # refine around it in quarter octaves
+        best = pick(tried, margin=False)
+        if best is not None:  # refine around it in quarter octaves, then keep the margin
             evaluate([best + f for f in fine])
             best = pick(tried)
         for j in sorted(tried):

@@ -42,9 +42,12 @@ def test_grid_scores_equal_separate_runs_and_diverged_cells_are_out(tmp_path):
         method = config.MethodConfig("pgsd", alpha=alpha)
         result, _ = experiment.learn(problem, method, keys, cfg.steps)
         np.testing.assert_allclose(rows[alpha][0], result.cost.mean(), rtol=1e-5)
-    # Stable: below the smallest diverging step size (128), less the largest of those (0.5).
+    # Refined around 0.5 (the best below the first divergence, 128); stable: below 128, less
+    # the largest of those.
+    for a in (0.5 * 2**0.375, 0.5 * 2**-0.375):  # 4 step sizes: offsets of 1/8 and 3/8 octave
+        assert np.isclose(list(rows), a, rtol=1e-9).any()
     stable = sorted(a for a in rows if a < 128.0)[:-1]
-    assert 0.5 not in stable and res["alpha"] == min(stable, key=lambda a: rows[a][0])
+    assert res["alpha"] == min(stable, key=lambda a: rows[a][0])
 
 
 def test_stable_step_sizes_stay_a_grid_point_below_the_first_divergence():
