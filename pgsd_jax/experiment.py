@@ -128,14 +128,16 @@ def learn(
     return result, time.perf_counter() - start
 
 
-def control(problem: Problem, method: MethodConfig, keys, steps: int, progress=None):
+def control(problem: Problem, method: MethodConfig, keys, steps: int, progress=None, horizon=None):
     """Run a non-learning controller over all seeds with the learners' noise.
 
-    Returns (Result as numpy arrays, wall seconds, the controller, its gains). Costs read NaN
-    from the window where a seed's cost first exceeds ``problem.diverge_cost`` (as learners)."""
+    horizon: steps its plan must cover (default ``steps``; more when an evaluation pass is
+    longer than the run). Returns (Result as numpy arrays, wall seconds, the controller, its
+    gains). Costs read NaN from the window where a seed's cost first exceeds
+    ``problem.diverge_cost`` (as learners)."""
     controller = method.make_controller()
     start = time.perf_counter()
-    gains = controller.plan(problem, steps)
+    gains = controller.plan(problem, max(steps, horizon or steps))
     n_updates = steps // problem.H
     run = jax.jit(
         jax.vmap(
@@ -289,7 +291,7 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True
         method = cfg.method.get(name) or MethodConfig(name)
         if is_controller(name):
             result, wall, controller, gains = control(
-                problem, method, keys, cfg.steps, Progress(label, cfg.steps, progress)
+                problem, method, keys, cfg.steps, Progress(label, cfg.steps, progress), n_eval
             )
             meta["steps_per_update"][name] = problem.H  # the plant only; no update
             meta["n_params"][name] = controller.n_params(gains)

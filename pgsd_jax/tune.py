@@ -10,8 +10,9 @@ cause any divergence issues". Here that is a grid search:
              when the cost falls fast and stays low), averaged over seeds
     stable   below the smallest step size at which a tuning seed diverged, and not the largest
              of those (a margin: the final run has more seeds than the tuning)
-    bracket  if the best alpha below the first divergence is the largest or smallest tried, the
-             grid extends by as many factors of 2 on that side (at most --extend times)
+    bracket  if the best alpha below the first divergence is the largest or smallest tried (or
+             even the smallest diverged), the grid extends by as many factors of 2 on that side
+             (at most --extend times)
     refine   then the same number of step sizes in quarter octaves (2^(1/4)) around that best
     choice   the lowest score among stable cells (after refining), over all option settings
 
@@ -134,7 +135,7 @@ def tune(cfg, name: str, grid: dict, seeds: int, factors, extend: int, seed: int
             best, exps = pick(tried, margin=False), sorted(tried)
             if best is not None and best == exps[-1]:
                 evaluate([exps[-1] + i for i in range(1, width + 1)])
-            elif best is not None and best == exps[0]:
+            elif best is None or best == exps[0]:  # best at the bottom, or all diverged
                 evaluate([exps[0] - i for i in range(width, 0, -1)])
             else:
                 break

@@ -28,7 +28,8 @@ def test_pgsd_run_with_the_baselines_writes_figures_and_summary(tmp_path):
         assert results[f"{m}_xy"].shape == (seeds, steps, 2)
         assert results[f"{m}_theta_hist"].shape[:1] == (seeds,)
     assert results["pgsd_theta"].shape == (seeds, 7, 2)
-    assert results["lqr_theta"].shape == (seeds, steps, 4 + 1, 2)
+    T = 500  # the plan covers the run and the 500-step evaluation pass
+    assert results["lqr_theta"].shape == (seeds, T, 4 + 1, 2)
     H = 5
     K = meta["config"]["method"]["reinforce"]["options"]["K"]
     assert meta["steps_per_update"] == {
@@ -39,7 +40,7 @@ def test_pgsd_run_with_the_baselines_writes_figures_and_summary(tmp_path):
         "lqr": H,
     }
     assert meta["n_params"] == {"pgsd": 14, "reinforce": 14, "reinforce_noreset": 14,
-                                "finite_diff": 14, "lqr": steps * 2 * (4 + 1)}  # fmt: skip
+                                "finite_diff": 14, "lqr": T * 2 * (4 + 1)}  # fmt: skip
     # LQR on the model it linearised: far below the initial PD controller (noise floor).
     assert np.all(results["lqr_eval_cost"] < 0.01 * results["pd_eval_cost"])
     assert not results["lqr_diverged"].any()
