@@ -73,8 +73,8 @@ def check_method_name(name: str) -> None:
 
     if name not in estimators.names() and name not in controllers.names():
         raise ValueError(
-            f"method: unknown method {name!r}; expected an estimator of {estimators.names()} "
-            f"or a controller of {controllers.names()}"
+            f"method: unknown estimator {name!r}; expected one of {estimators.names()} "
+            f"(or a controller of {controllers.names()})"
         )
 
 

@@ -131,7 +131,7 @@ def test_bad_lqr_input_gives_clear_errors():
         config.from_dict(raw)
     raw["method"].pop("lqr")
     raw["methods"] = ["pgsd", "lqx"]
-    with pytest.raises(ValueError, match=r"unknown method 'lqx'.*controller of \['lqr'\]"):
+    with pytest.raises(ValueError, match=r"unknown estimator 'lqx'.*controller of \['lqr'\]"):
         config.from_dict(raw)
 
 
