@@ -100,7 +100,13 @@ def _add_analysis(sub) -> None:
     _add_suggest_s(sub)
 
 
-COMMANDS = [_add_run, _add_analysis]
+def _add_tune(sub) -> None:
+    from pgsd_jax.tune import _add_tune as add
+
+    add(sub)
+
+
+COMMANDS = [_add_run, _add_tune, _add_analysis]
 
 
 def main(argv=None) -> int:

@@ -16,7 +16,7 @@ from pgsd_jax.learn import make_learner
 from pgsd_jax.rollout import rollout
 
 
-@pytest.mark.parametrize("space", ["theta", "control"])
+@pytest.mark.parametrize("space", ["coordinate", "control"])
 def test_finite_differences_equal_the_exact_gradient_on_the_linear_system(space):
     with jax.enable_x64(True):
         problem = linear.build(linear.Config())
@@ -25,17 +25,17 @@ def test_finite_differences_equal_the_exact_gradient_on_the_linear_system(space)
         zero = jnp.zeros(problem.task.m)
         trace, _ = rollout(problem, theta, x0, jnp.int32(3), zero, jax.random.PRNGKey(0), problem.H)
         exact = np.asarray(exact_gradient(problem, theta, trace, "replay"))
-        est = estimators.make("finite_diff", h=1e-5, space=space)
+        est = estimators.make("finite_diff", sigma=1e-5, directions=space)
         fd = np.asarray(est.gradient(problem, theta, trace, None))
         assert np.abs(exact).max() > 1e-3
         np.testing.assert_allclose(fd, exact, rtol=1e-6, atol=1e-9)
 
 
 def test_finite_diff_options_are_checked():
-    with pytest.raises(ValueError, match="method.finite_diff.space"):
-        estimators.make("finite_diff", space="both")
-    with pytest.raises(ValueError, match="method.finite_diff.h"):
-        estimators.make("finite_diff", h=0.0)
+    with pytest.raises(ValueError, match="method.finite_diff.directions"):
+        estimators.make("finite_diff", directions="both")
+    with pytest.raises(ValueError, match="method.finite_diff.sigma"):
+        estimators.make("finite_diff", sigma=0.0)
 
 
 def test_task_info_is_logged_per_update_and_absent_when_the_task_has_none(linear_problem):

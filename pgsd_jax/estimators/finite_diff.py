@@ -1,16 +1,26 @@
-"""Finite differences of the window's cost with common random numbers (PEGASUS-style).
+"""Finite differences of the H-step cost with common random numbers (PEGASUS), with resets.
 
-Each perturbed window is replayed from the executed window's start state x0 with its recorded
-noise (the same random numbers), so the difference measures the effect of the perturbation
-alone. Two spaces, picked by ``space``:
+Each update resets the simulator to the executed window's start (trace.x0 at step trace.t[0],
+with trace.u_prev) and replays the window with perturbed parameters and the window's own
+recorded noise trace.w: both sides of every difference see identical noise (Ng & Jordan's
+PEGASUS), so the difference measures theta alone. J(theta) is the replayed window cost.
 
-* ``"theta"``:   g_ij = (J(theta + h E_ij) - J(theta - h E_ij)) / (2 h H)      2 k m replays
-* ``"control"``: grad_u_t = (J(delta = +h e_t) - J(delta = -h e_t)) / (2 h), then
-                 g = 1/H sum_t phi_t grad_u_t^T (the exact estimator's formula)  2 H m replays
+* ``directions="coordinate"``: central differences along each of the k m parameters,
+      g_ij = (J(theta + h E_ij) - J(theta - h E_ij)) / (2 h) / H,      h = sigma,
+  2 k m replays per update; with CRN this is the exact gradient of the window up to O(h^2).
+* ``directions="random"`` (weight perturbation): K Gaussian directions delta ~ N(0, sigma^2 I)
+  (zero on masked parameters),
+      g = 1/K sum_k (J(theta + delta_k) - J(theta - delta_k)) / (2 sigma^2) delta_k / H,
+  2 K replays; E[g] is the exact g where J is quadratic in theta (E[delta delta^T] = sigma^2 I).
+* ``directions="control"``: central differences of the window's cost along each control of
+  each step, delta = +/- h e_t added to u_t (the policy responding later), then the exact
+  estimator's formula g = 1/H sum_t phi_t grad_u_t^T; 2 H m replays, the cheap one when H*m is
+  small (the quadruped's jump: H = 1, m = 1). h = sigma in the control's units.
 
-Both tend to the exact gradient (1/H) dJ/dtheta as h -> 0 where J is smooth. Where J jumps
-(contact events, a discrete outcome) they measure its slope over [-h, h] instead, which is why
-h is an option. With H = 1 the control space is the cheap one (2 m replays).
+Where J jumps (contact events, a discrete outcome) these measure its slope over [-h, h] rather
+than a derivative, which is why the size is an option.
+
+The 1/H puts g on Algorithm 1's scale, like every estimator here.
 """
 
 from __future__ import annotations
@@ -20,37 +30,57 @@ import jax.numpy as jnp
 
 from pgsd_jax.estimators import Estimator
 from pgsd_jax.estimators.pgsd import policy_gradient
+from pgsd_jax.estimators.reinforce import check_count, check_sigma
 from pgsd_jax.rollout import replay_cost
 
-SPACES = ("theta", "control")
+Array = jax.Array
+DIRECTIONS = ("coordinate", "random", "control")
 
 
-def finite_diff_gradient(problem, theta, trace, h: float, space: str):
-    """Central-difference estimate of (1/H) dJ/dtheta on a trace's window. Returns (k, m)."""
-    if space == "theta":
-        k, m = theta.shape
-        E = jnp.eye(k * m, dtype=theta.dtype).reshape(k * m, k, m)
-        J = jax.vmap(lambda e: replay_cost(problem, theta + h * e, trace))
-        diff = (J(E) - J(-E)) / (2 * h)
-        return diff.reshape(k, m) / problem.H
-    H, m = trace.w.shape
-    E = jnp.eye(H * m, dtype=trace.w.dtype).reshape(H * m, H, m)
-    J = jax.vmap(lambda d: replay_cost(problem, theta, trace, h * d))
-    grad_u = ((J(E) - J(-E)) / (2 * h)).reshape(H, m)
-    return policy_gradient(trace.phi, grad_u)
+def two_sided_costs(problem, theta, trace, deltas) -> tuple[Array, Array]:
+    """(J(theta + delta_i), J(theta - delta_i)) for each delta_i, both replaying trace.w from
+    trace.x0 (common random numbers). deltas: (N, k, m) -> two (N,) arrays."""
+    J = jax.vmap(lambda d: replay_cost(problem, theta + d, trace))
+    return J(deltas), J(-deltas)
 
 
-def finite_diff(h: float = 1e-3, space: str = "theta") -> Estimator:
-    """Central finite differences with common random numbers as an :class:`Estimator`.
+def coordinate_deltas(problem, h: float) -> Array:
+    """h E_ij for every parameter (i, j): (k m, k, m)."""
+    k, m = problem.theta0.shape
+    return h * jnp.eye(k * m, dtype=problem.theta0.dtype).reshape(k * m, k, m)
 
-    h: the perturbation (in theta's units, or in the control's for space="control").
-    ``replays`` is NaN: the count depends on the problem (2 k m or 2 H m windows)."""
-    if space not in SPACES:
-        raise ValueError(f"method.finite_diff.space: expected one of {SPACES}, got {space!r}")
-    if not isinstance(h, int | float) or isinstance(h, bool) or not h > 0:
-        raise ValueError(f"method.finite_diff.h: expected a positive number, got {h!r}")
+
+def finite_diff(sigma: float = 0.01, K: int = 7, directions: str = "coordinate") -> Estimator:
+    """Central finite differences with CRN. sigma: perturbation size (> 0): the step h of
+    coordinate or control differences, or the standard deviation of random directions; K:
+    random directions per update (>= 1, used with directions='random'); directions:
+    'coordinate', 'random' or 'control'."""
+    sigma = check_sigma("finite_diff", sigma)
+    K = check_count("finite_diff", "K", K, 1)
+    if directions not in DIRECTIONS:
+        raise ValueError(
+            f"method.finite_diff.directions: expected one of {DIRECTIONS}, got {directions!r}"
+        )
 
     def gradient(problem, theta, trace, key):
-        return finite_diff_gradient(problem, theta, trace, float(h), space)
+        H = problem.H
+        if directions == "coordinate":
+            deltas = coordinate_deltas(problem, sigma)
+            plus, minus = two_sided_costs(problem, theta, trace, deltas)
+            return ((plus - minus) / (2 * sigma * H)).reshape(theta.shape)
+        if directions == "control":
+            m = trace.w.shape[1]
+            E = sigma * jnp.eye(H * m, dtype=trace.w.dtype).reshape(H * m, H, m)
+            J = jax.vmap(lambda d: replay_cost(problem, theta, trace, d))
+            grad_u = ((J(E) - J(-E)) / (2 * sigma)).reshape(H, m)
+            return policy_gradient(trace.phi, grad_u)
+        deltas = sigma * jax.random.normal(key, (K,) + theta.shape, theta.dtype) * problem.mask
+        plus, minus = two_sided_costs(problem, theta, trace, deltas)
+        return jnp.einsum("n,nkm->km", plus - minus, deltas) / (2 * K * sigma**2 * H)
 
-    return Estimator("finite_diff", gradient, replays=float("nan"))
+    def replays(problem):
+        if directions == "control":
+            return 2.0 * problem.H * problem.task.m
+        return 2.0 * problem.theta0.size if directions == "coordinate" else 2.0 * K
+
+    return Estimator("finite_diff", gradient, sigma=0.0, replays=replays)
