@@ -1,6 +1,7 @@
 """The ``pgsd`` command.
 
     pgsd run [CONFIG] [--seeds N] [--steps T] [--methods pgsd,exact] [--out DIR] [--set K=V]
+    pgsd sweep SWEEP.toml [--out DIR] ...; pgsd table DIR; pgsd plot DIR   (pgsd_jax.sweep_cli)
 
 Bad input (an unknown task, method or key, a wrong shape of S, a non-positive step size) is
 reported as ``pgsd: error: ...`` with exit status 2 before anything is compiled.
@@ -31,6 +32,11 @@ def _add_run(sub) -> None:
         help="override any config key, e.g. --set method.pgsd.alpha=3 (repeatable)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument(
+        "--devices",
+        type=int,
+        help="shard the seeds over this many JAX devices (default: unsharded, one device)",
+    )
     p.set_defaults(handler=cmd_run)
 
 
@@ -73,12 +79,13 @@ def summary_lines(results: dict, methods, last: int) -> list[str]:
 
 def cmd_run(args) -> int:
     import envs
-    from pgsd_jax import experiment, plot
+    from pgsd_jax import experiment, plot, shard
 
     path, cfg = resolve_config(args)
     out = Path(args.out) if args.out else Path("runs") / path.stem
     start = time.perf_counter()
-    results = experiment.run_experiment(cfg, out, progress=not args.quiet)
+    mesh = None if args.devices is None else shard.seed_mesh(args.devices)
+    results = experiment.run_experiment(cfg, out, progress=not args.quiet, mesh=mesh)
     plot.curves(out, cfg.methods, title=f"{cfg.task}: average cost, 95% CI over {cfg.seeds} seeds")
     plot.trajectories(out, cfg.methods)
     task_figures = getattr(envs.load(cfg.task), "figures", None)
@@ -93,7 +100,9 @@ def cmd_run(args) -> int:
     return 0
 
 
-COMMANDS = [_add_run]
+from pgsd_jax.sweep_cli import _add_plot, _add_sweep, _add_table  # noqa: E402
+
+COMMANDS = [_add_run, _add_sweep, _add_table, _add_plot]
 
 
 def main(argv=None) -> int:

@@ -25,8 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from pgsd_jax import files
-from pgsd_jax.config import ExperimentConfig, check_array, repo_root
+from pgsd_jax import files, shard
+from pgsd_jax.config import ExperimentConfig, MethodConfig, check_array, repo_root
 from pgsd_jax.learn import finish, make_learner
 from pgsd_jax.problem import Problem, make_problem
 from pgsd_jax.rollout import rollout, trace_costs
@@ -91,26 +91,62 @@ class Progress:
         print(line, end=end, file=sys.stderr, flush=True)
 
 
-def learn(problem: Problem, method, keys, steps: int, progress: Progress | None = None):
-    """Run one method over all seeds. Returns (Result as numpy arrays, wall seconds)."""
+def _method_key(method) -> tuple:
+    """A hashable key of a MethodConfig's values (its options dict is not hashable)."""
+    return (method.name, method.alpha, method.optimizer, tuple(sorted(method.options.items())))
+
+
+@functools.lru_cache(maxsize=64)
+def _jitted(key: tuple, n_updates: int, mesh):
+    """(init, advance) jitted and vmapped over seeds, one pair per method config, run length
+    and mesh, so that cells differing only in the Problem's arrays (S, Q, noise_std, ...) or
+    in their keys reuse one compilation instead of retracing fresh closures."""
+    name, alpha, optimizer, options = key
+    method = MethodConfig(name=name, alpha=alpha, optimizer=optimizer, options=dict(options))
     estimator, optimizer = method.make()
-    n_updates = steps // problem.H
     learner = make_learner(estimator, optimizer, n_updates)
+    # Every output (state and log) has the seed axis first; with a mesh, pin it sharded over
+    # the seeds so that init's output and each chunk's output match advance's inputs exactly
+    # (otherwise XLA may replicate leaves that do not depend on the key: a second compile).
+    pinned = {} if mesh is None else {"out_shardings": shard.seed_sharding(mesh)}
+    init = jax.jit(jax.vmap(learner.init, in_axes=(0, None)), **pinned)
+    advance = jax.jit(
+        jax.vmap(learner.advance, in_axes=(0, None, None)), static_argnums=2, **pinned
+    )
+    return init, advance
+
+
+def learn(problem: Problem, method, keys, steps: int, progress: Progress | None = None, mesh=None):
+    """Run one method over all seeds. Returns (Result as numpy arrays, wall seconds).
+
+    keys: (seeds, 2). ``mesh`` (a :func:`pgsd_jax.shard.seed_mesh`) shards the seed axis over
+    its devices (padding dropped from the result, which is bit-identical to the unsharded run);
+    None runs every seed on the first device. ``progress(steps_done)`` is called once per chunk
+    of updates, on the host, between jitted calls (never inside the scan or the seed vmap)."""
+    n_updates = steps // problem.H
     chunk = _chunk(n_updates)
-    init = jax.jit(jax.vmap(learner.init, in_axes=(0, None)))
-    advance = jax.jit(jax.vmap(learner.advance, in_axes=(0, None, None)), static_argnums=2)
+    init, advance = _jitted(_method_key(method), n_updates, mesh)
+    n = keys.shape[0]
     start = time.perf_counter()
-    # Commit the start state to its device: jit keys its cache on committedness, and every
-    # later chunk gets committed arrays back, so an uncommitted first call would compile twice.
-    state = jax.device_put(init(keys, problem), jax.devices()[0])
+    if mesh is None:
+        # Commit the start state to its device: jit keys its cache on committedness, and every
+        # later chunk gets committed arrays back, so an uncommitted first call would compile
+        # twice.
+        state = jax.device_put(init(keys, problem), jax.local_devices()[0])
+        fetch = jax.device_get
+    else:
+        # Keys and problem are committed global arrays, so the start state is too (one compile).
+        problem = shard.replicate(mesh, problem)
+        state = init(shard.put(mesh, keys), problem)
+        fetch = functools.partial(shard.get, n=n)
     logs = []
     for i in range(n_updates // chunk):
         state, log = advance(state, problem, chunk)
-        logs.append(jax.device_get(log))
+        logs.append(fetch(log))
         if progress:
             progress((i + 1) * chunk * problem.H)
     log = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *logs)
-    result = jax.device_get(finish(jax.device_get(state), log))
+    result = jax.device_get(finish(fetch(state), log))
     return result, time.perf_counter() - start
 
 
@@ -183,28 +219,29 @@ def eval_steps(cfg: ExperimentConfig) -> int:
     return int(getattr(cfg.env, "period", min(cfg.steps, 500)))
 
 
-def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True) -> dict:
-    """Learn with every method of ``cfg``, write results.npz and meta.json under ``out``.
+def evaluate_seeds(problem: Problem, theta, keys, steps: int, mesh=None):
+    """:func:`evaluate` as numpy arrays, its seed axis sharded over ``mesh`` when given.
 
-    Returns the arrays written to results.npz.
-    """
-    out = Path(out)
-    problem = build_problem(cfg)
-    keys = seed_keys(cfg)
-    arrays: dict[str, np.ndarray] = {}
-    meta = {
-        "config": cfg.to_dict(),
-        "versions": versions(),
-        "git_commit": git_commit(),
-        "devices": [str(d) for d in jax.devices()],
-        "wall_time_s": {},
-        "diverged_seeds": {},
-    }
+    theta: (seeds, k, m), keys: (seeds, 2) -> (cost (seeds,), states (seeds, steps+1, n))."""
+    if mesh is None:
+        return jax.device_get(evaluate(problem, theta, keys, steps))
+    out = evaluate(shard.replicate(mesh, problem), *shard.put(mesh, (theta, keys)), steps)
+    return shard.get(out, np.shape(keys)[0])
+
+
+def eval_keys(cfg: ExperimentConfig) -> jax.Array:
+    """One PRNG key per seed for the evaluation runs (shared by every method and the PD run)."""
+    return jax.random.split(jax.random.PRNGKey(cfg.seed + 1), cfg.seeds)
+
+
+def reference_arrays(cfg: ExperimentConfig, problem: Problem, mesh=None) -> dict:
+    """pd_eval_cost (seeds,): the initial controller's evaluation; pd_eval_xy (eval_steps+1, 2)
+    and ref_xy (eval_steps+1, 2): its path (seed 0) and the desired one, where the task has
+    positions."""
     n_eval = eval_steps(cfg)
-    eval_keys = jax.random.split(jax.random.PRNGKey(cfg.seed + 1), cfg.seeds)
     theta0 = jnp.broadcast_to(problem.theta0, (cfg.seeds,) + problem.theta0.shape)
-    pd_cost, pd_s = jax.device_get(evaluate(problem, theta0, eval_keys, n_eval))
-    arrays["pd_eval_cost"] = pd_cost
+    pd_cost, pd_s = evaluate_seeds(problem, theta0, eval_keys(cfg), n_eval, mesh)
+    arrays = {"pd_eval_cost": pd_cost}
     ref = jax.vmap(problem.task.reference, (None, 0))(problem.params, jnp.arange(n_eval + 1))
     for name, value in (
         ("pd_eval_xy", positions(problem, pd_s[0])),
@@ -212,28 +249,74 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True
     ):
         if value is not None:
             arrays[name] = value
+    return arrays
+
+
+def method_arrays(
+    cfg: ExperimentConfig,
+    problem: Problem,
+    name: str,
+    progress: Progress | None = None,
+    mesh=None,
+    full: bool = True,
+    evaluation: bool = True,
+) -> tuple[dict, float, list[int]]:
+    """Learn with method ``name`` over cfg's seeds: (arrays named ``name_*`` as in
+    results.npz, wall seconds of the learning, diverged seed numbers).
+
+    ``full=False`` leaves out the per-update and per-step histories (name_theta_hist,
+    name_xy); ``evaluation=False`` leaves out name_eval_cost and name_eval_xy."""
+    result, wall = learn(problem, cfg.method[name], seed_keys(cfg), cfg.steps, progress, mesh)
+    arrays = {
+        f"{name}_cost": result.cost,
+        f"{name}_theta": result.theta,
+        f"{name}_diverged": result.diverged,
+        f"{name}_diverged_step": result.diverged_step,
+    }
+    has_xy = problem.task.position is not None
+    if full:
+        arrays[f"{name}_theta_hist"] = result.theta_hist
+        if has_xy:
+            arrays[f"{name}_xy"] = positions(problem, result.s)
+    if evaluation:
+        eval_cost, eval_s = evaluate_seeds(
+            problem, result.theta, eval_keys(cfg), eval_steps(cfg), mesh
+        )
+        arrays[f"{name}_eval_cost"] = eval_cost
+        if has_xy:
+            arrays[f"{name}_eval_xy"] = positions(problem, eval_s[0])
+    return arrays, wall, np.flatnonzero(result.diverged).tolist()
+
+
+def run_experiment(
+    cfg: ExperimentConfig, out: str | Path, progress: bool = True, mesh=None
+) -> dict:
+    """Learn with every method of ``cfg``, write results.npz and meta.json under ``out``.
+
+    ``mesh`` (see :func:`pgsd_jax.shard.seed_mesh`) shards the seeds over its devices.
+    Returns the arrays written to results.npz.
+    """
+    out = Path(out)
+    problem = build_problem(cfg)
+    meta = {
+        "config": cfg.to_dict(),
+        "versions": versions(),
+        "git_commit": git_commit(),
+        "devices": [str(d) for d in (jax.devices() if mesh is None else mesh.devices.flat)],
+        "wall_time_s": {},
+        "diverged_seeds": {},
+    }
+    arrays = reference_arrays(cfg, problem, mesh)
     for name in cfg.methods:
         label = f"[{cfg.task}] {name}"
-        result, wall = learn(
-            problem, cfg.method[name], keys, cfg.steps, Progress(label, cfg.steps, progress)
+        got, wall, bad = method_arrays(
+            cfg, problem, name, Progress(label, cfg.steps, progress), mesh
         )
-        arrays[f"{name}_cost"] = result.cost
-        arrays[f"{name}_theta"] = result.theta
-        arrays[f"{name}_theta_hist"] = result.theta_hist
-        arrays[f"{name}_diverged"] = result.diverged
-        arrays[f"{name}_diverged_step"] = result.diverged_step
-        xy = positions(problem, result.s)
-        if xy is not None:
-            arrays[f"{name}_xy"] = xy
-        eval_cost, eval_s = jax.device_get(evaluate(problem, result.theta, eval_keys, n_eval))
-        arrays[f"{name}_eval_cost"] = eval_cost
-        if xy is not None:
-            arrays[f"{name}_eval_xy"] = positions(problem, eval_s[0])
-        bad = np.flatnonzero(result.diverged).tolist()
+        arrays.update(got)
         meta["wall_time_s"][name] = round(wall, 3)
         meta["diverged_seeds"][name] = bad
         if bad and progress:
-            steps_at = result.diverged_step[bad].tolist()
+            steps_at = got[f"{name}_diverged_step"][bad].tolist()
             print(
                 f"{label}: {len(bad)} of {cfg.seeds} seeds diverged: seeds {bad} at steps "
                 f"{steps_at}; they are left out of means and plots",

@@ -2,7 +2,10 @@
 
 Each write goes to a temporary file in the same directory, is flushed and fsynced, then moved
 over the final name with ``os.replace`` (atomic on POSIX). Note ``np.savez("x.tmp")`` would
-write ``x.tmp.npz``, so arrays are written through an open file handle instead.
+write ``x.tmp.npz``, so arrays are written through an open file handle instead. After the
+rename the directory is fsynced too, so the new name survives a power cut.
+
+``append_line`` adds one line to a log (JSON lines) in a single O_APPEND write.
 """
 
 from __future__ import annotations
@@ -23,20 +26,52 @@ def write_atomic(path: str | Path, data: bytes) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), 0o644)  # mkstemp makes 0600; results are for others to read
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+        _fsync_dir(path.parent)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
 
 
-def save_npz(path: str | Path, arrays: dict) -> None:
-    """np.savez_compressed of ``arrays`` to ``path``, atomically."""
+def _fsync_dir(directory: Path) -> None:
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def save_npz(path: str | Path, arrays: dict, compress: bool = True) -> None:
+    """np.savez_compressed (np.savez if not ``compress``) of ``arrays`` to ``path``, atomically."""
     buf = io.BytesIO()
-    np.savez_compressed(buf, **{k: np.asarray(v) for k, v in arrays.items()})
+    save = np.savez_compressed if compress else np.savez
+    save(buf, **{k: np.asarray(v) for k, v in arrays.items()})
     write_atomic(path, buf.getvalue())
+
+
+def append_line(path: str | Path, line: str) -> None:
+    """Append ``line`` and a newline to ``path`` in one write(2) on an O_APPEND descriptor, then
+    fsync. Concurrent appenders on a local file system do not interleave. If the file does not
+    end in a newline (a writer killed inside its write), the line starts on a fresh line."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = (line.rstrip("\n") + "\n").encode()
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        size = os.fstat(fd).st_size
+        if size:
+            with open(path, "rb") as f:
+                f.seek(size - 1)
+                if f.read(1) != b"\n":
+                    data = b"\n" + data
+        os.write(fd, data)
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def save_json(path: str | Path, obj) -> None:

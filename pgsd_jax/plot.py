@@ -27,26 +27,39 @@ def method_names(results: dict) -> list[str]:
     ]
 
 
-def plot_curves(ax, results: dict, methods=None, bin: int = 20, label_suffix=""):
-    """Draw mean cost vs step with 95% CI bands for ``methods`` on ``ax``."""
-    for name in methods or method_names(results):
-        cost = np.array(results[f"{name}_cost"], np.float64)
-        cost[np.asarray(results[f"{name}_diverged"], bool)] = np.nan
-        per_seed = stats.binned(cost, bin)
-        mean, lo, hi = stats.mean_ci(per_seed)
-        t = (np.arange(per_seed.shape[-1]) + 0.5) * bin
-        n_ok = int(np.sum(~np.asarray(results[f"{name}_diverged"], bool)))
-        (line,) = ax.plot(t, mean, label=f"{name}{label_suffix} ({n_ok} seeds)")
-        ax.fill_between(t, lo, hi, color=line.get_color(), alpha=0.25, linewidth=0)
-    if "pd_eval_cost" in results:
-        ax.axhline(
-            np.mean(results["pd_eval_cost"]), color="gray", ls="--", lw=1, label="initial PD"
-        )
+def band(ax, cost, diverged, label: str, bin: int = 20):
+    """One line of mean cost vs step with its 95% CI band over the seeds that did not diverge.
+
+    cost: (seeds, T), diverged: (seeds,). Returns the line."""
+    cost = np.array(cost, np.float64)
+    diverged = np.asarray(diverged, bool)
+    cost[diverged] = np.nan
+    per_seed = stats.binned(cost, bin)
+    mean, lo, hi = stats.mean_ci(per_seed)
+    t = (np.arange(per_seed.shape[-1]) + 0.5) * bin
+    (line,) = ax.plot(t, mean, label=f"{label} ({int(np.sum(~diverged))} seeds)")
+    ax.fill_between(t, lo, hi, color=line.get_color(), alpha=0.25, linewidth=0)
+    return line
+
+
+def cost_axes(ax, bin: int = 20) -> None:
+    """Labels, log scale, grid and legend of a cost-vs-time panel."""
     ax.set_xlabel("time step")
     ax.set_ylabel(f"average cost (mean over {bin}-step bins)")
     ax.set_yscale("log")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
+
+
+def plot_curves(ax, results: dict, methods=None, bin: int = 20, label_suffix=""):
+    """Draw mean cost vs step with 95% CI bands for ``methods`` on ``ax``."""
+    for name in methods or method_names(results):
+        band(ax, results[f"{name}_cost"], results[f"{name}_diverged"], f"{name}{label_suffix}", bin)
+    if "pd_eval_cost" in results:
+        ax.axhline(
+            np.mean(results["pd_eval_cost"]), color="gray", ls="--", lw=1, label="initial PD"
+        )
+    cost_axes(ax, bin)
 
 
 def curves(out: str | Path, methods=None, name: str = "curves.png", title: str = "", bin: int = 20):
@@ -66,10 +79,22 @@ def trajectories(out: str | Path, methods=None, name: str = "trajectory.png"):
     """Write ``name``: desired path vs PD and vs each learned controller (seed 0, one pass)."""
     out = Path(out)
     results = files.load_npz(out / "results.npz")
+    fig = trajectory_figure(results, methods)
+    if fig is None:
+        return None
+    fig.savefig(out / name, dpi=120)
+    plt.close(fig)
+    return out / name
+
+
+def trajectory_figure(results: dict, methods=None, labels=None):
+    """The figure of :func:`trajectories` from a results dict (None without positions);
+    ``labels`` maps a method to its panel title (default 'learned: METHOD')."""
     if "ref_xy" not in results:
         return None
     methods = [m for m in (methods or method_names(results)) if f"{m}_eval_xy" in results]
-    rows = [("initial PD", "pd")] + [(f"learned: {m}", m) for m in methods]
+    labels = labels or {}
+    rows = [("initial PD", "pd")] + [(labels.get(m, f"learned: {m}"), m) for m in methods]
     fig, axes = plt.subplots(len(rows), 1, figsize=(5, 3.2 * len(rows)), sharex=True, sharey=True)
     for ax, (title, key) in zip(np.atleast_1d(axes), rows, strict=True):
         ref = results["ref_xy"]
@@ -81,6 +106,4 @@ def trajectories(out: str | Path, methods=None, name: str = "trajectory.png"):
         ax.legend(loc="upper right", fontsize=8)
         ax.grid(True, alpha=0.3)
     fig.tight_layout()
-    fig.savefig(out / name, dpi=120)
-    plt.close(fig)
-    return out / name
+    return fig

@@ -1,0 +1,462 @@
+"""Sweeps: a base experiment config and axes to vary, expanded into cells, run into a store.
+
+A sweep file (``configs/sweeps/*.toml``)::
+
+    base = "../arm.toml"      # an experiment config, relative to this file (or a [base] table)
+    [set]                     # optional overrides of the base, as --set would: "problem.H" = 10
+    [axes]                    # every combination of these values is a cell
+    method = ["pgsd", "exact"]
+    seeds = [20]
+    [labels]                  # optional names of an axis's values, in order (for S variants)
+    S = ["own joint", "crossed"]
+    [[grid]]                  # optional: several grids, each crossed with [axes]; the cells are
+    method = ["pgsd"]         # their union (e.g. a step-size grid per method)
+    alpha = [5.0, 10.0]
+    [sweep]                   # options: evaluate (true), full (false); see SweepOptions
+    [[figure]]                # optional figures for scripts/reproduce_paper.py (pgsd_jax.report)
+
+Axis names: ``method``; ``task``, ``seeds``, ``steps``, ``seed``; ``alpha``, ``optimizer`` and any
+estimator option (e.g. ``sigma``), all of the cell's method; a [problem] field (``H``, ``S``,
+``Q``, ``R``, ``theta0``, ``mask``, ``noise_std``, ``diverge_cost``); or a dotted key under
+``env.``, ``problem.`` or ``method.NAME.``. A cell runs one method (without a method axis, the
+base's methods are one), so its resolved config holds only that method's settings; its store
+hash is the hash of that config (pgsd_jax.store). Two cells with one resolved config are an
+error, as are unknown axes and empty ones.
+
+Each cell is one chunked ``jit(vmap(...))`` over its seeds (pgsd_jax.experiment.learn) with the
+seed axis sharded over the devices (pgsd_jax.shard). Under ``jax.distributed`` with P processes,
+``split="seeds"`` runs every cell on all devices of all processes and has process j % P write the
+j-th pending cell; ``split="cells"`` gives process r the pending cells r, r + P, ... to run on
+its own devices (no collective inside a cell).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import inspect
+import itertools
+import json
+import os
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from pgsd_jax import config, experiment, shard
+from pgsd_jax.config import ExperimentConfig, ProblemConfig
+from pgsd_jax.store import Store, config_hash, done_record
+
+TOP_AXES = ("task", "seeds", "steps", "seed")
+METHOD_AXES = ("alpha", "optimizer")
+PROBLEM_AXES = tuple(f.name for f in dataclasses.fields(ProblemConfig))
+SECTIONS = ("base", "set", "axes", "labels", "grid", "sweep", "figure")
+
+
+@dataclass(frozen=True)
+class SweepOptions:
+    """The [sweep] table."""
+
+    evaluate: bool = True
+    """Also store the evaluation runs (initial PD and learned controller, one pass each), which
+    the trajectory figures and the PD line of the curves need."""
+    full: bool = False
+    """Also store the per-update parameters (theta_hist) and per-step positions of every seed
+    (large: 1000 seeds x 2000 steps is tens of MB per cell)."""
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One point of the grid: a one-method config, its store hash, a name for people."""
+
+    config: ExperimentConfig
+    hash: str
+    name: str
+    """``axis=value`` for each axis of its grid, e.g. 'method=pgsd alpha=10'."""
+    axes: dict = field(compare=False)
+    """axis -> value as shown (its label where [labels] names it)."""
+
+    @property
+    def method(self) -> str:
+        return self.config.methods[0]
+
+
+@dataclass(frozen=True)
+class Sweep:
+    cells: tuple[Cell, ...]
+    options: SweepOptions = SweepOptions()
+    figures: tuple = ()
+    """The raw [[figure]] tables (see pgsd_jax.report.figure)."""
+
+
+def option_names() -> set[str]:
+    """Every option name any registered estimator takes (e.g. sigma)."""
+    from pgsd_jax import estimators
+
+    return {p for f in estimators._registry().values() for p in inspect.signature(f).parameters}
+
+
+def target(axis: str, method: str) -> tuple[str, ...]:
+    """The config path an axis sets for a cell of ``method``; ValueError for unknown axes."""
+    if axis in TOP_AXES:
+        return (axis,)
+    if axis in METHOD_AXES or axis in option_names():
+        return ("method", method, axis)
+    if axis in PROBLEM_AXES:
+        return ("problem", axis)
+    head, _, rest = axis.partition(".")
+    if rest and head in ("env", "problem", "method"):
+        return tuple(axis.split("."))
+    known = sorted({"method", *TOP_AXES, *METHOD_AXES, *PROBLEM_AXES, *option_names()})
+    raise ValueError(
+        f"axes: unknown axis {axis!r}; expected one of {known} or a dotted key under env., "
+        "problem. or method.NAME. (e.g. env.noise_std, method.pgsd.alpha)"
+    )
+
+
+def _flatten(table: dict, where: str, prefix: str = "") -> dict[str, list]:
+    """Nested TOML tables of axes -> {'a.b': [values]}, each a non-empty list."""
+    out = {}
+    for key, value in table.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(_flatten(value, where, f"{name}."))
+        elif not isinstance(value, list):
+            raise ValueError(
+                f"{where}.{name}: expected a list of values (e.g. [{value!r}]), got {value!r}"
+            )
+        elif not value:
+            raise ValueError(f"{where}.{name}: expected a non-empty list of values, got []")
+        else:
+            out[name] = value
+    return out
+
+
+def _set_path(raw: dict, path: tuple[str, ...], value) -> None:
+    node = raw
+    for part in path[:-1]:
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ValueError(f"{'.'.join(path)}: {part!r} is not a table")
+    node[path[-1]] = copy.deepcopy(value)
+
+
+def _show(value) -> str:
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, str | int):
+        return str(value)
+    text = json.dumps(value, separators=(",", ":"))
+    return text if len(text) <= 28 else text[:25] + "..."
+
+
+def load(path: str | Path, overrides: tuple[str, ...] = ()) -> Sweep:
+    """Load a sweep TOML and expand it into cells; ``overrides`` (KEY=VALUE) apply to the base."""
+    path = Path(path)
+    return from_dict(config.load_raw(path), path.parent, overrides)
+
+
+def from_dict(raw: dict, base_dir: str | Path = ".", overrides: tuple[str, ...] = ()) -> Sweep:
+    """A :class:`Sweep` from the parsed sweep TOML (relative base paths from ``base_dir``)."""
+    unknown = sorted(set(raw) - set(SECTIONS))
+    if unknown:
+        raise ValueError(f"sweep: unknown key(s) {unknown}; expected some of {list(SECTIONS)}")
+    base = raw.get("base", {})
+    if isinstance(base, str):
+        base = config.load_raw(Path(base_dir) / base)
+    elif not isinstance(base, dict):
+        raise ValueError(f"base: expected a config path or a [base] table, got {base!r}")
+    base = copy.deepcopy(base)
+    for key, value in _flatten_set(raw.get("set", {})).items():
+        _set_path(base, tuple(key.split(".")), value)
+    for item in overrides:
+        config.set_override(base, item)
+    common = _flatten(raw.get("axes", {}), "axes")
+    grid_tables = raw.get("grid", [{}])
+    if not isinstance(grid_tables, list) or not all(isinstance(g, dict) for g in grid_tables):
+        raise ValueError("grid: expected [[grid]] tables of axes")
+    grids = []
+    for i, table in enumerate(grid_tables):
+        grid = _flatten(table, f"grid[{i}]")
+        both = sorted(set(grid) & set(common))
+        if both:
+            raise ValueError(f"grid[{i}]: axis {both} is also in [axes]; keep it in one place")
+        grids.append({**common, **grid})
+    for grid in grids:
+        for axis in grid:
+            if axis != "method":
+                target(axis, "m")
+    labels = _flatten(raw.get("labels", {}), "labels")
+    for axis, names in labels.items():
+        sizes = {len(g[axis]) for g in grids if axis in g}
+        if not sizes:
+            raise ValueError(f"labels.{axis}: no axis {axis!r} to label")
+        if sizes != {len(names)}:
+            raise ValueError(
+                f"labels.{axis}: expected one label per value ({sorted(sizes)}), got {len(names)}"
+            )
+    opts = raw.get("sweep", {})
+    bad = sorted(set(opts) - {f.name for f in dataclasses.fields(SweepOptions)})
+    if bad:
+        raise ValueError(f"sweep: unknown option(s) {bad}; expected some of ['evaluate', 'full']")
+    for key, value in opts.items():
+        if not isinstance(value, bool):
+            raise ValueError(f"sweep.{key}: expected true or false, got {value!r}")
+    figures = raw.get("figure", [])
+    if not isinstance(figures, list) or not all(isinstance(f, dict) for f in figures):
+        raise ValueError("figure: expected [[figure]] tables")
+    cells = expand(base, grids, labels)
+    return Sweep(tuple(cells), SweepOptions(**opts), tuple(figures))
+
+
+def _flatten_set(table: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in table.items():
+        if isinstance(value, dict):
+            out.update(_flatten_set(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def expand(base: dict, grids: list[dict[str, list]], labels: dict | None = None) -> list[Cell]:
+    """Every combination of every grid's axes applied to the raw base config, as cells.
+
+    Order: grids in order, then the product of the axes in the order written (the last varies
+    fastest). A grid without a method axis gets the base's methods as its first axis."""
+    labels = labels or {}
+    cells: list[Cell] = []
+    seen: dict[str, Cell] = {}
+    for grid in grids:
+        if "method" not in grid:
+            grid = {"method": list(base.get("methods", ExperimentConfig.methods)), **grid}
+        names = list(grid)
+        for combo in itertools.product(*(range(len(grid[a])) for a in names)):
+            values = {a: grid[a][i] for a, i in zip(names, combo, strict=True)}
+            shown = {
+                a: labels[a][i] if a in labels else values[a]
+                for a, i in zip(names, combo, strict=True)
+            }
+            name = " ".join(f"{a}={_show(v)}" for a, v in shown.items())
+            method = values["method"]
+            if not isinstance(method, str):
+                raise ValueError(f"axes.method: expected estimator names, got {method!r}")
+            raw = copy.deepcopy(base)
+            raw["methods"] = [method]
+            for axis in names:
+                if axis != "method":
+                    _set_path(raw, target(axis, method), values[axis])
+            try:
+                cfg = config.from_dict(raw)
+            except ValueError as err:
+                raise ValueError(f"cell '{name}': {err}") from None
+            cfg = dataclasses.replace(cfg, method={method: cfg.method[method]})
+            h = config_hash(cfg.to_dict())
+            if h in seen:
+                raise ValueError(
+                    f"sweep: cells '{seen[h].name}' and '{name}' have the same resolved config "
+                    f"(hash {h}); an axis value is repeated or an axis does not apply to the "
+                    "cell's method (put such axes in a [[grid]] of that method)"
+                )
+            cell = Cell(cfg, h, name, {a: _plain(v) for a, v in shown.items()})
+            seen[h] = cell
+            cells.append(cell)
+    return cells
+
+
+def _plain(value):
+    return json.loads(json.dumps(value))
+
+
+# -- running ----------------------------------------------------------------------------------
+
+
+class Interrupted(KeyboardInterrupt):
+    """Raised by the SIGTERM handler of ``pgsd sweep`` so that cleanup runs."""
+
+
+class Bar:
+    """Progress over cells and, inside a cell, over chunks of steps.
+
+    mode 'bar': one line rewritten in place (a terminal); 'lines': one line per finished cell;
+    'off': nothing. Called on the host between jitted chunks, never inside them."""
+
+    def __init__(self, total: int, mode: str = "off", stream=None):
+        self.total, self.mode = total, mode
+        self.stream = stream or sys.stderr
+        self.start = time.perf_counter()
+        self.index, self.cell = 0, None
+
+    def begin(self, index: int, cell: Cell):
+        """Start cell ``index`` (0-based); returns the per-chunk callback for learn()."""
+        self.index, self.cell, self.cell_start = index, cell, time.perf_counter()
+        self(0)
+        return self if self.mode == "bar" else None
+
+    def __call__(self, done: int) -> None:
+        if self.mode != "bar":
+            return
+        steps = self.cell.config.steps
+        k = int(20 * self.index / max(self.total, 1))
+        line = (
+            f"[{'#' * k}{'.' * (20 - k)}] cell {self.index + 1}/{self.total} "
+            f"{self.cell.name}: {done}/{steps} steps "
+            f"{time.perf_counter() - self.cell_start:5.1f} s (sweep {self.elapsed():6.1f} s)"
+        )
+        print(f"\r{line[:150]:<150}", end="", file=self.stream, flush=True)
+
+    def end(self, status: str, wall: float, diverged: int = 0) -> None:
+        if self.mode == "off":
+            return
+        tail = f", {diverged} seeds diverged" if diverged else ""
+        line = (
+            f"cell {self.index + 1}/{self.total} {self.cell.name} [{self.cell.hash}]: "
+            f"{status} in {wall:.1f} s{tail}"
+        )
+        lead = "\r" if self.mode == "bar" else ""
+        print(f"{lead}{line:<150}"[: len(lead) + 150].rstrip(), file=self.stream, flush=True)
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.start
+
+
+@dataclass
+class Summary:
+    """What a run of a sweep did."""
+
+    total: int = 0
+    skipped: int = 0
+    ran: list[str] = field(default_factory=list)
+    failed: list[str] = field(default_factory=list)
+    wall_s: float = 0.0
+
+
+class Problems:
+    """Built problems, shared by the cells whose task, env, problem and steps agree."""
+
+    def __init__(self):
+        self._built = {}
+
+    def __call__(self, cfg: ExperimentConfig):
+        key = (cfg.task, cfg.env, cfg.problem, cfg.steps)
+        if key not in self._built:
+            self._built[key] = experiment.build_problem(cfg)
+        return self._built[key]
+
+
+def compute_cell(cell: Cell, problem, mesh=None, progress=None, options=SweepOptions()):
+    """(arrays, meta) of one cell: its method's arrays as in results.npz, plus the PD
+    reference arrays when ``options.evaluate``."""
+    cfg = cell.config
+    start = time.perf_counter()
+    arrays = experiment.reference_arrays(cfg, problem, mesh) if options.evaluate else {}
+    got, learn_s, bad = experiment.method_arrays(
+        cfg, problem, cell.method, progress, mesh, full=options.full, evaluation=options.evaluate
+    )
+    arrays.update(got)
+    meta = {
+        "config": cfg.to_dict(),
+        "name": cell.name,
+        "axes": cell.axes,
+        "wall_s": round(time.perf_counter() - start, 3),
+        "learn_s": round(learn_s, 3),
+        "seeds": cfg.seeds,
+        "diverged": len(bad),
+        "diverged_seeds": bad,
+        "devices": 1 if mesh is None else int(mesh.devices.size),
+        "processes": jax.process_count(),
+    }
+    return arrays, meta
+
+
+def run(
+    sweep: Sweep,
+    out: str | Path,
+    *,
+    mesh=None,
+    split: str = "seeds",
+    progress: str = "off",
+    compute=compute_cell,
+) -> Summary:
+    """Run every unfinished cell of ``sweep`` into the store at ``out``.
+
+    mesh: the devices of a cell's seed axis (default: all devices of all processes for split
+    'seeds', this process's devices for 'cells'). progress: 'bar', 'lines' or 'off' (process 0
+    only). A cell that raises is logged as failed and the others still run; an interrupt
+    (SIGINT, or SIGTERM under ``pgsd sweep``) logs the running cell as interrupted and
+    re-raises. Bad configs raise ValueError before anything is computed."""
+    if split not in ("seeds", "cells"):
+        raise ValueError(f"split: expected 'seeds' or 'cells', got {split!r}")
+    start = time.perf_counter()
+    store = Store(out)
+    nproc, rank = jax.process_count(), jax.process_index()
+    problems = Problems()
+    for cell in sweep.cells:  # every problem builds (shapes checked) before anything runs
+        problems(cell.config)
+    if rank == 0:
+        store.clean_temporary()
+    finished = np.array([store.finished(c.hash, c.config.to_dict()) for c in sweep.cells])
+    if nproc > 1:  # one view of what is done, so every process walks the same cells
+        from jax.experimental import multihost_utils
+
+        finished = np.asarray(multihost_utils.broadcast_one_to_all(finished), bool)
+    if rank == 0:
+        _recover_index(store, [c for c, f in zip(sweep.cells, finished, strict=True) if f])
+    pending = [c for c, f in zip(sweep.cells, finished, strict=True) if not f]
+    if split == "cells":
+        mine = [(c, True) for c in pending[rank::nproc]]
+        mesh = mesh or shard.seed_mesh(jax.local_devices())
+    else:
+        mine = [(c, j % nproc == rank) for j, c in enumerate(pending)]
+        mesh = mesh or shard.seed_mesh()
+    summary = Summary(total=len(sweep.cells), skipped=int(finished.sum()))
+    bar = Bar(len(mine), progress if rank == 0 else "off")
+    stamp = {"versions": experiment.versions(), "git_commit": experiment.git_commit()}
+    for j, (cell, writes) in enumerate(mine):
+        head = {"hash": cell.hash, "name": cell.name, "pid": os.getpid(), "process": rank}
+        if writes:
+            store.log({**head, "status": "running", "axes": cell.axes})
+        chunks = bar.begin(j, cell)
+        t0 = time.perf_counter()
+        try:
+            arrays, meta = compute(cell, problems(cell.config), mesh, chunks, sweep.options)
+        except KeyboardInterrupt:
+            if writes:
+                store.log({**head, "status": "interrupted"})
+            bar.end("interrupted", time.perf_counter() - t0)
+            raise
+        except Exception as err:  # a failing cell is logged; the sweep goes on
+            if writes:
+                store.log({**head, "status": "failed", "error": _error(err)})
+            bar.end(f"failed ({type(err).__name__}: {err})", time.perf_counter() - t0)
+            summary.failed.append(cell.name)
+            continue
+        meta = {**meta, **stamp}
+        if writes:
+            store.write(cell.hash, arrays, meta)
+            store.log(done_record(cell.hash, cell.name, cell.axes, meta, pid=os.getpid()))
+        summary.ran.append(cell.name)
+        bar.end("done", meta["wall_s"], meta["diverged"])
+    if nproc > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices("pgsd sweep: all cells written")
+    summary.wall_s = time.perf_counter() - start
+    return summary
+
+
+def _recover_index(store: Store, finished: list[Cell]) -> None:
+    """A done line for every finished cell whose line is missing (killed after its write)."""
+    logged = store.done()
+    for cell in finished:
+        if cell.hash not in logged:
+            meta = store.meta(cell.hash)
+            store.log(done_record(cell.hash, cell.name, cell.axes, meta, recovered=True))
+
+
+def _error(err: BaseException) -> str:
+    return "".join(traceback.format_exception_only(type(err), err)).strip()[-2000:]
