@@ -32,9 +32,14 @@ from pgsd_jax.problem import Problem, make_problem
 from pgsd_jax.rollout import rollout, trace_costs
 
 
-def build_problem(cfg: ExperimentConfig) -> Problem:
-    """The task's default problem with the config's [problem] overrides, validated."""
-    base = envs.load(cfg.task).build(cfg.env)
+def build_problem(cfg: ExperimentConfig, base: Problem | None = None) -> Problem:
+    """The task's default problem with the config's [problem] overrides, validated.
+
+    ``base``: the task's default problem for cfg.env, if already built. Problems made from one
+    base share its task and cost functions (static parts of the pytree), so jitted functions
+    compiled for one are reused for the others."""
+    if base is None:
+        base = envs.load(cfg.task).build(cfg.env)
     p = cfg.problem
     cost_params = dict(base.cost_params)
     for key, value in (("Q", p.Q), ("R", p.R)):

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import inspect
 import itertools
 import json
@@ -47,8 +48,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
+import envs
 from pgsd_jax import config, experiment, shard
 from pgsd_jax.config import ExperimentConfig, ProblemConfig
+from pgsd_jax.problem import Problem
 from pgsd_jax.store import Store, config_hash, done_record
 
 TOP_AXES = ("task", "seeds", "steps", "seed")
@@ -226,8 +229,9 @@ def _flatten_set(table: dict, prefix: str = "") -> dict:
 def expand(base: dict, grids: list[dict[str, list]], labels: dict | None = None) -> list[Cell]:
     """Every combination of every grid's axes applied to the raw base config, as cells.
 
-    Order: grids in order, then the product of the axes in the order written (the last varies
-    fastest). A grid without a method axis gets the base's methods as its first axis."""
+    Order: grids in order; within one, the product of the [axes] then the grid's own axes, in
+    the order written (the last varies fastest). A grid without a method axis gets the base's
+    methods as its first axis."""
     labels = labels or {}
     cells: list[Cell] = []
     seen: dict[str, Cell] = {}
@@ -335,6 +339,14 @@ class Summary:
     wall_s: float = 0.0
 
 
+@functools.lru_cache(maxsize=16)
+def base_problem(task: str, env) -> Problem:
+    """The task's default problem for ``env``, built once per process: every problem of one
+    (task, env) shares its task and cost functions (static parts of the Problem pytree), so
+    functions compiled for one cell are reused by the next, and by later sweeps in-process."""
+    return envs.load(task).build(env)
+
+
 class Problems:
     """Built problems, shared by the cells whose task, env, problem and steps agree."""
 
@@ -344,7 +356,8 @@ class Problems:
     def __call__(self, cfg: ExperimentConfig):
         key = (cfg.task, cfg.env, cfg.problem, cfg.steps)
         if key not in self._built:
-            self._built[key] = experiment.build_problem(cfg)
+            base = base_problem(cfg.task, cfg.env)
+            self._built[key] = experiment.build_problem(cfg, base)
         return self._built[key]
 
 
@@ -416,31 +429,35 @@ def run(
     summary = Summary(total=len(sweep.cells), skipped=int(finished.sum()))
     bar = Bar(len(mine), progress if rank == 0 else "off")
     stamp = {"versions": experiment.versions(), "git_commit": experiment.git_commit()}
-    for j, (cell, writes) in enumerate(mine):
-        head = {"hash": cell.hash, "name": cell.name, "pid": os.getpid(), "process": rank}
-        if writes:
-            store.log({**head, "status": "running", "axes": cell.axes})
-        chunks = bar.begin(j, cell)
-        t0 = time.perf_counter()
-        try:
-            arrays, meta = compute(cell, problems(cell.config), mesh, chunks, sweep.options)
-        except KeyboardInterrupt:
+    in_flight = None
+    try:
+        for j, (cell, writes) in enumerate(mine):
+            head = {"hash": cell.hash, "name": cell.name, "pid": os.getpid(), "process": rank}
             if writes:
-                store.log({**head, "status": "interrupted"})
+                store.log({**head, "status": "running", "axes": cell.axes})
+            in_flight, t0 = (head if writes else None), time.perf_counter()
+            chunks = bar.begin(j, cell)
+            try:
+                arrays, meta = compute(cell, problems(cell.config), mesh, chunks, sweep.options)
+            except Exception as err:  # a failing cell is logged; the sweep goes on
+                if writes:
+                    store.log({**head, "status": "failed", "error": _error(err)})
+                in_flight = None
+                bar.end(f"failed ({type(err).__name__}: {err})", time.perf_counter() - t0)
+                summary.failed.append(cell.name)
+                continue
+            meta = {**meta, **stamp}
+            if writes:
+                store.write(cell.hash, arrays, meta)
+                store.log(done_record(cell.hash, cell.name, cell.axes, meta, pid=os.getpid()))
+            in_flight = None
+            summary.ran.append(cell.name)
+            bar.end("done", meta["wall_s"], meta["diverged"])
+    except KeyboardInterrupt:
+        if in_flight is not None:  # the cell's file is either absent or complete
+            store.log({**in_flight, "status": "interrupted"})
             bar.end("interrupted", time.perf_counter() - t0)
-            raise
-        except Exception as err:  # a failing cell is logged; the sweep goes on
-            if writes:
-                store.log({**head, "status": "failed", "error": _error(err)})
-            bar.end(f"failed ({type(err).__name__}: {err})", time.perf_counter() - t0)
-            summary.failed.append(cell.name)
-            continue
-        meta = {**meta, **stamp}
-        if writes:
-            store.write(cell.hash, arrays, meta)
-            store.log(done_record(cell.hash, cell.name, cell.axes, meta, pid=os.getpid()))
-        summary.ran.append(cell.name)
-        bar.end("done", meta["wall_s"], meta["diverged"])
+        raise
     if nproc > 1:
         from jax.experimental import multihost_utils
 

@@ -1,0 +1,231 @@
+"""The result store: atomic cell files, a repairable index, resume after failures and kills."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pgsd_jax import report, sweep
+from pgsd_jax.store import Store
+
+ROOT = Path(__file__).resolve().parent.parent
+SWEEP = {
+    "base": {
+        "task": "linear",
+        "seeds": 3,
+        "steps": 40,
+        "method": {"pgsd": {"alpha": 0.05}, "exact": {"alpha": 0.05}},
+    },
+    "axes": {"method": ["pgsd", "exact"], "noise_std": [0.05, 0.1, 0.2]},
+}
+
+
+def _env(cache=None):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    if cache:  # a persistent compilation cache shared by the subprocesses of one test
+        env.update(
+            JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0"
+        )
+    return env
+
+
+def test_a_kill_during_a_write_leaves_no_partial_file_under_the_final_name(tmp_path):
+    final = tmp_path / "cells" / "cell.npz"
+    final.parent.mkdir()
+    size = 300 * 2**20
+    code = (
+        f"import sys; from pgsd_jax import files; files.write_atomic({str(final)!r}, bytes({size}))"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], env=_env())
+    partial = None
+    deadline = time.time() + 60
+    while partial is None and time.time() < deadline and proc.poll() is None:
+        for p in final.parent.glob(".cell.npz.*.tmp"):
+            if 0 < p.stat().st_size < size:
+                partial = p
+        time.sleep(0.0005)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert partial is not None, "the writer never showed a partial temporary file"
+    # Killed while the temporary file was partial: the final name is absent (or, had the kill
+    # come after the rename, complete), never partial.
+    assert not final.exists() or final.stat().st_size == size
+    assert Store(tmp_path).clean_temporary() and not list(final.parent.glob(".*.tmp"))
+
+
+def test_a_torn_index_line_is_skipped_and_the_next_starts_on_its_own_line(tmp_path):
+    store = Store(tmp_path)
+    store.log({"hash": "a", "status": "done"})
+    with open(store.index, "ab") as f:
+        f.write(b'{"hash": "b", "sta')  # a writer killed inside its write
+    store.log({"hash": "c", "status": "done"})
+    assert [r["hash"] for r in store.records()] == ["a", "c"]
+
+
+def test_a_cell_file_holding_another_config_is_not_finished(tmp_path):
+    cells = sweep.from_dict(SWEEP).cells
+    store = Store(tmp_path)
+    a, b = cells[0], cells[1]
+    store.write(a.hash, {"x": np.arange(3)}, {"config": b.config.to_dict()})
+    assert not store.finished(a.hash, a.config.to_dict())
+    assert store.finished(a.hash, b.config.to_dict())
+    assert not store.finished(b.hash, b.config.to_dict())  # no file
+
+
+def _cell_arrays(root, cells):
+    store = Store(root)
+    return {c.hash: store.load(c.hash)[0] for c in cells}
+
+
+def _assert_same(a: dict, b: dict):
+    assert a.keys() == b.keys()
+    for h in a:
+        assert a[h].keys() == b[h].keys()
+        for k in a[h]:
+            np.testing.assert_array_equal(a[h][k], b[h][k], err_msg=f"{h} {k}")
+
+
+def _done_counts(root):
+    counts: dict[str, int] = {}
+    for rec in Store(root).records():
+        if rec["status"] == "done":
+            counts[rec["hash"]] = counts.get(rec["hash"], 0) + 1
+    return counts
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The sweep run once without interruption (compiles the linear learners once)."""
+    sw = sweep.from_dict(SWEEP)
+    root = tmp_path_factory.mktemp("reference")
+    summary = sweep.run(sw, root)
+    assert len(summary.ran) == 6 and not summary.failed
+    return sw, root
+
+
+@pytest.mark.slow
+def test_resume_after_a_failing_cell_runs_each_cell_exactly_once(reference, tmp_path):
+    sw, ref_root = reference
+    bad = sw.cells[2].name
+
+    def flaky(cell, *args):
+        if cell.name == bad:
+            raise RuntimeError("simulated failure")
+        return sweep.compute_cell(cell, *args)
+
+    first = sweep.run(sw, tmp_path, compute=flaky)
+    assert first.failed == [bad] and len(first.ran) == 5
+    statuses = [(r["name"], r["status"]) for r in Store(tmp_path).records()]
+    assert (bad, "failed") in statuses and (bad, "done") not in statuses
+    second = sweep.run(sw, tmp_path)
+    assert second.ran == [bad] and second.skipped == 5
+    third = sweep.run(sw, tmp_path)
+    assert third.ran == [] and third.skipped == 6
+    assert _done_counts(tmp_path) == {c.hash: 1 for c in sw.cells}
+    _assert_same(_cell_arrays(tmp_path, sw.cells), _cell_arrays(ref_root, sw.cells))
+
+
+@pytest.mark.slow
+def test_a_changed_config_is_a_new_cell_never_mixed_with_old_results(reference, tmp_path):
+    sw, ref_root = reference
+    raw = json.loads(json.dumps(SWEEP))
+    raw["base"]["seeds"] = 4
+    changed = sweep.from_dict(raw)
+    assert not {c.hash for c in changed.cells} & {c.hash for c in sw.cells}
+    # Same store: the old cells stay as they were, the changed ones are computed anew.
+    store = Path(tmp_path) / "store"
+    os.makedirs(store)
+    summary = sweep.run(sweep.from_dict({**SWEEP, "axes": {"method": ["pgsd"]}}), store)
+    assert len(summary.ran) == 1
+    again = sweep.run(sweep.from_dict({**raw, "axes": {"method": ["pgsd"]}}), store)
+    assert len(again.ran) == 1 and again.skipped == 0
+    assert len(report.entries(store)) == 2
+
+
+def _wait_for_done(root: Path, count: int, proc, timeout=240):
+    deadline = time.time() + timeout
+    while time.time() < deadline and proc.poll() is None:
+        if sum(_done_counts(root).values()) >= count:
+            return True
+        time.sleep(0.05)
+    return sum(_done_counts(root).values()) >= count
+
+
+@pytest.mark.slow
+def test_a_sweep_killed_by_sigkill_then_sigterm_resumes_to_identical_results(reference, tmp_path):
+    sw, ref_root = reference
+    path = tmp_path / "sweep.toml"
+    path.write_text(
+        '[base]\ntask = "linear"\nseeds = 3\nsteps = 40\n'
+        "[base.method.pgsd]\nalpha = 0.05\n[base.method.exact]\nalpha = 0.05\n"
+        '[axes]\nmethod = ["pgsd", "exact"]\nnoise_std = [0.05, 0.1, 0.2]\n'
+    )
+    assert [c.hash for c in sweep.load(path).cells] == [c.hash for c in sw.cells]
+    root = tmp_path / "store"
+    cmd = [sys.executable, "-m", "pgsd_jax.cli", "sweep", str(path), "--out", str(root)]
+    env = _env(tmp_path / "jax_cache")
+    proc = subprocess.Popen(cmd, env=env, stderr=subprocess.DEVNULL)
+    assert _wait_for_done(root, 1, proc), "the first run finished no cell"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done_after_kill = sum(_done_counts(root).values())
+    assert 1 <= done_after_kill < 6
+    # Every cell file under its final name is complete and readable.
+    for p in (root / "cells").glob("*.npz"):
+        Store(root).load(p.stem)
+    proc = subprocess.Popen(cmd, env=env, stderr=subprocess.DEVNULL)
+    assert _wait_for_done(root, done_after_kill + 1, proc), "the second run finished no cell"
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=120) in (130, 0)
+    # The terminated run closed every cell it opened: done or interrupted, never left running.
+    second = [r for r in Store(root).records() if r.get("pid") == proc.pid]
+    for rec in second:
+        if rec["status"] == "running":
+            ends = [r["status"] for r in second if r["hash"] == rec["hash"]][1:]
+            assert ends in (["done"], ["interrupted"]), (rec["name"], ends)
+    last = sweep.run(sweep.load(path), root)
+    assert last.skipped + len(last.ran) == 6 and not last.failed
+    assert _done_counts(root) == {c.hash: 1 for c in sw.cells}
+    _assert_same(_cell_arrays(root, sw.cells), _cell_arrays(ref_root, sw.cells))
+    assert not list((root / "cells").glob(".*.tmp"))
+
+
+@pytest.mark.slow
+def test_a_finished_cell_missing_from_the_index_is_recovered(reference, tmp_path):
+    sw, ref_root = reference
+    import shutil
+
+    shutil.copytree(ref_root / "cells", tmp_path / "cells")  # files, but no index
+    summary = sweep.run(sw, tmp_path)
+    assert summary.skipped == 6 and summary.ran == []
+    recs = Store(tmp_path).records()
+    assert len(recs) == 6 and all(r["status"] == "done" and r["recovered"] for r in recs)
+    assert _done_counts(tmp_path) == {c.hash: 1 for c in sw.cells}
+
+
+@pytest.mark.slow
+def test_table_and_plot_read_the_store(reference, tmp_path):
+    sw, root = reference
+    rows = report.table_rows(root)
+    assert [r["cell"] for r in rows] == [c.name for c in sw.cells]
+    store = Store(root)
+    arrays, meta = store.load(sw.cells[0].hash)
+    per_seed = arrays["pgsd_cost"][:, -40:].mean(axis=1)  # period 100 > steps: all 40 steps
+    assert rows[0]["final"] == pytest.approx(per_seed.mean(), rel=1e-6)
+    assert rows[0]["lo"] < rows[0]["final"] < rows[0]["hi"]
+    text = report.table(root, {"method": "exact"})
+    assert text.count("method=exact") == 3 and "method=pgsd" not in text
+    out = report.curves(root, tmp_path / "c.png", by=["method"])
+    assert out.stat().st_size > 10_000
+    with pytest.raises(ValueError, match="--by: unknown key 'gamma'"):
+        report.curves(root, tmp_path / "d.png", by=["gamma"])
+    with pytest.raises(ValueError, match="no finished cell matches"):
+        report.table(root, {"method": "nope"})
