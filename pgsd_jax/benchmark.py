@@ -72,3 +72,61 @@ def peak_rss_gib() -> float:
     own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     return max(own, kids) / 2**20
+
+
+def sharded_rate(problem: Problem, method, seeds: int, steps: int, mesh, repeats: int = 2):
+    """Env-steps/s of ``experiment.learn`` (the sweep's path: chunks, seeds sharded over
+    ``mesh``, or on one device when None) after a first, compiling call."""
+    from pgsd_jax import experiment
+
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    experiment.learn(problem, method, keys, steps, mesh=mesh)  # compile
+    best = min(experiment.learn(problem, method, keys, steps, mesh=mesh)[1] for _ in range(repeats))
+    return seeds * steps / best
+
+
+class Overhead(NamedTuple):
+    """Seconds per cell: compute (one jitted call of the whole run, no chunks, no progress),
+    chunked (learn's chunks with the progress bar drawn), store (cell file and index line)."""
+
+    compute: float
+    chunked: float
+    store: float
+
+    @property
+    def percent(self) -> float:
+        return 100 * (self.chunked - self.compute + self.store) / self.compute
+
+
+def cell_overhead(cell, problem, out_dir, repeats: int = 3) -> Overhead:
+    """The store's and the progress reporting's cost for one sweep cell (after compilation),
+    against the same learning run as a single jitted call."""
+    import io
+
+    from pgsd_jax import experiment, sweep
+    from pgsd_jax.store import Store, done_record
+
+    cfg = cell.config
+    method = cfg.method[cell.method]
+    keys = experiment.seed_keys(cfg)
+    estimator, optimizer = method.make()
+    learner = make_learner(estimator, optimizer, cfg.steps // problem.H)
+    run = jax.jit(jax.vmap(learner.run, in_axes=(0, None)))
+    keys = jax.device_put(keys, jax.local_devices()[0])
+    jax.block_until_ready(run(keys, problem))
+    compute = best_of(lambda: jax.device_get(run(keys, problem)), repeats)
+    bar = sweep.Bar(1, "bar", io.StringIO())
+    experiment.learn(problem, method, keys, cfg.steps, bar.begin(0, cell))  # compile
+    chunked = min(
+        experiment.learn(problem, method, keys, cfg.steps, bar.begin(0, cell))[1]
+        for _ in range(repeats)
+    )
+    arrays, meta = sweep.compute_cell(cell, problem, options=sweep.SweepOptions(evaluate=False))
+    store = Store(out_dir)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        store.write(cell.hash, arrays, meta)
+        store.log(done_record(cell.hash, cell.name, cell.axes, meta))
+        times.append(time.perf_counter() - start)
+    return Overhead(compute, chunked, min(times))

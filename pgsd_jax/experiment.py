@@ -156,10 +156,10 @@ def learn(problem: Problem, method, keys, steps: int, progress: Progress | None 
 
 
 @functools.partial(jax.jit, static_argnums=3)
-def evaluate(problem: Problem, theta, keys, steps: int):
+def evaluate_steps(problem: Problem, theta, keys, steps: int):
     """Run fixed parameters for ``steps`` steps from each seed's start (no learning).
 
-    theta: (seeds, k, m). Returns (mean one-step cost (seeds,), states (seeds, steps+1, n)).
+    theta: (seeds, k, m). Returns (one-step costs (seeds, steps), states (seeds, steps+1, n)).
     """
 
     def one(key, theta):
@@ -167,9 +167,15 @@ def evaluate(problem: Problem, theta, keys, steps: int):
         x0 = problem.task.init(problem.params, k_init)
         zero = jnp.zeros((), jnp.int32)
         trace, _ = rollout(problem, theta, x0, zero, jnp.zeros(problem.task.m), k_noise, steps)
-        return jnp.mean(trace_costs(problem, trace)), trace.s
+        return trace_costs(problem, trace), trace.s
 
     return jax.vmap(one)(keys, theta)
+
+
+def evaluate(problem: Problem, theta, keys, steps: int):
+    """:func:`evaluate_steps` with the cost averaged over the steps: (cost (seeds,), states)."""
+    cost, s = evaluate_steps(problem, theta, keys, steps)
+    return jnp.mean(cost, axis=-1), s
 
 
 @jax.jit
@@ -227,11 +233,16 @@ def eval_steps(cfg: ExperimentConfig) -> int:
 def evaluate_seeds(problem: Problem, theta, keys, steps: int, mesh=None):
     """:func:`evaluate` as numpy arrays, its seed axis sharded over ``mesh`` when given.
 
-    theta: (seeds, k, m), keys: (seeds, 2) -> (cost (seeds,), states (seeds, steps+1, n))."""
+    theta: (seeds, k, m), keys: (seeds, 2) -> (cost (seeds,), states (seeds, steps+1, n)).
+    The mean over steps is taken on the host, per seed, so that it does not depend on how many
+    seeds share a device (XLA's reductions are vectorised differently for other batch sizes,
+    which moved the last bit between 1 and 2 devices)."""
     if mesh is None:
-        return jax.device_get(evaluate(problem, theta, keys, steps))
-    out = evaluate(shard.replicate(mesh, problem), *shard.put(mesh, (theta, keys)), steps)
-    return shard.get(out, np.shape(keys)[0])
+        cost, s = jax.device_get(evaluate_steps(problem, theta, keys, steps))
+    else:
+        args = shard.put(mesh, (theta, keys))
+        cost, s = shard.get(evaluate_steps(shard.replicate(mesh, problem), *args, steps), len(keys))
+    return np.mean(cost, axis=-1), s
 
 
 def eval_keys(cfg: ExperimentConfig) -> jax.Array:

@@ -335,6 +335,9 @@ class Summary:
     total: int = 0
     skipped: int = 0
     ran: list[str] = field(default_factory=list)
+    """The cells this process ran (under jax.distributed, a share of them)."""
+    finished: int = 0
+    """Cells of the sweep finished in the store at the end, by any process."""
     failed: list[str] = field(default_factory=list)
     wall_s: float = 0.0
 
@@ -449,7 +452,11 @@ def run(
             meta = {**meta, **stamp}
             if writes:
                 store.write(cell.hash, arrays, meta)
-                store.log(done_record(cell.hash, cell.name, cell.axes, meta, pid=os.getpid()))
+                store.log(
+                    done_record(
+                        cell.hash, cell.name, cell.axes, meta, pid=head["pid"], process=rank
+                    )
+                )
             in_flight = None
             summary.ran.append(cell.name)
             bar.end("done", meta["wall_s"], meta["diverged"])
@@ -462,6 +469,7 @@ def run(
         from jax.experimental import multihost_utils
 
         multihost_utils.sync_global_devices("pgsd sweep: all cells written")
+    summary.finished = sum(store.finished(c.hash, c.config.to_dict()) for c in sweep.cells)
     summary.wall_s = time.perf_counter() - start
     return summary
 

@@ -88,9 +88,10 @@ def cmd_sweep(args) -> int:
     finally:
         signal.signal(signal.SIGTERM, previous)
     if jax.process_index() == 0:
+        mine = f" ({len(summary.ran)} by this process)" if jax.process_count() > 1 else ""
         print(
             f"sweep {path.stem}: {summary.total} cells: {summary.skipped} already done, "
-            f"{len(summary.ran)} run now, {len(summary.failed)} failed, "
+            f"{summary.finished - summary.skipped} run now{mine}, {len(summary.failed)} failed, "
             f"{summary.wall_s:.1f} s; store {out}"
         )
         for name in summary.failed:

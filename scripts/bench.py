@@ -6,6 +6,9 @@
 Each section prints its measurements and the ratios its issue targets. Sections:
     arm   learner env-steps/s (PGSD, exact) at 20 and 1000 seeds against native MuJoCo C
           forward-only throughput on the same MJCF; wall time of the default `pgsd run`.
+    sweep the arm's PGSD learner at 1000 seeds sharded over 2 forced host devices against 1
+          (a subprocess, since XLA flags precede jax's import); the result store's and the
+          progress bar's overhead per cell as a percentage of the cell's compute.
 """
 
 from __future__ import annotations
@@ -61,7 +64,57 @@ def section_arm(args) -> None:
     print(f"peak resident memory (this process or the run): {benchmark.peak_rss_gib():.2f} GiB")
 
 
-SECTIONS = {"arm": section_arm}
+SHARDED = """
+import json, sys
+from pgsd_jax import benchmark, config, experiment, shard
+cfg = config.load(config.default_config_path())
+problem = experiment.build_problem(cfg)
+seeds, steps = int(sys.argv[1]), int(sys.argv[2])
+rates = {str(d): benchmark.sharded_rate(problem, cfg.method["pgsd"], seeds, steps,
+                                        shard.seed_mesh(d)) for d in (1, 2)}
+rates["none"] = benchmark.sharded_rate(problem, cfg.method["pgsd"], seeds, steps, None)
+print(json.dumps(rates))
+"""
+
+
+def section_sweep(args) -> None:
+    import json
+    import os
+
+    from pgsd_jax import sweep
+
+    print("== sweep (arm, PGSD learner through experiment.learn: chunks, seeds sharded) ==")
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    for seeds, steps in ((1000, 500), (20, 2000)):
+        proc = subprocess.run(
+            [sys.executable, "-c", SHARDED, str(seeds), str(steps)],
+            env=env,
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        rates = json.loads(proc.stdout.strip().splitlines()[-1])
+        print(
+            f"seeds={seeds:5d} steps={steps}: 1 device {rates['1']:12,.0f} env-steps/s, "
+            f"2 devices {rates['2']:12,.0f}, unsharded {rates['none']:12,.0f}; "
+            f"ratio 2/1 devices {rates['2'] / rates['1']:.2f}"
+            + (" (target >= 1.5)" if seeds == 1000 else "")
+        )
+    base = config.default_config_path()
+    for seeds in (20, 1000):
+        raw = {"base": str(base), "axes": {"method": ["pgsd"], "seeds": [seeds]}}
+        cell = sweep.from_dict(raw).cells[0]
+        problem = experiment.build_problem(cell.config)
+        with tempfile.TemporaryDirectory() as out:
+            o = benchmark.cell_overhead(cell, problem, out)
+        print(
+            f"cell seeds={seeds:5d} steps={cell.config.steps}: compute {o.compute:6.2f} s "
+            f"(one jitted call), chunked + progress {o.chunked:6.2f} s, store {o.store:5.3f} s; "
+            f"overhead {o.percent:5.1f}% of compute (target < 2%)"
+        )
+
+
+SECTIONS = {"arm": section_arm, "sweep": section_sweep}
 
 
 def main() -> None:

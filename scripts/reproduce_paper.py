@@ -1,0 +1,77 @@
+"""Regenerate the paper's figures from one command (those whose tasks and methods exist here).
+
+    python scripts/reproduce_paper.py                  # every paper sweep -> runs/paper
+    python scripts/reproduce_paper.py --only arm --out DIR
+
+For each task of PAPER whose sweep file exists and whose task is registered (envs.TASKS): run
+its cells into OUT/<task> (a result store: rerunning skips finished cells, so an interrupted
+reproduction resumes), print its summary table, then draw each [[figure]] of the sweep file into
+OUT/figures/<name>.png. A figure whose methods are not all implemented yet is drawn with those
+that are, and the missing ones are listed.
+
+Expected run time on this machine (2 CPU cores, idle, jax 0.10.2): the arm (Figs. 2, 4, 5:
+PGSD and the exact gradient, 20 seeds x 2000 steps each, with evaluation passes) about
+1.5 minutes, most of it compiling; measured 2.6 minutes wall (48 s of CPU) while the machine
+was shared by other jobs.
+
+Plug-in points (wired at merge time): the car (Sec. IV-B, Figs. 7-9) adds
+configs/sweeps/paper_car.toml, the quadruped (Sec. IV-C) configs/sweeps/paper_quadruped.toml;
+the baseline methods (REINFORCE with and without resets, LQR) join the method axis of
+configs/sweeps/paper_arm.toml, whose Fig. 4 and Fig. 5 already list them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import envs
+from pgsd_jax import report, sweep
+from pgsd_jax.config import repo_root
+
+SWEEPS = repo_root() / "configs" / "sweeps"
+PAPER = {
+    "arm": SWEEPS / "paper_arm.toml",  # Sec. IV-A: Figs. 2-5
+    "car": SWEEPS / "paper_car.toml",  # Sec. IV-B: Figs. 7-9 (the car branch)
+    "quadruped": SWEEPS / "paper_quadruped.toml",  # Sec. IV-C (the quadruped branch)
+}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="runs/paper", help="output directory")
+    parser.add_argument("--only", help=f"comma-separated tasks of {sorted(PAPER)}")
+    parser.add_argument("--quiet", action="store_true", help="no progress output")
+    args = parser.parse_args()
+    chosen = args.only.split(",") if args.only else list(PAPER)
+    out = Path(args.out)
+    missing_any = False
+    for task in chosen:
+        if task not in PAPER:
+            sys.exit(f"reproduce_paper: unknown task {task!r}; expected some of {sorted(PAPER)}")
+        path = PAPER[task]
+        if task not in envs.TASKS or not path.exists():
+            print(f"{task}: skipped (task or {path.name} not in this checkout yet)")
+            missing_any = True
+            continue
+        sw = sweep.load(path)
+        mode = "off" if args.quiet else ("bar" if sys.stderr.isatty() else "lines")
+        summary = sweep.run(sw, out / task, progress=mode)
+        print(f"{task}: {len(summary.ran)} cells run, {summary.skipped} already done")
+        if summary.failed:
+            print(f"{task}: failed cells {summary.failed}; see {out / task}/index.jsonl")
+            return 1
+        print(report.table(out / task))
+        for spec in sw.figures:
+            figure, missing = report.figure(out / task, spec, out / "figures")
+            note = f" (without {', '.join(missing)}: not implemented yet)" if missing else ""
+            print(f"{task}: {spec['name']}: {figure or 'nothing to draw'}{note}")
+            missing_any |= bool(missing)
+    if missing_any:
+        print("some figures are incomplete: see the notes above")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
