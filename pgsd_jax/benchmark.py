@@ -98,7 +98,7 @@ class Overhead(NamedTuple):
         return 100 * (self.chunked - self.compute + self.store) / self.compute
 
 
-def cell_overhead(cell, problem, out_dir, repeats: int = 3) -> Overhead:
+def cell_overhead(cell, problem, out_dir, repeats: int = 5) -> Overhead:
     """The store's and the progress reporting's cost for one sweep cell (after compilation),
     against the same learning run as a single jitted call."""
     import io
@@ -113,14 +113,15 @@ def cell_overhead(cell, problem, out_dir, repeats: int = 3) -> Overhead:
     learner = make_learner(estimator, optimizer, cfg.steps // problem.H)
     run = jax.jit(jax.vmap(learner.run, in_axes=(0, None)))
     keys = jax.device_put(keys, jax.local_devices()[0])
-    jax.block_until_ready(run(keys, problem))
-    compute = best_of(lambda: jax.device_get(run(keys, problem)), repeats)
     bar = sweep.Bar(1, "bar", io.StringIO())
-    experiment.learn(problem, method, keys, cfg.steps, bar.begin(0, cell))  # compile
-    chunked = min(
-        experiment.learn(problem, method, keys, cfg.steps, bar.begin(0, cell))[1]
-        for _ in range(repeats)
-    )
+    jax.block_until_ready(run(keys, problem))  # compile both
+    experiment.learn(problem, method, keys, cfg.steps, bar.begin(0, cell))
+    compute, chunked = [], []
+    for _ in range(repeats):  # interleaved, so that a burst of load hits both alike
+        start = time.perf_counter()
+        jax.device_get(run(keys, problem))
+        compute.append(time.perf_counter() - start)
+        chunked.append(experiment.learn(problem, method, keys, cfg.steps, bar.begin(0, cell))[1])
     arrays, meta = sweep.compute_cell(cell, problem, options=sweep.SweepOptions(evaluate=False))
     store = Store(out_dir)
     times = []
@@ -129,4 +130,4 @@ def cell_overhead(cell, problem, out_dir, repeats: int = 3) -> Overhead:
         store.write(cell.hash, arrays, meta)
         store.log(done_record(cell.hash, cell.name, cell.axes, meta))
         times.append(time.perf_counter() - start)
-    return Overhead(compute, chunked, min(times))
+    return Overhead(min(compute), min(chunked), min(times))

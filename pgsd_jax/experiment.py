@@ -126,11 +126,18 @@ def learn(problem: Problem, method, keys, steps: int, progress: Progress | None 
 
     keys: (seeds, 2). ``mesh`` (a :func:`pgsd_jax.shard.seed_mesh`) shards the seed axis over
     its devices (padding dropped from the result, which is bit-identical to the unsharded run);
-    None runs every seed on the first device. ``progress(steps_done)`` is called once per chunk
-    of updates, on the host, between jitted calls (never inside the scan or the seed vmap)."""
+    None runs every seed on the first local device. ``progress(steps_done)`` is called once per
+    chunk of updates, on the host, between jitted calls (never inside the scan or the seed
+    vmap)."""
     n_updates = steps // problem.H
     chunk = _chunk(n_updates)
-    init, advance = _jitted(_method_key(method), n_updates, mesh)
+    key = _method_key(method)
+    try:
+        hash(key)
+    except TypeError:  # an unhashable option value (configs from TOML are always hashable)
+        init, advance = _jitted.__wrapped__(key, n_updates, mesh)
+    else:
+        init, advance = _jitted(key, n_updates, mesh)
     n = keys.shape[0]
     start = time.perf_counter()
     if mesh is None:

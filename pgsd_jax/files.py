@@ -2,8 +2,7 @@
 
 Each write goes to a temporary file in the same directory, is flushed and fsynced, then moved
 over the final name with ``os.replace`` (atomic on POSIX). Note ``np.savez("x.tmp")`` would
-write ``x.tmp.npz``, so arrays are written through an open file handle instead. After the
-rename the directory is fsynced too, so the new name survives a power cut.
+write ``x.tmp.npz``, so arrays are written through an open file handle instead.
 
 ``append_line`` adds one line to a log (JSON lines) in a single O_APPEND write.
 """
@@ -31,18 +30,9 @@ def write_atomic(path: str | Path, data: bytes) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-        _fsync_dir(path.parent)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-
-
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def save_npz(path: str | Path, arrays: dict, compress: bool = True) -> None:
@@ -53,10 +43,12 @@ def save_npz(path: str | Path, arrays: dict, compress: bool = True) -> None:
     write_atomic(path, buf.getvalue())
 
 
-def append_line(path: str | Path, line: str) -> None:
-    """Append ``line`` and a newline to ``path`` in one write(2) on an O_APPEND descriptor, then
-    fsync. Concurrent appenders on a local file system do not interleave. If the file does not
-    end in a newline (a writer killed inside its write), the line starts on a fresh line."""
+def append_line(path: str | Path, line: str, fsync: bool = True) -> None:
+    """Append ``line`` and a newline to ``path`` in one write(2) on an O_APPEND descriptor
+    (then fsync, if ``fsync``). Concurrent appenders on a local file system do not interleave.
+    If the file does not end in a newline (a writer killed inside its write), the line starts
+    on a fresh line. A killed process loses nothing already written; fsync guards against a
+    power cut."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     data = (line.rstrip("\n") + "\n").encode()
@@ -69,7 +61,8 @@ def append_line(path: str | Path, line: str) -> None:
                 if f.read(1) != b"\n":
                     data = b"\n" + data
         os.write(fd, data)
-        os.fsync(fd)
+        if fsync:
+            os.fsync(fd)
     finally:
         os.close(fd)
 

@@ -111,6 +111,9 @@ def _show(value) -> str:
 
 
 def label(entry: Entry, keys: list[str]) -> str:
+    """'k=v ...' for ``keys``; a lone method is shown by its name."""
+    if keys == ["method"]:
+        return entry.method
     return " ".join(f"{k}={_show(entry.keys.get(k))}" for k in keys) or entry.name
 
 

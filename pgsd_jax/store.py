@@ -104,7 +104,9 @@ class Store:
     def log(self, record: dict) -> None:
         """Append one event line to the index (stamped with the time)."""
         line = json.dumps({**record, "time": time.strftime("%Y-%m-%dT%H:%M:%S")}, default=str)
-        files.append_line(self.index, line)
+        # No fsync: a kill loses no written line, and after a power cut the index is repaired
+        # from the cell files (each fsynced before its rename) on the next run.
+        files.append_line(self.index, line, fsync=False)
 
     def records(self) -> list[dict]:
         """Every readable index line, in order (a torn line is skipped)."""

@@ -9,10 +9,9 @@ reproduction resumes), print its summary table, then draw each [[figure]] of the
 OUT/figures/<name>.png. A figure whose methods are not all implemented yet is drawn with those
 that are, and the missing ones are listed.
 
-Expected run time on this machine (2 CPU cores, idle, jax 0.10.2): the arm (Figs. 2, 4, 5:
-PGSD and the exact gradient, 20 seeds x 2000 steps each, with evaluation passes) about
-1.5 minutes, most of it compiling; measured 2.6 minutes wall (48 s of CPU) while the machine
-was shared by other jobs.
+Expected run time on this machine (2 CPU cores, jax 0.10.2): the arm (Figs. 2, 4, 5: PGSD and
+the exact gradient, 20 seeds x 2000 steps each, with evaluation passes) about 1.5 minutes, most
+of it compiling (measured: 89 s wall, 44 s of CPU, while other jobs loaded the machine to ~8).
 
 Plug-in points (wired at merge time): the car (Sec. IV-B, Figs. 7-9) adds
 configs/sweeps/paper_car.toml, the quadruped (Sec. IV-C) configs/sweeps/paper_quadruped.toml;

@@ -229,3 +229,46 @@ def test_table_and_plot_read_the_store(reference, tmp_path):
         report.curves(root, tmp_path / "d.png", by=["gamma"])
     with pytest.raises(ValueError, match="no finished cell matches"):
         report.table(root, {"method": "nope"})
+
+
+@pytest.mark.slow
+def test_the_table_and_plot_commands(reference, tmp_path, capsys):
+    from pgsd_jax import cli
+
+    sw, root = reference
+    assert cli.main(["table", str(root), "--where", "noise_std=0.1"]) == 0
+    out = capsys.readouterr().out
+    assert "method=pgsd noise_std=0.1" in out and "method=exact noise_std=0.1" in out
+    assert "noise_std=0.2" not in out and "0/3" in out
+    figure = tmp_path / "by_method.png"
+    assert cli.main(["plot", str(root), "--by", "method", "--out", str(figure)]) == 0
+    assert figure.stat().st_size > 10_000
+    assert cli.main(["plot", str(root), "--where", "H=99"]) == 2
+    assert "unknown key 'H'" in capsys.readouterr().err
+
+
+def test_progress_modes_draw_chunks_only_on_the_bar():
+    import io
+
+    cells = sweep.from_dict(SWEEP).cells[:2]
+    stream = io.StringIO()
+    bar = sweep.Bar(2, "bar", stream)
+    chunk = bar.begin(1, cells[1])
+    chunk(20)
+    bar.end("done", 1.5)
+    text = stream.getvalue()
+    assert "cell 2/2 method=pgsd noise_std=0.1: 20/40 steps" in text
+    assert text.count("\r") == 3 and text.endswith("done in 1.5 s\n")
+    lines = io.StringIO()
+    bar = sweep.Bar(2, "lines", lines)
+    assert bar.begin(0, cells[0]) is None  # no per-chunk callback: one line per cell
+    bar.end("done", 2.0, diverged=1)
+    assert lines.getvalue() == (
+        f"cell 1/2 method=pgsd noise_std=0.05 [{cells[0].hash}]: done in 2.0 s, "
+        "1 seeds diverged\n"
+    )
+    quiet = io.StringIO()
+    bar = sweep.Bar(2, "off", quiet)
+    bar.begin(0, cells[0])
+    bar.end("done", 1.0)
+    assert quiet.getvalue() == ""
