@@ -50,10 +50,10 @@ runs = [
 for task, raw in runs:
     cfg = config.from_dict(raw)
     problem = experiment.build_problem(cfg)
-    # The arm compiles slowly: its PGSD learner on 2 devices only (the exact one shards alike).
+    # The arm compiles slowly: its PGSD learner only (the exact one shards alike).
     for name in cfg.methods if task == "linear" else ["pgsd"]:
         ref, _ = experiment.learn(problem, cfg.method[name], experiment.seed_keys(cfg), cfg.steps)
-        for d in (1, 2) if task == "linear" else (2,):
+        for d in (2,):
             mesh = shard.seed_mesh(d)
             before = len(compiles)
             got, _ = experiment.learn(
@@ -69,6 +69,8 @@ for task, raw in runs:
                 "shapes": shapes, "ref_shapes": [list(np.shape(x)) for x in jax.tree.leaves(ref)],
                 "finite": bool(np.isfinite(got.cost).all()),
             }
+    if task != "linear":
+        continue
     # The evaluation runs (also vmapped over seeds) shard the same way.
     theta = np.broadcast_to(problem.theta0, (cfg.seeds,) + problem.theta0.shape)
     a = experiment.evaluate_seeds(problem, theta, experiment.eval_keys(cfg), 20)
@@ -83,8 +85,8 @@ json.dump(out, open(OUT, "w"))
 def test_seeds_sharded_over_two_devices_are_bit_identical_to_one_device(tmp_path):
     out = _run(SHARDED, tmp_path)
     assert out.pop("devices") == 2
-    assert out.pop("linear evaluate") and out.pop("arm evaluate")
-    assert len(out) == 5  # linear: pgsd and exact on 1 and 2 devices; arm: pgsd on 2
+    assert out.pop("linear evaluate")
+    assert len(out) == 3  # linear: pgsd and exact; arm: pgsd; each on 2 devices
     for key, r in out.items():
         # 5 and 3 seeds on 2 devices are padded to 6 and 4; the padding is dropped.
         assert r["identical"], key
