@@ -87,15 +87,23 @@ def sharded_rate(problem: Problem, method, seeds: int, steps: int, mesh, repeats
 
 class Overhead(NamedTuple):
     """Seconds per cell: compute (one jitted call of the whole run, no chunks, no progress),
-    chunked (learn's chunks with the progress bar drawn), store (cell file and index line)."""
+    chunked (learn's chunks with the progress bar drawn), store (cell file and index line);
+    the first two also as CPU seconds of this process (all its threads), which other jobs on a
+    shared machine disturb less than wall time."""
 
     compute: float
     chunked: float
     store: float
+    compute_cpu: float
+    chunked_cpu: float
 
     @property
     def percent(self) -> float:
         return 100 * (self.chunked - self.compute + self.store) / self.compute
+
+    @property
+    def percent_cpu(self) -> float:
+        return 100 * (self.chunked_cpu - self.compute_cpu + self.store) / self.compute_cpu
 
 
 def cell_overhead(cell, problem, out_dir, repeats: int = 5) -> Overhead:
@@ -116,12 +124,15 @@ def cell_overhead(cell, problem, out_dir, repeats: int = 5) -> Overhead:
     bar = sweep.Bar(1, "bar", io.StringIO())
     jax.block_until_ready(run(keys, problem))  # compile both
     experiment.learn(problem, method, keys, cfg.steps, bar.begin(0, cell))
-    compute, chunked = [], []
+    compute, chunked, compute_cpu, chunked_cpu = [], [], [], []
     for _ in range(repeats):  # interleaved, so that a burst of load hits both alike
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         jax.device_get(run(keys, problem))
         compute.append(time.perf_counter() - start)
+        compute_cpu.append(time.process_time() - cpu)
+        cpu = time.process_time()
         chunked.append(experiment.learn(problem, method, keys, cfg.steps, bar.begin(0, cell))[1])
+        chunked_cpu.append(time.process_time() - cpu)
     arrays, meta = sweep.compute_cell(cell, problem, options=sweep.SweepOptions(evaluate=False))
     store = Store(out_dir)
     times = []
@@ -130,4 +141,4 @@ def cell_overhead(cell, problem, out_dir, repeats: int = 5) -> Overhead:
         store.write(cell.hash, arrays, meta)
         store.log(done_record(cell.hash, cell.name, cell.axes, meta))
         times.append(time.perf_counter() - start)
-    return Overhead(min(compute), min(chunked), min(times))
+    return Overhead(min(compute), min(chunked), min(times), min(compute_cpu), min(chunked_cpu))

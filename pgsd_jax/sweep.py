@@ -182,6 +182,8 @@ def from_dict(raw: dict, base_dir: str | Path = ".", overrides: tuple[str, ...] 
     grid_tables = raw.get("grid", [{}])
     if not isinstance(grid_tables, list) or not all(isinstance(g, dict) for g in grid_tables):
         raise ValueError("grid: expected [[grid]] tables of axes")
+    if not grid_tables:
+        raise ValueError("grid: expected at least one [[grid]] table, got none (no cells)")
     grids = []
     for i, table in enumerate(grid_tables):
         grid = _flatten(table, f"grid[{i}]")

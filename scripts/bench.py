@@ -110,7 +110,9 @@ def section_sweep(args) -> None:
         print(
             f"cell seeds={seeds:5d} steps={cell.config.steps}: compute {o.compute:6.2f} s "
             f"(one jitted call), chunked + progress {o.chunked:6.2f} s, store {o.store:5.3f} s; "
-            f"overhead {o.percent:5.1f}% of compute (target < 2%)"
+            f"overhead {o.percent:5.1f}% of compute (target < 2%); in CPU time: compute "
+            f"{o.compute_cpu:6.2f} s, chunked {o.chunked_cpu:6.2f} s, overhead "
+            f"{o.percent_cpu:5.1f}%"
         )
 
 

@@ -264,8 +264,7 @@ def test_progress_modes_draw_chunks_only_on_the_bar():
     assert bar.begin(0, cells[0]) is None  # no per-chunk callback: one line per cell
     bar.end("done", 2.0, diverged=1)
     assert lines.getvalue() == (
-        f"cell 1/2 method=pgsd noise_std=0.05 [{cells[0].hash}]: done in 2.0 s, "
-        "1 seeds diverged\n"
+        f"cell 1/2 method=pgsd noise_std=0.05 [{cells[0].hash}]: done in 2.0 s, 1 seeds diverged\n"
     )
     quiet = io.StringIO()
     bar = sweep.Bar(2, "off", quiet)

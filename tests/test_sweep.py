@@ -139,6 +139,7 @@ def test_a_changed_field_is_a_new_hash_and_integral_floats_are_not():
         ({"axis": {"H": [5]}}, r"sweep: unknown key\(s\) \['axis'\]"),
         ({"sweep": {"evaluation": True}}, r"sweep: unknown option\(s\) \['evaluation'\]"),
         ({"base": 3}, r"base: expected a config path or a \[base\] table"),
+        ({"grid": []}, r"grid: expected at least one \[\[grid\]\] table, got none"),
     ],
 )
 def test_bad_sweeps_are_rejected_naming_the_axis_or_the_cells(raw, pattern):
