@@ -15,8 +15,10 @@ gets that line on the next run ("recovered": true). A torn last line (a kill ins
 is skipped by the reader and the next line starts on a fresh line.
 
 The hash is sha256 of the canonical JSON of the config (sorted keys, integral floats written as
-integers, so ``alpha = 10`` and ``alpha = 10.0`` are one cell) and of STORE_VERSION; it does not
-depend on Python's hash(), the process, the sweep file or the order of its axes.
+integers, so ``alpha = 10`` and ``alpha = 10.0`` are one cell), of the options that decide which
+arrays the file holds (a cell stored without its evaluation passes is not the same cell as one
+with them) and of STORE_VERSION; it does not depend on Python's hash(), the process, the sweep
+file or the order of its axes.
 """
 
 from __future__ import annotations
@@ -51,10 +53,11 @@ def canonical_json(config: dict) -> str:
     return json.dumps(canonical(config), sort_keys=True, separators=(",", ":"))
 
 
-def config_hash(config: dict) -> str:
-    """16 hex digits of sha256 over the canonical config and STORE_VERSION."""
-    text = canonical_json({"config": config, "store_version": STORE_VERSION})
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
+def config_hash(config: dict, arrays: dict | None = None) -> str:
+    """16 hex digits of sha256 over the canonical config, the options that decide which arrays
+    a cell file holds (``arrays``, e.g. {"evaluate": true, "full": false}) and STORE_VERSION."""
+    record = {"config": config, "arrays": arrays or {}, "store_version": STORE_VERSION}
+    return hashlib.sha256(canonical_json(record).encode()).hexdigest()[:16]
 
 
 class Store:
@@ -77,10 +80,14 @@ class Store:
         except (OSError, KeyError, ValueError):
             return None
 
-    def finished(self, h: str, config: dict) -> bool:
-        """True when cell ``h`` has a file and it holds exactly ``config``."""
+    def finished(self, h: str, config: dict, arrays: dict | None = None) -> bool:
+        """True when cell ``h`` has a file and it holds exactly ``config`` and ``arrays``."""
         meta = self.meta(h)
-        return meta is not None and canonical_json(meta["config"]) == canonical_json(config)
+        return (
+            meta is not None
+            and canonical_json(meta["config"]) == canonical_json(config)
+            and canonical_json(meta.get("arrays") or {}) == canonical_json(arrays or {})
+        )
 
     def write(self, h: str, arrays: dict, meta: dict) -> None:
         """Write cell ``h`` atomically: arrays plus ``meta_json`` (meta with its hash)."""

@@ -214,8 +214,9 @@ def from_dict(raw: dict, base_dir: str | Path = ".", overrides: tuple[str, ...] 
     figures = raw.get("figure", [])
     if not isinstance(figures, list) or not all(isinstance(f, dict) for f in figures):
         raise ValueError("figure: expected [[figure]] tables")
-    cells = expand(base, grids, labels)
-    return Sweep(tuple(cells), SweepOptions(**opts), tuple(figures))
+    options = SweepOptions(**opts)
+    cells = expand(base, grids, labels, options)
+    return Sweep(tuple(cells), options, tuple(figures))
 
 
 def _flatten_set(table: dict, prefix: str = "") -> dict:
@@ -228,7 +229,12 @@ def _flatten_set(table: dict, prefix: str = "") -> dict:
     return out
 
 
-def expand(base: dict, grids: list[dict[str, list]], labels: dict | None = None) -> list[Cell]:
+def expand(
+    base: dict,
+    grids: list[dict[str, list]],
+    labels: dict | None = None,
+    options: SweepOptions = SweepOptions(),
+) -> list[Cell]:
     """Every combination of every grid's axes applied to the raw base config, as cells.
 
     Order: grids in order; within one, the product of the [axes] then the grid's own axes, in
@@ -261,7 +267,7 @@ def expand(base: dict, grids: list[dict[str, list]], labels: dict | None = None)
             except ValueError as err:
                 raise ValueError(f"cell '{name}': {err}") from None
             cfg = dataclasses.replace(cfg, method={method: cfg.method[method]})
-            h = config_hash(cfg.to_dict())
+            h = config_hash(cfg.to_dict(), dataclasses.asdict(options))
             if h in seen:
                 raise ValueError(
                     f"sweep: cells '{seen[h].name}' and '{name}' have the same resolved config "
@@ -337,7 +343,7 @@ class Summary:
     total: int = 0
     skipped: int = 0
     ran: list[str] = field(default_factory=list)
-    """The cells this process ran (under jax.distributed, a share of them)."""
+    """The cells this process ran and wrote (under jax.distributed, its share of them)."""
     finished: int = 0
     """Cells of the sweep finished in the store at the end, by any process."""
     failed: list[str] = field(default_factory=list)
@@ -378,6 +384,7 @@ def compute_cell(cell: Cell, problem, mesh=None, progress=None, options=SweepOpt
     arrays.update(got)
     meta = {
         "config": cfg.to_dict(),
+        "arrays": dataclasses.asdict(options),
         "name": cell.name,
         "axes": cell.axes,
         "wall_s": round(time.perf_counter() - start, 3),
@@ -417,7 +424,8 @@ def run(
         problems(cell.config)
     if rank == 0:
         store.clean_temporary()
-    finished = np.array([store.finished(c.hash, c.config.to_dict()) for c in sweep.cells])
+    kept = dataclasses.asdict(sweep.options)  # which arrays the cell files hold
+    finished = np.array([store.finished(c.hash, c.config.to_dict(), kept) for c in sweep.cells])
     if nproc > 1:  # one view of what is done, so every process walks the same cells
         from jax.experimental import multihost_utils
 
@@ -459,8 +467,8 @@ def run(
                         cell.hash, cell.name, cell.axes, meta, pid=head["pid"], process=rank
                     )
                 )
+                summary.ran.append(cell.name)
             in_flight = None
-            summary.ran.append(cell.name)
             bar.end("done", meta["wall_s"], meta["diverged"])
     except KeyboardInterrupt:
         if in_flight is not None:  # the cell's file is either absent or complete
@@ -471,7 +479,7 @@ def run(
         from jax.experimental import multihost_utils
 
         multihost_utils.sync_global_devices("pgsd sweep: all cells written")
-    summary.finished = sum(store.finished(c.hash, c.config.to_dict()) for c in sweep.cells)
+    summary.finished = sum(store.finished(c.hash, c.config.to_dict(), kept) for c in sweep.cells)
     summary.wall_s = time.perf_counter() - start
     return summary
 

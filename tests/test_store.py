@@ -80,6 +80,17 @@ def test_a_cell_file_holding_another_config_is_not_finished(tmp_path):
     assert not store.finished(b.hash, b.config.to_dict())  # no file
 
 
+def test_a_cell_stored_without_evaluation_is_another_cell(tmp_path):
+    with_eval = sweep.from_dict(SWEEP).cells[0]
+    without = sweep.from_dict({**SWEEP, "sweep": {"evaluate": False}}).cells[0]
+    assert with_eval.config == without.config and with_eval.hash != without.hash
+    store = Store(tmp_path)
+    cfg = with_eval.config.to_dict()
+    store.write(with_eval.hash, {}, {"config": cfg, "arrays": {"evaluate": False, "full": False}})
+    assert not store.finished(with_eval.hash, cfg, {"evaluate": True, "full": False})
+    assert store.finished(with_eval.hash, cfg, {"evaluate": False, "full": False})
+
+
 def _cell_arrays(root, cells):
     store = Store(root)
     return {c.hash: store.load(c.hash)[0] for c in cells}
