@@ -30,16 +30,21 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from pgsd_jax import controllers, estimators, files
+from pgsd_jax import controllers, estimators, files, shard
 from pgsd_jax.config import ExperimentConfig, MethodConfig, check_array, is_controller, repo_root
 from pgsd_jax.learn import Result, finish, make_learner
 from pgsd_jax.problem import Problem, make_problem
 from pgsd_jax.rollout import rollout, sample_noise, trace_costs
 
 
-def build_problem(cfg: ExperimentConfig) -> Problem:
-    """The task's default problem with the config's [problem] overrides, validated."""
-    base = envs.load(cfg.task).build(cfg.env)
+def build_problem(cfg: ExperimentConfig, base: Problem | None = None) -> Problem:
+    """The task's default problem with the config's [problem] overrides, validated.
+
+    ``base``: the task's default problem for cfg.env, if already built. Problems made from one
+    base share its task and cost functions (static parts of the pytree), so jitted functions
+    compiled for one are reused for the others."""
+    if base is None:
+        base = envs.load(cfg.task).build(cfg.env)
     p = cfg.problem
     cost_params = dict(base.cost_params)
     for key, value in (("Q", p.Q), ("R", p.R)):
@@ -96,33 +101,80 @@ class Progress:
         print(line, end=end, file=sys.stderr, flush=True)
 
 
+def _method_key(method) -> tuple:
+    """A hashable key of a MethodConfig's values (its options dict is not hashable)."""
+    return (method.name, method.alpha, method.optimizer, tuple(sorted(method.options.items())))
+
+
+@functools.lru_cache(maxsize=64)
+def _jitted(key: tuple, n_updates: int, mesh):
+    """(init, advance) jitted and vmapped over seeds, one pair per method config, run length
+    and mesh, so that cells differing only in the Problem's arrays (S, Q, noise_std, ...) or
+    in their keys reuse one compilation instead of retracing fresh closures."""
+    name, alpha, optimizer, options = key
+    method = MethodConfig(name=name, alpha=alpha, optimizer=optimizer, options=dict(options))
+    estimator, optimizer = method.make()
+    learner = make_learner(estimator, optimizer, n_updates)
+    # Every output (state and log) has the seed axis first; with a mesh, pin it sharded over
+    # the seeds so that init's output and each chunk's output match advance's inputs exactly
+    # (otherwise XLA may replicate leaves that do not depend on the key: a second compile).
+    pinned = {} if mesh is None else {"out_shardings": shard.seed_sharding(mesh)}
+    init = jax.jit(jax.vmap(learner.init, in_axes=(0, None)), **pinned)
+    advance = jax.jit(
+        jax.vmap(learner.advance, in_axes=(0, None, None)), static_argnums=2, **pinned
+    )
+    return init, advance
+
+
 def learn(
-    problem: Problem, method, keys, steps: int, progress: Progress | None = None, timing=None
+    problem: Problem,
+    method,
+    keys,
+    steps: int,
+    progress: Progress | None = None,
+    mesh=None,
+    timing: dict | None = None,
 ):
     """Run one method over all seeds. Returns (Result as numpy arrays, wall seconds).
 
-    timing: an optional dict, filled with ``update_s``: seconds per update (all seeds at once)
-    over the chunks after the first (which compiles), or NaN when there is only one chunk."""
-    estimator, optimizer = method.make()
+    keys: (seeds, 2). ``mesh`` (a :func:`pgsd_jax.shard.seed_mesh`) shards the seed axis over
+    its devices (padding dropped from the result, which is bit-identical to the unsharded run);
+    None runs every seed on the first local device. ``progress(steps_done)`` is called once per
+    chunk of updates, on the host, between jitted calls (never inside the scan or the seed
+    vmap). ``timing``, if given, is filled with ``update_s``: seconds per update (all seeds at
+    once) over the chunks after the first (which compiles), NaN when there is only one chunk."""
     n_updates = steps // problem.H
-    learner = make_learner(estimator, optimizer, n_updates)
     chunk = _chunk(n_updates)
-    init = jax.jit(jax.vmap(learner.init, in_axes=(0, None)))
-    advance = jax.jit(jax.vmap(learner.advance, in_axes=(0, None, None)), static_argnums=2)
+    key = _method_key(method)
+    try:
+        hash(key)
+    except TypeError:  # an unhashable option value (configs from TOML are always hashable)
+        init, advance = _jitted.__wrapped__(key, n_updates, mesh)
+    else:
+        init, advance = _jitted(key, n_updates, mesh)
+    n = keys.shape[0]
     start = time.perf_counter()
-    # Commit the start state to its device: jit keys its cache on committedness, and every
-    # later chunk gets committed arrays back, so an uncommitted first call would compile twice.
-    state = jax.device_put(init(keys, problem), jax.devices()[0])
+    if mesh is None:
+        # Commit the start state to its device: jit keys its cache on committedness, and every
+        # later chunk gets committed arrays back, so an uncommitted first call would compile
+        # twice.
+        state = jax.device_put(init(keys, problem), jax.local_devices()[0])
+        fetch = jax.device_get
+    else:
+        # Keys and problem are committed global arrays, so the start state is too (one compile).
+        problem = shard.replicate(mesh, problem)
+        state = init(shard.put(mesh, keys), problem)
+        fetch = functools.partial(shard.get, n=n)
     logs = []
     for i in range(n_updates // chunk):
         state, log = advance(state, problem, chunk)
-        logs.append(jax.device_get(log))
+        logs.append(fetch(log))
         if i == 0:
             after_first = time.perf_counter()
         if progress:
             progress((i + 1) * chunk * problem.H)
     log = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *logs)
-    result = jax.device_get(finish(jax.device_get(state), log))
+    result = jax.device_get(finish(fetch(state), log))
     if timing is not None:
         rest = n_updates - chunk
         timing["update_s"] = (time.perf_counter() - after_first) / rest if rest else float("nan")
@@ -130,7 +182,7 @@ def learn(
 
 
 def control(problem: Problem, method: MethodConfig, keys, steps: int, progress=None, horizon=None):
-    """Run a non-learning controller over all seeds with the learners' noise.
+    """Run a non-learning controller over all seeds with the learners' noise (unsharded).
 
     horizon: steps its plan must cover (default ``steps``; more when an evaluation pass is
     longer than the run). Returns (Result as numpy arrays, wall seconds, the controller, its
@@ -171,10 +223,10 @@ def control(problem: Problem, method: MethodConfig, keys, steps: int, progress=N
 
 
 @functools.partial(jax.jit, static_argnums=3)
-def evaluate(problem: Problem, theta, keys, steps: int):
+def evaluate_steps(problem: Problem, theta, keys, steps: int):
     """Run fixed parameters for ``steps`` steps from each seed's start (no learning).
 
-    theta: (seeds, k, m). Returns (mean one-step cost (seeds,), states (seeds, steps+1, n)).
+    theta: (seeds, k, m). Returns (one-step costs (seeds, steps), states (seeds, steps+1, n)).
     """
 
     def one(key, theta):
@@ -182,23 +234,28 @@ def evaluate(problem: Problem, theta, keys, steps: int):
         x0 = problem.task.init(problem.params, k_init)
         zero = jnp.zeros((), jnp.int32)
         trace, _ = rollout(problem, theta, x0, zero, jnp.zeros(problem.task.m), k_noise, steps)
-        return jnp.mean(trace_costs(problem, trace)), trace.s
+        return trace_costs(problem, trace), trace.s
 
     return jax.vmap(one)(keys, theta)
 
 
-@functools.partial(jax.jit, static_argnums=(1, 4))
-def evaluate_controller(problem: Problem, controller, gains, keys, steps: int):
-    """:func:`evaluate` for a controller: the same start states and noise, the plan's gains.
+def evaluate(problem: Problem, theta, keys, steps: int):
+    """:func:`evaluate_steps` with the cost averaged over the steps: (cost (seeds,), states)."""
+    cost, s = evaluate_steps(problem, theta, keys, steps)
+    return jnp.mean(cost, axis=-1), s
 
-    Returns (mean one-step cost (seeds,), states (seeds, steps+1, n))."""
+
+@functools.partial(jax.jit, static_argnums=(1, 4))
+def evaluate_controller_steps(problem: Problem, controller, gains, keys, steps: int):
+    """:func:`evaluate_steps` for a controller: the same start states and noise, the plan's
+    gains. Returns (one-step costs (seeds, steps), states (seeds, steps+1, n))."""
 
     def one(key):
         k_init, k_noise = jax.random.split(key)
         x0 = problem.task.init(problem.params, k_init)
         w, _ = sample_noise(problem, k_noise, steps)
         cost, s, _ = controller.run(problem, gains, x0, jnp.zeros((), jnp.int32), w)
-        return jnp.mean(cost), s
+        return cost, s
 
     return jax.vmap(one)(keys)
 
@@ -257,31 +314,34 @@ def eval_steps(cfg: ExperimentConfig) -> int:
     return int(getattr(cfg.env, "eval_steps", default))
 
 
-def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True) -> dict:
-    """Learn with every method of ``cfg``, write results.npz and meta.json under ``out``.
+def evaluate_seeds(problem: Problem, theta, keys, steps: int, mesh=None):
+    """:func:`evaluate` as numpy arrays, its seed axis sharded over ``mesh`` when given.
 
-    Returns the arrays written to results.npz.
-    """
-    out = Path(out)
-    problem = build_problem(cfg)
-    keys = seed_keys(cfg)
-    arrays: dict[str, np.ndarray] = {}
-    meta = {
-        "config": cfg.to_dict(),
-        "versions": versions(),
-        "git_commit": git_commit(),
-        "devices": [str(d) for d in jax.devices()],
-        "wall_time_s": {},
-        "diverged_seeds": {},
-        "steps_per_update": {},
-        "n_params": {},
-        "update_time_ms": {},
-    }
+    theta: (seeds, k, m), keys: (seeds, 2) -> (cost (seeds,), states (seeds, steps+1, n)).
+    The mean over steps is taken on the host, per seed, so that it does not depend on how many
+    seeds share a device (XLA's reductions are vectorised differently for other batch sizes,
+    which moved the last bit between 1 and 2 devices)."""
+    if mesh is None:
+        cost, s = jax.device_get(evaluate_steps(problem, theta, keys, steps))
+    else:
+        args = shard.put(mesh, (theta, keys))
+        cost, s = shard.get(evaluate_steps(shard.replicate(mesh, problem), *args, steps), len(keys))
+    return np.mean(cost, axis=-1), s
+
+
+def eval_keys(cfg: ExperimentConfig) -> jax.Array:
+    """One PRNG key per seed for the evaluation runs (shared by every method and the PD run)."""
+    return jax.random.split(jax.random.PRNGKey(cfg.seed + 1), cfg.seeds)
+
+
+def reference_arrays(cfg: ExperimentConfig, problem: Problem, mesh=None) -> dict:
+    """pd_eval_cost (seeds,): the initial controller's evaluation; pd_eval_xy (eval_steps+1, 2)
+    and ref_xy (eval_steps+1, 2): its path (seed 0) and the desired one, where the task has
+    positions."""
     n_eval = eval_steps(cfg)
-    eval_keys = jax.random.split(jax.random.PRNGKey(cfg.seed + 1), cfg.seeds)
     theta0 = jnp.broadcast_to(problem.theta0, (cfg.seeds,) + problem.theta0.shape)
-    pd_cost, pd_s = jax.device_get(evaluate(problem, theta0, eval_keys, n_eval))
-    arrays["pd_eval_cost"] = pd_cost
+    pd_cost, pd_s = evaluate_seeds(problem, theta0, eval_keys(cfg), n_eval, mesh)
+    arrays = {"pd_eval_cost": pd_cost}
     ref = jax.vmap(problem.task.reference, (None, 0))(problem.params, jnp.arange(n_eval + 1))
     for name, value in (
         ("pd_eval_xy", positions(problem, pd_s[0])),
@@ -289,52 +349,111 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, progress: bool = True
     ):
         if value is not None:
             arrays[name] = value
-    for name in cfg.methods:
-        label = f"[{cfg.task}] {name}"
-        method = cfg.method.get(name) or MethodConfig(name)
-        if is_controller(name):
-            result, wall, controller, gains = control(
-                problem, method, keys, cfg.steps, Progress(label, cfg.steps, progress), n_eval
-            )
-            meta["steps_per_update"][name] = problem.H  # the plant only; no update
-            meta["n_params"][name] = controller.n_params(gains)
-            meta["update_time_ms"][name] = None
-        else:
-            timing = {}
-            result, wall = learn(
-                problem, method, keys, cfg.steps, Progress(label, cfg.steps, progress), timing
-            )
-            estimator = method.make()[0]
-            meta["steps_per_update"][name] = estimators.steps_per_update(estimator, problem)
-            meta["n_params"][name] = int(np.sum(np.asarray(problem.mask)))
-            per_update = timing["update_s"]
-            meta["update_time_ms"][name] = (
-                None if np.isnan(per_update) else round(1e3 * per_update, 4)
-            )
-        arrays[f"{name}_cost"] = result.cost
-        arrays[f"{name}_theta"] = result.theta
+    return arrays
+
+
+def method_arrays(
+    cfg: ExperimentConfig,
+    problem: Problem,
+    name: str,
+    progress: Progress | None = None,
+    mesh=None,
+    full: bool = True,
+    evaluation: bool = True,
+) -> tuple[dict, float, list[int], dict]:
+    """Learn with method ``name`` over cfg's seeds (or run it, for a controller): (arrays named
+    ``name_*`` as in results.npz, wall seconds, diverged seed numbers, meta: steps_per_update,
+    n_params, update_time_ms).
+
+    ``full=False`` leaves out the per-update and per-step histories (name_theta_hist,
+    name_xy, the task's info); ``evaluation=False`` leaves out name_eval_cost and
+    name_eval_xy. Controllers run unsharded."""
+    method = cfg.method.get(name) or MethodConfig(name)
+    keys = seed_keys(cfg)
+    if is_controller(name):
+        horizon = eval_steps(cfg) if evaluation else None
+        result, wall, controller, gains = control(
+            problem, method, keys, cfg.steps, progress, horizon
+        )
+        meta = {
+            "steps_per_update": problem.H,  # the plant only; no update
+            "n_params": controller.n_params(gains),
+            "update_time_ms": None,
+        }
+    else:
+        timing = {}
+        result, wall = learn(problem, method, keys, cfg.steps, progress, mesh, timing)
+        per_update = timing["update_s"]
+        meta = {
+            "steps_per_update": estimators.steps_per_update(method.make()[0], problem),
+            "n_params": int(np.sum(np.asarray(problem.mask))),
+            "update_time_ms": None if np.isnan(per_update) else round(1e3 * per_update, 4),
+        }
+    arrays = {
+        f"{name}_cost": result.cost,
+        f"{name}_theta": result.theta,
+        f"{name}_diverged": result.diverged,
+        f"{name}_diverged_step": result.diverged_step,
+    }
+    has_xy = problem.task.position is not None
+    if full:
         arrays[f"{name}_theta_hist"] = result.theta_hist
-        arrays[f"{name}_diverged"] = result.diverged
-        arrays[f"{name}_diverged_step"] = result.diverged_step
         for key, value in (result.info or {}).items():  # the task's per-update record
             arrays[f"{name}_{key}"] = np.asarray(value)
-        xy = positions(problem, result.s)
-        if xy is not None:
-            arrays[f"{name}_xy"] = xy
+        if has_xy:
+            arrays[f"{name}_xy"] = positions(problem, result.s)
+    if evaluation:
         if is_controller(name):
-            eval_cost, eval_s = jax.device_get(
-                evaluate_controller(problem, controller, gains, eval_keys, n_eval)
+            cost, eval_s = jax.device_get(
+                evaluate_controller_steps(
+                    problem, controller, gains, eval_keys(cfg), eval_steps(cfg)
+                )
             )
+            eval_cost = np.mean(cost, axis=-1)
         else:
-            eval_cost, eval_s = jax.device_get(evaluate(problem, result.theta, eval_keys, n_eval))
+            eval_cost, eval_s = evaluate_seeds(
+                problem, result.theta, eval_keys(cfg), eval_steps(cfg), mesh
+            )
         arrays[f"{name}_eval_cost"] = eval_cost
-        if xy is not None:
+        if has_xy:
             arrays[f"{name}_eval_xy"] = positions(problem, eval_s[0])
-        bad = np.flatnonzero(result.diverged).tolist()
+    return arrays, wall, np.flatnonzero(result.diverged).tolist(), meta
+
+
+def run_experiment(
+    cfg: ExperimentConfig, out: str | Path, progress: bool = True, mesh=None
+) -> dict:
+    """Learn with every method of ``cfg``, write results.npz and meta.json under ``out``.
+
+    ``mesh`` (see :func:`pgsd_jax.shard.seed_mesh`) shards the seeds over its devices.
+    Returns the arrays written to results.npz.
+    """
+    out = Path(out)
+    problem = build_problem(cfg)
+    meta = {
+        "config": cfg.to_dict(),
+        "versions": versions(),
+        "git_commit": git_commit(),
+        "devices": [str(d) for d in (jax.devices() if mesh is None else mesh.devices.flat)],
+        "wall_time_s": {},
+        "diverged_seeds": {},
+        "steps_per_update": {},
+        "n_params": {},
+        "update_time_ms": {},
+    }
+    arrays = reference_arrays(cfg, problem, mesh)
+    for name in cfg.methods:
+        label = f"[{cfg.task}] {name}"
+        got, wall, bad, extra = method_arrays(
+            cfg, problem, name, Progress(label, cfg.steps, progress), mesh
+        )
+        arrays.update(got)
         meta["wall_time_s"][name] = round(wall, 3)
         meta["diverged_seeds"][name] = bad
+        for key, value in extra.items():
+            meta[key][name] = value
         if bad and progress:
-            steps_at = result.diverged_step[bad].tolist()
+            steps_at = got[f"{name}_diverged_step"][bad].tolist()
             print(
                 f"{label}: {len(bad)} of {cfg.seeds} seeds diverged: seeds {bad} at steps "
                 f"{steps_at}; they are left out of means and plots",

@@ -14,6 +14,9 @@ Each section prints its measurements and the ratios its issue targets. Sections:
           the same MJCF and targets; wall time of `pgsd run configs/quadruped.toml`.
     baselines  per method of Fig. 4/5 on the arm at 20 seeds: simulator steps and wall time per
           update (after compiling), as ratios to PGSD, measured in one run; LQR's planning time.
+    sweep the arm's PGSD learner at 1000 seeds sharded over 2 forced host devices against 1
+          (a subprocess, since XLA flags precede jax's import); the result store's and the
+          progress bar's overhead per cell as a percentage of the cell's compute.
 """
 
 from __future__ import annotations
@@ -207,11 +210,64 @@ def section_baselines(args) -> None:
     )
 
 
+SHARDED = """
+import json, sys
+from pgsd_jax import benchmark, config, experiment, shard
+cfg = config.load(config.default_config_path())
+problem = experiment.build_problem(cfg)
+seeds, steps = int(sys.argv[1]), int(sys.argv[2])
+rates = {str(d): benchmark.sharded_rate(problem, cfg.method["pgsd"], seeds, steps,
+                                        shard.seed_mesh(d)) for d in (1, 2)}
+rates["none"] = benchmark.sharded_rate(problem, cfg.method["pgsd"], seeds, steps, None)
+print(json.dumps(rates))
+"""
+
+
+def section_sweep(args) -> None:
+    import json
+    import os
+
+    from pgsd_jax import sweep
+
+    print("== sweep (arm, PGSD learner through experiment.learn: chunks, seeds sharded) ==")
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    for seeds, steps in ((1000, 500), (20, 2000)):
+        proc = subprocess.run(
+            [sys.executable, "-c", SHARDED, str(seeds), str(steps)],
+            env=env,
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        rates = json.loads(proc.stdout.strip().splitlines()[-1])
+        print(
+            f"seeds={seeds:5d} steps={steps}: 1 device {rates['1']:12,.0f} env-steps/s, "
+            f"2 devices {rates['2']:12,.0f}, unsharded {rates['none']:12,.0f}; "
+            f"ratio 2/1 devices {rates['2'] / rates['1']:.2f}"
+            + (" (target >= 1.5)" if seeds == 1000 else "")
+        )
+    base = config.default_config_path()
+    for seeds in (20, 1000):
+        raw = {"base": str(base), "axes": {"method": ["pgsd"], "seeds": [seeds]}}
+        cell = sweep.from_dict(raw).cells[0]
+        problem = experiment.build_problem(cell.config)
+        with tempfile.TemporaryDirectory() as out:
+            o = benchmark.cell_overhead(cell, problem, out)
+        print(
+            f"cell seeds={seeds:5d} steps={cell.config.steps}: compute {o.compute:6.2f} s "
+            f"(one jitted call), chunked + progress {o.chunked:6.2f} s, store {o.store:5.3f} s; "
+            f"overhead {o.percent:5.1f}% of compute (target < 2%); in CPU time: compute "
+            f"{o.compute_cpu:6.2f} s, chunked {o.chunked_cpu:6.2f} s, overhead "
+            f"{o.percent_cpu:5.1f}%"
+        )
+
+
 SECTIONS = {
     "arm": section_arm,
     "baselines": section_baselines,
     "car": section_car,
     "quadruped": section_quadruped,
+    "sweep": section_sweep,
 }
 
 
