@@ -8,6 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+pytest.importorskip("brax")  # the [peers] extra (installed by [dev])
+
 from pgsd_jax import brax_env
 from pgsd_jax.rollout import rollout, trace_costs
 

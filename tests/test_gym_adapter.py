@@ -7,7 +7,7 @@ import numpy as np
 import optax
 import pytest
 
-gym = pytest.importorskip("gymnasium")
+gym = pytest.importorskip("gymnasium")  # the [peers] extra (installed by [dev])
 
 from pgsd_jax.asktell import AskTell  # noqa: E402
 from pgsd_jax.gym_adapter import GymLoop  # noqa: E402
