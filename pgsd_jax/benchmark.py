@@ -36,13 +36,21 @@ def best_of(fn, repeats: int = 3) -> float:
     return min(times)
 
 
-def learner_rate(problem: Problem, method, seeds: int, steps: int, repeats: int = 3) -> Rate:
+def learner_rate(
+    problem: Problem, method, seeds: int, steps: int, repeats: int = 3, mesh=None
+) -> Rate:
     """Env-steps/s of the full learner (execute, estimate, update) for ``method`` (a
-    MethodConfig) at ``seeds`` seeds, ``steps`` steps per seed."""
+    MethodConfig, its seed_batch honoured) at ``seeds`` seeds, ``steps`` steps per seed, as one
+    jitted call; with ``mesh``, the seeds sharded over its devices."""
+    from pgsd_jax import shard
+    from pgsd_jax.experiment import over_seeds
+
     estimator, optimizer = method.make()
     learner = make_learner(estimator, optimizer, steps // problem.H)
-    run = jax.jit(jax.vmap(learner.run, in_axes=(0, None)))
+    run = jax.jit(over_seeds(learner.run, method.seed_batch, mesh))
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    if mesh is not None:
+        keys, problem = shard.put(mesh, keys), shard.replicate(mesh, problem)
     start = time.perf_counter()
     jax.block_until_ready(run(keys, problem))
     first = time.perf_counter() - start
@@ -72,6 +80,22 @@ def peak_rss_gib() -> float:
     own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     return max(own, kids) / 2**20
+
+
+def run_command(argv: list[str], env: dict | None = None) -> tuple[float, float]:
+    """Run a command to completion (stdout discarded). Returns (wall seconds, its own peak
+    resident memory in GiB, from the kernel's accounting of that child alone)."""
+    import os
+    import subprocess
+
+    start = time.perf_counter()
+    proc = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - start
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise subprocess.CalledProcessError(proc.returncode, argv)
+    return wall, usage.ru_maxrss / 2**20
 
 
 def sharded_rate(problem: Problem, method, seeds: int, steps: int, mesh, repeats: int = 2):

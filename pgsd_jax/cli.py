@@ -35,7 +35,7 @@ def _add_run(sub) -> None:
     p.add_argument(
         "--devices",
         type=int,
-        help="shard the seeds over this many JAX devices (default: unsharded, one device)",
+        help="shard the seeds over this many host devices (default: one per core; 1: unsharded)",
     )
     p.set_defaults(handler=cmd_run)
 
@@ -77,14 +77,25 @@ def summary_lines(results: dict, methods, last: int) -> list[str]:
     return lines
 
 
+def run_mesh(devices: int | None):
+    """The seed mesh of ``pgsd run``: ``devices`` devices, by default every device JAX has (one
+    per core under the command line); None (unsharded) when that is one device."""
+    import jax
+
+    from pgsd_jax import shard
+
+    n = len(jax.devices()) if devices is None else devices
+    return None if n == 1 else shard.seed_mesh(n)
+
+
 def cmd_run(args) -> int:
     import envs
-    from pgsd_jax import experiment, plot, shard
+    from pgsd_jax import experiment, plot
 
     path, cfg = resolve_config(args)
     out = Path(args.out) if args.out else Path("runs") / path.stem
     start = time.perf_counter()
-    mesh = None if args.devices is None else shard.seed_mesh(args.devices)
+    mesh = run_mesh(args.devices)
     results = experiment.run_experiment(cfg, out, progress=not args.quiet, mesh=mesh)
     plot.curves(out, cfg.methods, title=f"{cfg.task}: average cost, 95% CI over {cfg.seeds} seeds")
     plot.trajectories(out, cfg.methods)
@@ -123,7 +134,10 @@ def _add_sweeps(sub) -> None:
 COMMANDS = [_add_run, _add_tune, _add_analysis, _add_sweeps]
 
 
-def main(argv=None) -> int:
+def main(argv=None, configure: bool = False) -> int:
+    """Parse ``argv`` and run its command. ``configure`` (the console command) first sets the
+    process-wide JAX settings of :mod:`pgsd_jax.runtime`: one host device per core (or
+    ``--devices``) and the persistent compilation cache."""
     parser = argparse.ArgumentParser(
         prog="pgsd", description="Policy search via the signed derivative (Kolter & Ng, 2009)."
     )
@@ -132,11 +146,20 @@ def main(argv=None) -> int:
         add(sub)
     args = parser.parse_args(argv)
     try:
+        if configure:
+            from pgsd_jax import runtime
+
+            runtime.setup(getattr(args, "devices", None))
         return args.handler(args)
     except ValueError as err:
         print(f"pgsd: error: {err}", file=sys.stderr)
         return 2
 
 
+def console() -> None:
+    """The ``pgsd`` console command (and ``python -m pgsd_jax.cli``)."""
+    sys.exit(main(configure=True))
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

@@ -92,8 +92,16 @@ class MethodConfig:
     options: dict[str, Any] = field(default_factory=dict)
     """Estimator options (e.g. sigma, K for REINFORCE) or controller options; checked by the
     factory."""
+    seed_batch: int | None = None
+    """Seeds vmapped together. None: all seeds in one vmap (fastest for smooth models). A number
+    b: ``jax.lax.map`` over the seeds in vmapped batches of b, one batch after another. A
+    performance setting only (results are the same): forward-mode Jacobians through MJX's
+    contact solver are far slower batched over seeds than seed by seed (see README, the RC car).
+    """
 
     def __post_init__(self):
+        if self.seed_batch is not None:
+            check_positive(f"method.{self.name}.seed_batch", self.seed_batch, integer=True)
         if is_controller(self.name):
             if self.alpha is not None:
                 raise ValueError(

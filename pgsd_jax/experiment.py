@@ -103,7 +103,34 @@ class Progress:
 
 def _method_key(method) -> tuple:
     """A hashable key of a MethodConfig's values (its options dict is not hashable)."""
-    return (method.name, method.alpha, method.optimizer, tuple(sorted(method.options.items())))
+    options = tuple(sorted(method.options.items()))
+    return (method.name, method.alpha, method.optimizer, options, method.seed_batch)
+
+
+def over_seeds(fn, seed_batch: int | None = None, mesh=None):
+    """fn(per-seed value, problem, *static) over a leading seed axis of its first argument:
+    ``jax.vmap`` of every seed at once, or with ``seed_batch``, ``jax.lax.map`` in vmapped
+    batches of that many seeds (the same values, less batched work at a time); with a mesh as
+    well, each device maps over its own seeds (``jax.shard_map``)."""
+    if seed_batch is None:
+        return lambda xs, problem, *static: jax.vmap(lambda x: fn(x, problem, *static))(xs)
+
+    def mapped(xs, problem, *static):
+        return jax.lax.map(lambda x: fn(x, problem, *static), xs, batch_size=seed_batch)
+
+    if mesh is None:
+        return mapped
+    spec = shard.seed_sharding(mesh).spec
+    # check_vma off: forward mode through MJX multiplies replicated model constants with
+    # per-seed tangents, which the varying-manual-axes check rejects (nothing here is reduced
+    # over devices, so there is nothing for it to guard).
+    return lambda xs, problem, *static: jax.shard_map(
+        lambda xs, problem: mapped(xs, problem, *static),
+        mesh=mesh,
+        in_specs=(spec, jax.sharding.PartitionSpec()),
+        out_specs=spec,
+        check_vma=False,
+    )(xs, problem)
 
 
 @functools.lru_cache(maxsize=64)
@@ -111,18 +138,16 @@ def _jitted(key: tuple, n_updates: int, mesh):
     """(init, advance) jitted and vmapped over seeds, one pair per method config, run length
     and mesh, so that cells differing only in the Problem's arrays (S, Q, noise_std, ...) or
     in their keys reuse one compilation instead of retracing fresh closures."""
-    name, alpha, optimizer, options = key
-    method = MethodConfig(name=name, alpha=alpha, optimizer=optimizer, options=dict(options))
+    name, alpha, optimizer, options, seed_batch = key
+    method = MethodConfig(name, alpha, optimizer, dict(options), seed_batch)
     estimator, optimizer = method.make()
     learner = make_learner(estimator, optimizer, n_updates)
     # Every output (state and log) has the seed axis first; with a mesh, pin it sharded over
     # the seeds so that init's output and each chunk's output match advance's inputs exactly
     # (otherwise XLA may replicate leaves that do not depend on the key: a second compile).
     pinned = {} if mesh is None else {"out_shardings": shard.seed_sharding(mesh)}
-    init = jax.jit(jax.vmap(learner.init, in_axes=(0, None)), **pinned)
-    advance = jax.jit(
-        jax.vmap(learner.advance, in_axes=(0, None, None)), static_argnums=2, **pinned
-    )
+    init = jax.jit(over_seeds(learner.init, seed_batch, mesh), **pinned)
+    advance = jax.jit(over_seeds(learner.advance, seed_batch, mesh), static_argnums=2, **pinned)
     return init, advance
 
 
@@ -165,14 +190,20 @@ def learn(
         problem = shard.replicate(mesh, problem)
         state = init(shard.put(mesh, keys), problem)
         fetch = functools.partial(shard.get, n=n)
-    logs = []
-    for i in range(n_updates // chunk):
-        state, log = advance(state, problem, chunk)
-        logs.append(fetch(log))
-        if i == 0:
-            after_first = time.perf_counter()
-        if progress:
-            progress((i + 1) * chunk * problem.H)
+    logs, pending = [], None
+    n_chunks = n_updates // chunk
+    for i in range(n_chunks + 1):
+        # Chunk i is queued (JAX dispatches asynchronously) before the host waits for chunk
+        # i-1's log, so the device never idles between chunks.
+        if i < n_chunks:
+            state, log = advance(state, problem, chunk)
+        if pending is not None:
+            logs.append(fetch(pending))
+            if i == 1:
+                after_first = time.perf_counter()
+            if progress:
+                progress(i * chunk * problem.H)
+        pending = log if i < n_chunks else None
     log = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *logs)
     result = jax.device_get(finish(fetch(state), log))
     if timing is not None:

@@ -12,9 +12,11 @@ the learner's key schedule, so seed i here sees the w seed i sees under ``jax.vm
 of the simulator reaches the learner: it gets states, controls, features and references.
 
 A task plugs in by name (``run_native_seeds(problem, "arm", ...)``) when its module has
-``load_native()`` (the native ``MjModel`` of its MJCF) and its simulator state can be read
-from ``MjData``: by default x = (qpos, qvel); a task whose state is another pytree defines
-``NATIVE_BRIDGE`` (a :class:`Bridge`) in its module.
+``load_native()`` or ``load_native(env_config)`` (the native ``MjModel`` of its MJCF) and its
+simulator state can be read from ``MjData``: by default x = (qpos, qvel), u written to
+``data.ctrl`` and one ``mj_step`` per control step; a task that differs defines
+``native_bridge(env_config)`` returning a :class:`Bridge` (the car: three actuators for its two
+controls, two physics steps per control step).
 """
 
 from __future__ import annotations
@@ -31,10 +33,14 @@ from pgsd_jax.problem import Problem
 
 
 class Bridge(NamedTuple):
-    """How a task's state x lives in native MuJoCo. get(data) -> x; put(data, x) sets it."""
+    """How a task lives in native MuJoCo. get(data) -> x; put(data, x) sets the state;
+    ctrl(u) -> the values written to data.ctrl for the (noisy) control u (None: u itself);
+    substeps: mj_step calls per control step."""
 
     get: Callable[[Any], Any]
     put: Callable[[Any, Any], None]
+    ctrl: Callable[[np.ndarray], np.ndarray] | None = None
+    substeps: int = 1
 
 
 def _put_qpos_qvel(data, x) -> None:
@@ -45,8 +51,11 @@ def _put_qpos_qvel(data, x) -> None:
 QPOS_QVEL = Bridge(lambda data: (data.qpos.copy(), data.qvel.copy()), _put_qpos_qvel)
 
 
-def native_model(task: str):
-    """(mj_model, bridge) of the task ``task`` (a name from envs.TASKS)."""
+def native_model(task: str, env=None):
+    """(mj_model, bridge) of the task ``task`` (a name from envs.TASKS) under its env config
+    ``env`` (default: the task's ``Config()``), for tasks whose native model depends on it."""
+    import inspect
+
     import envs
 
     module = envs.load(task)
@@ -54,7 +63,11 @@ def native_model(task: str):
         raise ValueError(
             f"task: {task!r} has no native MuJoCo model (its module defines no load_native())"
         )
-    return module.load_native(), getattr(module, "NATIVE_BRIDGE", QPOS_QVEL)
+    env = module.Config() if env is None else env
+    takes_env = len(inspect.signature(module.load_native).parameters) > 0
+    mj_model = module.load_native(env) if takes_env else module.load_native()
+    bridge = module.native_bridge(env) if hasattr(module, "native_bridge") else QPOS_QVEL
+    return mj_model, bridge
 
 
 class NativeResult(NamedTuple):
@@ -105,10 +118,12 @@ class NativeLoop:
         diverged_step = -1
         start = time.perf_counter()
         s = np.asarray(observe(self.bridge.get(data), 0))
+        ctrl = self.bridge.ctrl or (lambda u: u)
         for t in range(T):
             u = agent.act(s, t)
-            data.ctrl[:] = u + w[t]
-            mujoco.mj_step(self.mj_model, data)
+            data.ctrl[:] = ctrl(u + w[t])
+            for _ in range(self.bridge.substeps):
+                mujoco.mj_step(self.mj_model, data)
             s = np.asarray(observe(self.bridge.get(data), t + 1))
             if not np.all(np.isfinite(s)):
                 diverged_step = t - t % H
@@ -135,11 +150,13 @@ class NativeLoop:
         )
 
 
-def run_native_seeds(problem: Problem, task: str, keys, n_updates: int, optimizer) -> dict:
-    """:meth:`NativeLoop.run` for each key in turn (a loop, as on real systems). Returns a dict of
-    arrays with a leading seeds axis: cost (seeds, T), theta, theta_hist, diverged,
-    diverged_step, and seconds (seeds,)."""
-    mj_model, bridge = native_model(task)
+def run_native_seeds(
+    problem: Problem, task: str, keys, n_updates: int, optimizer, env=None
+) -> dict:
+    """:meth:`NativeLoop.run` for each key in turn (a loop, as on real systems); ``env``: the
+    task's env config (default its ``Config()``). Returns a dict of arrays with a leading seeds
+    axis: cost (seeds, T), theta, theta_hist, diverged, diverged_step, and seconds (seeds,)."""
+    mj_model, bridge = native_model(task, env)
     loop = NativeLoop(problem, mj_model, optimizer, bridge)
     runs = [loop.run(k, n_updates) for k in keys]
     return {f: np.stack([np.asarray(getattr(r, f)) for r in runs]) for f in NativeResult._fields}

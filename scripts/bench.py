@@ -4,8 +4,10 @@
     python scripts/bench.py --only arm      # one section (comma-separated list)
 
 Each section prints its measurements and the ratios its issue targets. Sections:
-    arm   learner env-steps/s (PGSD, exact) at 20 and 1000 seeds against native MuJoCo C
-          forward-only throughput on the same MJCF; wall time of the default `pgsd run`.
+    arm   learner env-steps/s (PGSD, exact on MJX; PGSD on the hand-written JAX arm), seeds
+          sharded over one host device per core, at 20 and 1000 seeds, against native MuJoCo C
+          forward-only throughput on the same MJCF; wall time and peak memory of the default
+          `pgsd run`, with an empty compilation cache and again with the cache it filled.
     car   car learner control-steps/s at 10 seeds (PGSD, exact) against native MuJoCo C
           stepping car.xml forward (control steps = substeps physics steps); wall time of
           `pgsd run configs/car.toml`.
@@ -27,49 +29,87 @@ import sys
 import tempfile
 import time
 
-from pgsd_jax import benchmark, config, experiment
+from pgsd_jax import benchmark, config, experiment, runtime
+
+
+def _mesh():
+    """The seeds sharded over every host device (one per core, see main), None on one."""
+    import jax
+
+    from pgsd_jax import shard
+
+    return shard.seed_mesh() if len(jax.devices()) > 1 else None
+
+
+def _timed_run(argv: list[str], cache: str | None = None) -> tuple[float, float]:
+    """(wall s, peak GiB) of ``pgsd run ARGV --quiet`` in a subprocess; ``cache``: its
+    compilation cache directory (None: off)."""
+    import os
+
+    env = {**os.environ, "PGSD_CACHE_DIR": cache or "off"}
+    return benchmark.run_command(
+        [sys.executable, "-m", "pgsd_jax.cli", "run", *argv, "--quiet"], env
+    )
 
 
 def section_arm(args) -> None:
+    import dataclasses
+
+    import jax
+
     import envs.arm as arm
 
     cfg = config.load(config.default_config_path())
     problem = experiment.build_problem(cfg)
+    fast = experiment.build_problem(dataclasses.replace(cfg, env=arm.Config(backend="jax")))
+    mesh = _mesh()
     mj_model = arm.load_native()
-    print("== arm (MJX, two-link; native = mujoco.rollout, 2 threads, open loop) ==")
+    devices = len(jax.devices())
+    print(
+        f"== arm (MJX two-link; learners on {devices} host devices, seeds sharded; native = "
+        "mujoco.rollout, 2 threads, open loop) =="
+    )
     rows = {}
     for seeds, steps in ((20, 2000), (1000, 500)):
         native = benchmark.native_rate(mj_model, seeds, steps)
-        for name in ("pgsd", "exact"):
-            r = benchmark.learner_rate(problem, cfg.method[name], seeds, steps)
-            rows[name, seeds] = r
+        runs = [("pgsd", problem, mesh), ("exact", problem, mesh), ("pgsd", fast, mesh)]
+        if mesh is not None:
+            runs.append(("pgsd", problem, None))
+        for name, prob, m in runs:
+            label = name + (" (JAX arm)" if prob is fast else "") + (" 1 dev" if m is None else "")
+            r = benchmark.learner_rate(prob, cfg.method[name], seeds, steps, mesh=m)
+            rows[label, seeds] = r.steps_per_s
             print(
-                f"{name:>6} learner  seeds={seeds:5d}  {r.steps_per_s:12,.0f} env-steps/s  "
-                f"(compile {r.compile_s:5.1f} s)  = {r.steps_per_s / native:5.2f}x native"
+                f"{label:>16} learner  seeds={seeds:5d}  {r.steps_per_s:12,.0f} env-steps/s  "
+                f"(compile {r.compile_s:5.1f} s)  = {r.steps_per_s / native:6.2f}x native"
             )
-        print(f"{'native':>6} forward  seeds={seeds:5d}  {native:12,.0f} steps/s")
+        print(f"{'native':>16} forward  seeds={seeds:5d}  {native:12,.0f} steps/s")
         rows["native", seeds] = native
-    pg = rows["pgsd", 1000].steps_per_s
+    native = rows["native", 1000]
     print(
-        f"ratio PGSD learner / native forward at 1000 seeds: {pg / rows['native', 1000]:.2f} "
-        "(target >= 0.5)"
+        f"ratio PGSD learner / native forward at 1000 seeds: {rows['pgsd', 1000] / native:.2f} "
+        "(target >= 1.5)"
     )
-    for seeds in (20, 1000):
-        ratio = rows["pgsd", seeds].steps_per_s / rows["exact", seeds].steps_per_s
-        print(f"ratio exact / PGSD time per step at {seeds} seeds: {ratio:.2f} (target <= 8)")
-    with tempfile.TemporaryDirectory() as out:
-        start = time.perf_counter()
-        subprocess.run(
-            [sys.executable, "-m", "pgsd_jax.cli", "run", "--out", out, "--quiet"],
-            check=True,
-            stdout=subprocess.DEVNULL,
+    if mesh is not None:
+        print(
+            f"ratio PGSD learner sharded / one device at 1000 seeds: "
+            f"{rows['pgsd', 1000] / rows['pgsd 1 dev', 1000]:.2f}"
         )
-        wall = time.perf_counter() - start
+    for seeds in (20, 1000):
+        ratio = rows["pgsd", seeds] / rows["exact", seeds]
+        print(f"ratio exact / PGSD time per step at {seeds} seeds: {ratio:.2f} (target <= 3)")
     print(
-        f"default `pgsd run` (20 seeds x 2000 steps x 2 methods, compile included): {wall:.1f} s "
-        "(target < 90 s)"
+        f"ratio PGSD learner on the JAX arm / native forward at 1000 seeds: "
+        f"{rows['pgsd (JAX arm)', 1000] / native:.2f} (target >= 20)"
     )
-    print(f"peak resident memory (this process or the run): {benchmark.peak_rss_gib():.2f} GiB")
+    with tempfile.TemporaryDirectory() as out, tempfile.TemporaryDirectory() as cache:
+        cold, cold_mem = _timed_run(["--out", out], cache)
+        warm, warm_mem = _timed_run(["--out", out], cache)
+    print(
+        f"default `pgsd run` (20 seeds x 2000 steps x 2 methods, compile included): first run "
+        f"{cold:.1f} s (empty compilation cache), second run {warm:.1f} s (target < 30 s); "
+        f"peak resident memory {max(cold_mem, warm_mem):.2f} GiB (target < 4 GiB)"
+    )
 
 
 def section_car(args) -> None:
@@ -95,16 +135,11 @@ def section_car(args) -> None:
             f"(compile {r.compile_s:5.1f} s)  = {r.steps_per_s / native:6.3f}x native"
         )
     with tempfile.TemporaryDirectory() as out:
-        start = time.perf_counter()
-        subprocess.run(
-            [sys.executable, "-m", "pgsd_jax.cli", "run", str(path), "--out", out, "--quiet"],
-            check=True,
-            stdout=subprocess.DEVNULL,
-        )
-        wall = time.perf_counter() - start
+        wall, mem = _timed_run([str(path), "--out", out])
     print(
         f"`pgsd run configs/car.toml` ({cfg.seeds} seeds x {cfg.steps} steps x 2 methods, "
-        f"compile included): {wall:.1f} s (target < 300 s); load average {os.getloadavg()[0]:.1f}"
+        f"compile included): {wall:.1f} s (target < 300 s); peak resident memory {mem:.2f} GiB; "
+        f"load average {os.getloadavg()[0]:.1f}"
     )
 
 
@@ -158,16 +193,10 @@ def section_quadruped(args) -> None:
             f"(compile {r.compile_s:5.1f} s) = {r.steps_per_s / native_rate:.3f}x native"
         )
     with tempfile.TemporaryDirectory() as out:
-        start = time.perf_counter()
-        subprocess.run(
-            [sys.executable, "-m", "pgsd_jax.cli", "run", str(path), "--out", out, "--quiet"],
-            check=True,
-            stdout=subprocess.DEVNULL,
-        )
-        wall = time.perf_counter() - start
+        wall, mem = _timed_run([str(path), "--out", out])
     print(
         f"`pgsd run configs/quadruped.toml` (20 seeds, compile included): {wall:.1f} s "
-        "(target < 600 s)"
+        f"(target < 600 s); peak resident memory {mem:.2f} GiB"
     )
 
 
@@ -275,6 +304,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", help=f"comma-separated sections of {sorted(SECTIONS)}")
     args = parser.parse_args()
+    # One host device per core, as under `pgsd run`; no compilation cache (compile times are
+    # part of what is measured).
+    runtime.setup(cache=False)
     chosen = args.only.split(",") if args.only else list(SECTIONS)
     for name in chosen:
         if name not in SECTIONS:

@@ -1,7 +1,7 @@
 """Choosing the car's solver iterations: drive car.xml open loop in native MuJoCo with each
 setting and compare positions against a converged solve (200 iterations, tolerance 1e-12).
 
-    python scripts/car_solver_check.py [--seconds 6]
+    python scripts/car_solver_check.py [--seconds 6] [--cone pyramidal|elliptic]
 
 Prints, per (substeps, iterations), the largest position and velocity error over the drive,
 with the warm start kept between physics steps (as native MuJoCo does) and with a cold start
@@ -43,9 +43,11 @@ def drive(cfg: car.Config, iterations: int, ls_iterations: int, tolerance: float
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=6.0)
+    parser.add_argument("--cone", default=car.Config.cone, choices=sorted(car.CONES))
     args = parser.parse_args()
+    print(f"{args.cone} friction cone")
     for substeps in (2, 4):
-        cfg = dataclasses.replace(car.Config(), substeps=substeps)
+        cfg = dataclasses.replace(car.Config(), substeps=substeps, cone=args.cone)
         ref = drive(cfg, 200, 100, 1e-12, False, args.seconds)
         print(f"substeps {substeps} (physics step {1000 * cfg.control_dt / substeps:g} ms)")
         for iterations, ls in ((3, 6), (4, 8), (6, 10), (10, 20)):

@@ -2,9 +2,11 @@
 
     python scripts/native_vs_mjx.py [CONFIG] [--seeds N] [--steps T] [--out DIR] [--bin B]
 
-Default: configs/arm.toml's PGSD (20 seeds, 2000 steps, alpha 10). Writes DIR/results.npz
-(mjx_* and native_* arrays as `pgsd run` lays them out), DIR/summary.json and DIR/curves.png,
-and prints whether each curve's mean lies inside the other's 95% CI in every bin.
+Default: configs/arm.toml's PGSD (20 seeds, 2000 steps); `configs/car.toml` runs the car
+(10 seeds, 3000 control steps, native MuJoCo stepping car.xml twice per control step).
+Writes DIR/results.npz (mjx_* and native_* arrays as `pgsd run` lays them out), DIR/summary.json
+and DIR/curves.png, and prints whether each curve's mean lies inside the other's 95% CI in every
+bin.
 """
 
 from __future__ import annotations
@@ -60,7 +62,7 @@ def main(argv=None) -> int:
 
     mjx, mjx_wall = experiment.learn(problem, method, keys, cfg.steps)
     _, optimizer = method.make()
-    native = run_native_seeds(problem, cfg.task, keys, n_updates, optimizer)
+    native = run_native_seeds(problem, cfg.task, keys, n_updates, optimizer, cfg.env)
     results = {
         "mjx_cost": mjx.cost,
         "mjx_theta": mjx.theta,

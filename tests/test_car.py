@@ -211,8 +211,9 @@ def car_problem():
 
 @pytest.mark.slow
 def test_mjx_car_steps_like_native_mujoco(car_problem):
-    """Same MJCF, elliptic cone: MJX and native MuJoCo agree through 50 control steps of
-    driving on contacts (both with the config's solver settings and substeps)."""
+    """Same MJCF (the default pyramidal cone): MJX and native MuJoCo agree through 50 control
+    steps of driving on contacts (both with the config's solver settings and substeps; 4e-6 m
+    measured, 2e-5 m after 200 steps, for either cone)."""
     import mujoco
 
     task, params = car_problem.task, car_problem.params
@@ -229,14 +230,16 @@ def test_mjx_car_steps_like_native_mujoco(car_problem):
             mujoco.mj_step(native, data)
         x = step(params, x, jnp.asarray(u, jnp.float32))
     assert np.linalg.norm(data.qpos[:2] - np.asarray(params.x0[0][:2])) > 1.0, "it drove"
-    np.testing.assert_allclose(np.asarray(x[0][:3]), data.qpos[:3], atol=2e-3)
+    np.testing.assert_allclose(np.asarray(x[0][:3]), data.qpos[:3], atol=1e-4)
     np.testing.assert_allclose(np.asarray(x[1][:2]), data.qvel[:2], atol=2e-2)
 
 
 @pytest.mark.slow
 def test_the_exact_gradient_through_the_contacts_is_finite_and_the_cost_derivative(car_problem):
-    """Forward mode through MJX's contact solver: finite, and its directional derivative agrees
-    with central differences of the replayed window cost (same noise)."""
+    """Forward mode through MJX's contact solver: the per-step Jacobians are finite at every
+    step of 6 windows of driving (with the elliptic cone they were NaN from about step 50 at
+    11-14% of steps), and the exact gradient's directional derivative agrees with central
+    differences of the replayed window cost (same noise)."""
     from pgsd_jax.estimators.exact import exact_gradient
     from pgsd_jax.rollout import replay_cost, rollout
 
@@ -244,6 +247,13 @@ def test_the_exact_gradient_through_the_contacts_is_finite_and_the_cost_derivati
     theta = problem.theta0
     x0 = problem.task.init(problem.params, jax.random.PRNGKey(1))
     zero = jnp.zeros((), jnp.int32)
+    steps = 6 * problem.H
+    _, _, jac = jax.jit(rollout, static_argnums=(6, 7, 8))(
+        problem, theta, x0, zero, jnp.zeros(2), jax.random.PRNGKey(2), steps, 0.0, True
+    )
+    for name, a in zip(jac._fields, jac, strict=True):
+        finite = np.isfinite(np.asarray(a)).reshape(a.shape[0], -1).all(axis=1)
+        assert finite.all(), (name, np.flatnonzero(~finite)[:5])
     trace, _ = jax.jit(rollout, static_argnums=6)(
         problem, theta, x0, zero, jnp.zeros(2), jax.random.PRNGKey(2), problem.H
     )

@@ -1,5 +1,6 @@
-"""Seeds sharded over devices give bit-identical results; two jax.distributed processes on
-localhost give the same store as one process.
+"""Seeds sharded over devices give bit-identical results (and the other performance settings,
+the JAX arm and seed batches, the same results to float rounding); two jax.distributed
+processes on localhost give the same store as one process.
 
 XLA flags (two forced host devices) must be set before jax is imported, so each check runs in a
 subprocess; the assertions are made here on what the subprocess wrote."""
@@ -33,7 +34,7 @@ def _run(code: str, tmp_path: Path, xla_flags: str = TWO_DEVICES, timeout=600) -
 
 
 SHARDED = """
-import json, jax, numpy as np
+import dataclasses, json, jax, numpy as np
 from pgsd_jax import config, experiment, shard
 
 compiles = []
@@ -70,7 +71,31 @@ for task, raw in runs:
                 "finite": bool(np.isfinite(got.cost).all()),
             }
     if task != "linear":
+        # The same learning run on the hand-written JAX arm (a performance setting): the
+        # per-step costs agree to float32 rounding, sharded or not.
+        fast = config.from_dict({**raw, "env": {**raw.get("env", {}), "backend": "jax"}})
+        fast_problem = experiment.build_problem(fast)
+        for d in (None, 2):
+            mesh = None if d is None else shard.seed_mesh(d)
+            got, _ = experiment.learn(
+                fast_problem, fast.method["pgsd"], experiment.seed_keys(fast), fast.steps,
+                mesh=mesh,
+            )
+            out[f"arm backend jax {d}"] = {
+                "cost_rel": float(np.max(np.abs(got.cost - ref.cost) / np.abs(ref.cost))),
+                "theta_rel": float(
+                    np.max(np.abs(got.theta - ref.theta)) / np.max(np.abs(ref.theta))
+                ),
+            }
         continue
+    # Seeds mapped in batches (method.seed_batch, for contact models) instead of one vmap,
+    # alone and per device: the same values to float rounding.
+    ref, _ = experiment.learn(problem, cfg.method["exact"], experiment.seed_keys(cfg), cfg.steps)
+    for d in (None, 2):
+        mesh = None if d is None else shard.seed_mesh(d)
+        method = dataclasses.replace(cfg.method["exact"], seed_batch=2)
+        got, _ = experiment.learn(problem, method, experiment.seed_keys(cfg), cfg.steps, mesh=mesh)
+        out[f"linear seed_batch {d}"] = float(np.max(np.abs(got.theta - ref.theta)))
     # The evaluation runs (also vmapped over seeds) shard the same way.
     theta = np.broadcast_to(problem.theta0, (cfg.seeds,) + problem.theta0.shape)
     a = experiment.evaluate_seeds(problem, theta, experiment.eval_keys(cfg), 20)
@@ -86,6 +111,12 @@ def test_seeds_sharded_over_two_devices_are_bit_identical_to_one_device(tmp_path
     out = _run(SHARDED, tmp_path)
     assert out.pop("devices") == 2
     assert out.pop("linear evaluate")
+    for d in ("None", "2"):
+        # float32 through two implementations of the arm over 50 learning steps; a wrong
+        # mass, damping or integrator in either would be off by percent.
+        fast = out.pop(f"arm backend jax {d}")
+        assert fast["cost_rel"] < 1e-3 and fast["theta_rel"] < 1e-4, (d, fast)
+        assert out.pop(f"linear seed_batch {d}") < 1e-6, d
     assert len(out) == 3  # linear: pgsd and exact; arm: pgsd; each on 2 devices
     for key, r in out.items():
         # 5 and 3 seeds on 2 devices are padded to 6 and 4; the padding is dropped.

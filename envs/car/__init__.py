@@ -49,6 +49,7 @@ from pgsd_jax.config import check_positive, float_dtype
 from pgsd_jax.problem import Problem, Task, make_problem
 
 XML = Path(__file__).with_name("car.xml")
+CONES = {"pyramidal": 0, "elliptic": 1}  # mujoco.mjtCone values, without importing mujoco here
 WHEEL_RADIUS = 0.045  # m, the sphere wheels in car.xml
 N_STATE, N_CONTROL, N_FEATURE = 6, 2, 13
 FEATURES = (
@@ -82,6 +83,11 @@ class Config:
     against a converged solve (see README); never 1."""
     ls_iterations: int = 10
     """Line-search iterations per solver iteration (opt.ls_iterations)."""
+    cone: str = "pyramidal"
+    """Friction cone, "pyramidal" or "elliptic". MJX's forward-mode tangents through the
+    elliptic cone are NaN at 11-14% of control steps (an unguarded sqrt of the tangential force
+    in its line search), which makes the exact gradient diverge; the pyramidal cone's are finite.
+    The elliptic cone is the one on which MJX and native MuJoCo agree to rounding."""
     throttle_range: tuple[float, float] = (-1.0, 1.0)
     """Valid throttle (actuator ctrlrange and the range penalty's bounds)."""
     steer_range: tuple[float, float] = (-0.5, 0.5)
@@ -118,6 +124,8 @@ class Config:
             raise ValueError(f"env.speeds: expected two speeds > 0 (m/s), got {self.speeds}")
         for name in ("blend", "control_dt", "lookahead", "diverge_cost"):
             check_positive(f"env.{name}", getattr(self, name))
+        if self.cone not in CONES:
+            raise ValueError(f"env.cone: expected one of {sorted(CONES)}, got {self.cone!r}")
         for name in ("substeps", "iterations", "ls_iterations"):
             check_positive(f"env.{name}", getattr(self, name), integer=True)
         if self.iterations < 2:
@@ -273,16 +281,31 @@ def make_task(substeps: int) -> Task:
 
 
 def native_model(cfg: Config):
-    """The native MjModel of car.xml with the config's timestep, solver and control ranges."""
+    """The native MjModel of car.xml with the config's timestep, solver, cone and control
+    ranges."""
     import mujoco
 
     mj_model = mujoco.MjModel.from_xml_path(str(XML))
     mj_model.opt.timestep = cfg.control_dt / cfg.substeps
     mj_model.opt.iterations = cfg.iterations
     mj_model.opt.ls_iterations = cfg.ls_iterations
+    mj_model.opt.cone = CONES[cfg.cone]
     mj_model.actuator_ctrlrange[0] = cfg.throttle_range
     mj_model.actuator_ctrlrange[1:] = cfg.steer_range
     return mj_model
+
+
+def load_native(cfg: Config):
+    """The native model for native MuJoCo loops (:mod:`pgsd_jax.native`)."""
+    return native_model(cfg)
+
+
+def native_bridge(cfg: Config):
+    """How the car runs in native MuJoCo: x = (qpos, qvel); the steering control drives both
+    front servos; ``cfg.substeps`` physics steps per control step (as :func:`make_task`)."""
+    from pgsd_jax.native import QPOS_QVEL
+
+    return QPOS_QVEL._replace(ctrl=lambda u: np.array([u[0], u[1], u[1]]), substeps=cfg.substeps)
 
 
 def start_state(mj_model, trk: track_lib.Track):

@@ -1,0 +1,55 @@
+"""Process-wide JAX settings of the ``pgsd`` command: host devices and the compilation cache.
+
+Both must be in place before JAX creates its CPU backend (the first array or device query), so
+the command line calls :func:`setup` right after parsing its arguments. Library code and tests
+never call it: importing pgsd_jax changes no global setting.
+
+* Host devices: as many CPU devices as this process may use cores (``--devices N`` picks N), so
+  that ``pgsd run`` shards the seeds over all cores (:mod:`pgsd_jax.shard`). An explicit
+  ``--xla_force_host_platform_device_count`` in ``XLA_FLAGS`` is left as it is.
+* Compilation cache: JAX's persistent cache in ``$PGSD_CACHE_DIR``, by default
+  ``$XDG_CACHE_HOME/pgsd-jax/jax`` (``~/.cache/pgsd-jax/jax``). ``PGSD_CACHE_DIR=off`` turns it
+  off. A second run of the same config loads its compiled functions instead of compiling.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+CACHE_ENV = "PGSD_CACHE_DIR"
+
+
+def cores() -> int:
+    """CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def cache_dir() -> Path | None:
+    """Where compiled functions are kept, None when ``PGSD_CACHE_DIR`` is off (or empty)."""
+    value = os.environ.get(CACHE_ENV)
+    if value is not None:
+        return None if value.strip().lower() in ("", "off", "0", "none") else Path(value)
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "pgsd-jax" / "jax"
+
+
+def setup(devices: int | None = None, cache: bool = True) -> None:
+    """Set the host device count (default: :func:`cores`) and, with ``cache``, the compilation
+    cache (benchmarks that time compilation turn it off)."""
+    import jax
+
+    if devices is not None and devices < 1:
+        raise ValueError(f"--devices: expected a positive number of devices, got {devices}")
+    if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+        jax.config.update("jax_num_cpu_devices", devices or cores())
+    path = cache_dir() if cache else None
+    if path is not None:
+        path.mkdir(parents=True, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", str(path))
+        # Cache everything that took a while to compile (the default skips < 1 s compiles;
+        # the learner's chunks and evaluation passes are several functions of 0.1-1 s each).
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
