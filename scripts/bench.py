@@ -16,6 +16,9 @@ Each section prints its measurements and the ratios its issue targets. Sections:
           the same MJCF and targets; wall time of `pgsd run configs/quadruped.toml`.
     baselines  per method of Fig. 4/5 on the arm at 20 seeds: simulator steps and wall time per
           update (after compiling), as ratios to PGSD, measured in one run; LQR's planning time.
+    profile  per task, ns per env step of the simulator step alone, the closed loop, the
+          executed windows (rollout with noise and trace) and each full learner, one device
+          (`--profile arm,car` to choose tasks): where the learners' time goes.
     sweep the arm's PGSD learner at 1000 seeds sharded over 2 forced host devices against 1
           (a subprocess, since XLA flags precede jax's import); the result store's and the
           progress bar's overhead per cell as a percentage of the cell's compute.
@@ -291,18 +294,98 @@ def section_sweep(args) -> None:
         )
 
 
+PROFILE_RUNS = {  # task: (config, seeds, steps, methods)
+    "arm": ("arm.toml", 1000, 500, ("pgsd", "exact")),
+    "arm_jax": ("arm.toml", 1000, 500, ("pgsd", "exact")),
+    "car": ("car.toml", 10, 250, ("pgsd", "exact")),
+    "quadruped": ("quadruped.toml", 20, 10, ("pgsd", "exact", "finite_diff")),
+}
+
+
+def _profile_task(name: str) -> str:
+    """One line of the profile section for PROFILE_RUNS[name]."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    import envs.arm as arm
+    from pgsd_jax.learn import window_keys
+    from pgsd_jax.rollout import rollout
+
+    path, seeds, steps, methods = PROFILE_RUNS[name]
+    cfg = config.load(config.repo_root() / "configs" / path)
+    if name == "arm_jax":
+        cfg = dataclasses.replace(cfg, env=arm.Config(backend="jax"))
+    problem = experiment.build_problem(cfg)
+    task, params, H = problem.task, problem.params, problem.H
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    x0 = jax.vmap(lambda k: task.init(params, k))(keys)
+    u0 = jnp.zeros(task.m)
+
+    def sim(x, k):
+        step = lambda x, _: (task.step(params, x, u0), None)  # noqa: E731
+        return jax.lax.scan(step, x, None, length=steps)[0]
+
+    def closed(x, k):
+        def body(x, t):
+            phi = task.features(params, task.observe(params, x, t), t)
+            return task.step(params, x, phi @ problem.theta0), None
+
+        return jax.lax.scan(body, x, jnp.arange(steps))[0]
+
+    def windows(x, k):
+        def body(carry, _):
+            x, t, key = carry
+            key, k_roll, _ = window_keys(key)
+            trace, x = rollout(problem, problem.theta0, x, t, u0, k_roll, H)
+            return (x, t + H, key), trace.s[-1]
+
+        return jax.lax.scan(body, (x, jnp.int32(0), k), None, length=steps // H)[1]
+
+    rows = []
+    for label, fn in (("step", sim), ("closed loop", closed), ("rollout", windows)):
+        run = jax.jit(jax.vmap(fn))
+        jax.block_until_ready(run(x0, keys))
+        rows.append((label, benchmark.best_of(lambda run=run: run(x0, keys), 2)))
+    for method in methods:
+        r = benchmark.learner_rate(problem, cfg.method[method], seeds, steps, repeats=2)
+        rows.append((f"{method} learner", r.seconds))
+    base = rows[0][1]
+    line = ", ".join(f"{lab} {1e9 * t / (seeds * steps):,.0f}" for lab, t in rows)
+    ratio = ", ".join(f"{lab} {t / base:.2f}x" for lab, t in rows[1:])
+    return f"{name} ({seeds} seeds x {steps} steps): {line} ns/step; vs step: {ratio}"
+
+
+def section_profile(args) -> None:
+    """Where a learner's time goes, by stages measured alone on one device: the simulator step
+    (fixed control), the closed loop (observe, features, policy), the executed windows with
+    their noise and trace (rollout), and each full learner."""
+    print("== profile (one device; ns per env step, all seeds at once) ==")
+    for name in args.profile.split(","):
+        if name not in PROFILE_RUNS:
+            sys.exit(f"bench: unknown profile {name!r}; expected some of {sorted(PROFILE_RUNS)}")
+        print(_profile_task(name), flush=True)
+
+
 SECTIONS = {
     "arm": section_arm,
     "baselines": section_baselines,
     "car": section_car,
     "quadruped": section_quadruped,
     "sweep": section_sweep,
+    "profile": section_profile,
 }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", help=f"comma-separated sections of {sorted(SECTIONS)}")
+    parser.add_argument(
+        "--profile",
+        default="arm,arm_jax,car,quadruped",
+        help=f"tasks of the profile section, of {sorted(PROFILE_RUNS)}",
+    )
     args = parser.parse_args()
     # One host device per core, as under `pgsd run`; no compilation cache (compile times are
     # part of what is measured).

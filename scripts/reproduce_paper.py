@@ -9,24 +9,20 @@ reproduction resumes), print its summary table, then draw each [[figure]] of the
 OUT/figures/<name>.png. A figure whose methods are not all implemented yet is drawn with those
 that are, and the missing ones are listed.
 
-Expected run time on this machine (2 CPU cores, jax 0.10.2): the arm (Figs. 2, 4, 5: PGSD and
-the exact gradient, 20 seeds x 2000 steps each, with evaluation passes) about 1.5 minutes, most
-of it compiling (measured: 89 s wall, 44 s of CPU, while other jobs loaded the machine to ~8).
-
-Plug-in points (wired at merge time): the car (Sec. IV-B, Figs. 7-9) adds
-configs/sweeps/paper_car.toml, the quadruped (Sec. IV-C) configs/sweeps/paper_quadruped.toml;
-the baseline methods (REINFORCE with and without resets, LQR) join the method axis of
-configs/sweeps/paper_arm.toml, whose Fig. 4 and Fig. 5 already list them.
+Expected run time on this machine (2 CPU cores, jax 0.10.2, seeds sharded over one host device
+per core, empty compilation cache): see the closing note of the performance issue and the
+README ("Sweeps"); it prints each task's wall time at the end.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 import envs
-from pgsd_jax import sweep
+from pgsd_jax import runtime, sweep
 from pgsd_jax import sweep_report as report
 from pgsd_jax.config import repo_root
 
@@ -44,9 +40,11 @@ def main() -> int:
     parser.add_argument("--only", help=f"comma-separated tasks of {sorted(PAPER)}")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
     args = parser.parse_args()
+    runtime.setup()  # as the pgsd command: one host device per core, the compilation cache
     chosen = args.only.split(",") if args.only else list(PAPER)
     out = Path(args.out)
     missing_any = False
+    walls = {}
     for task in chosen:
         if task not in PAPER:
             sys.exit(f"reproduce_paper: unknown task {task!r}; expected some of {sorted(PAPER)}")
@@ -55,6 +53,7 @@ def main() -> int:
             print(f"{task}: skipped (task or {path.name} not in this checkout yet)")
             missing_any = True
             continue
+        start = time.perf_counter()
         sw = sweep.load(path)
         mode = "off" if args.quiet else ("bar" if sys.stderr.isatty() else "lines")
         summary = sweep.run(sw, out / task, progress=mode)
@@ -68,8 +67,12 @@ def main() -> int:
             note = f" (without {', '.join(missing)}: not implemented yet)" if missing else ""
             print(f"{task}: {spec['name']}: {figure or 'nothing to draw'}{note}")
             missing_any |= bool(missing)
+        walls[task] = time.perf_counter() - start
     if missing_any:
         print("some figures are incomplete: see the notes above")
+    for task, wall in walls.items():
+        print(f"{task}: {wall:.0f} s wall")
+    print(f"total: {sum(walls.values()):.0f} s wall")
     return 0
 
 

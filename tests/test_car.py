@@ -290,3 +290,24 @@ def test_a_short_pgsd_run_beats_pd_keeps_masked_parameters_zero_and_draws_the_fi
     assert results["pgsd_xy"].shape == (3, 1000, 2)
     for png in ("fig7.png", "fig8.png", "fig9.png"):
         assert (out / png).stat().st_size > 10_000
+
+    # The same seeds learning on native MuJoCo C through the trace API (no model: states,
+    # controls and features only) give the same curves, step by step and within the CIs.
+    from pgsd_jax import experiment, stats
+    from pgsd_jax.native import run_native_seeds
+
+    cfg = config.load(path, ("seeds=3", "steps=1000"))
+    problem = experiment.build_problem(cfg)
+    _, optimizer = cfg.method["pgsd"].make()
+    native = run_native_seeds(
+        problem, "car", experiment.seed_keys(cfg), 1000 // problem.H, optimizer, cfg.env
+    )
+    assert not native["diverged"].any()
+    c_mjx, c_nat = np.asarray(cost, np.float64), native["cost"]
+    # float32 MJX against float64 C on contacts: per step to a few percent at worst.
+    assert np.median(np.abs(c_nat - c_mjx) / c_mjx) < 1e-3
+    np.testing.assert_allclose(native["theta"], results["pgsd_theta"], atol=1e-3)
+    for a, b in ((c_nat, c_mjx), (c_mjx, c_nat)):
+        mean, _, _ = stats.mean_ci(stats.binned(a, 100))
+        _, lo, hi = stats.mean_ci(stats.binned(b, 100))
+        assert np.all((lo <= mean) & (mean <= hi))

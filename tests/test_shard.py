@@ -20,6 +20,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 TWO_DEVICES = "--xla_force_host_platform_device_count=2"
+ONE_DEVICE = "--xla_force_host_platform_device_count=1"
 
 
 def _run(code: str, tmp_path: Path, xla_flags: str = TWO_DEVICES, timeout=600) -> dict:
@@ -163,8 +164,9 @@ def _store_arrays(root: Path) -> dict:
 def test_two_distributed_processes_on_localhost_equal_one_process(tmp_path, split):
     sweep_file = tmp_path / "sweep.toml"
     sweep_file.write_text(SWEEP_TOML)
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    env.pop("XLA_FLAGS", None)
+    # One CPU device per process (the pgsd command would otherwise give each process one per
+    # core), so that 'seeds' spans exactly the two processes' devices.
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "XLA_FLAGS": ONE_DEVICE, "PGSD_CACHE_DIR": "off"}
     cmd = [sys.executable, "-m", "pgsd_jax.cli", "sweep", str(sweep_file), "--quiet"]
     coordinator = f"localhost:{_free_port()}"
     procs = [

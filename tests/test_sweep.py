@@ -154,7 +154,8 @@ def test_the_shipped_sweep_files_expand(tmp_path):
         counts[path.stem] = len(sweep.load(path).cells)
     assert counts["linear_demo"] == 8
     assert counts["arm_alpha"] == 8  # the step-size grid documented in configs/arm.toml
-    assert counts["paper_arm"] == 2
+    assert counts["paper_arm"] == 6  # the six methods of Figs. 4 and 5
+    assert counts["paper_car"] == 2 and counts["paper_quadruped"] == 3
 
 
 def test_cli_reports_a_bad_sweep_as_an_error(tmp_path, capsys):
