@@ -187,6 +187,8 @@ def test_bad_input_gives_clear_errors():
         car.Config(speeds=(2.0, 0.0))
     with pytest.raises(ValueError, match=r"env\.speeds"):
         car.Config(speeds=(-1.0, 1.5))
+    with pytest.raises(ValueError, match=r"env\.cone: expected one of \['elliptic', 'pyramidal'\]"):
+        car.Config(cone="cone")
     with pytest.raises(ValueError, match=r"env\.points: expected at least 4 control points"):
         car.Config(points=((0, 0), (1, 0), (1, 1)))
     with pytest.raises(ValueError, match=r"env\.points: expected shape \(N, 2\)"):

@@ -65,6 +65,10 @@ def test_bad_problem_fields_name_the_field_and_the_expected_shape(changes, patte
         ),
         ({"method.pgsd.alpha": "0"}, r"method\.pgsd\.alpha: expected a positive number, got 0"),
         ({"method.pgsd.optimizer": '"lbfgs"'}, r"method\.pgsd\.optimizer: expected one of"),
+        (
+            {"method.pgsd.seed_batch": "0"},
+            r"method\.pgsd\.seed_batch: expected a positive integer, got 0",
+        ),
         ({"method.pgsd.sigma": "0.1"}, r"method\.pgsd: unknown option\(s\) \['sigma'\]"),
         ({"methods": '["pgsd", "magic"]'}, r"method: unknown estimator 'magic'; expected one of"),
         ({"task": '"submarine"'}, r"task: unknown task 'submarine'; expected one of"),

@@ -87,7 +87,7 @@ class Config:
     """Friction cone, "pyramidal" or "elliptic". MJX's forward-mode tangents through the
     elliptic cone are NaN at 11-14% of control steps (an unguarded sqrt of the tangential force
     in its line search), which makes the exact gradient diverge; the pyramidal cone's are finite.
-    The elliptic cone is the one on which MJX and native MuJoCo agree to rounding."""
+    On this car MJX and native MuJoCo agree to about 2e-5 m over 4 s with either cone."""
     throttle_range: tuple[float, float] = (-1.0, 1.0)
     """Valid throttle (actuator ctrlrange and the range penalty's bounds)."""
     steer_range: tuple[float, float] = (-0.5, 0.5)
