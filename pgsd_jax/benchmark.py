@@ -6,7 +6,6 @@ nothing here asserts a speed. ``scripts/bench.py`` is the entry point.
 
 from __future__ import annotations
 
-import resource
 import time
 from typing import NamedTuple
 
@@ -73,13 +72,6 @@ def native_rate(mj_model, batch: int, steps: int, threads: int = 2, repeats: int
     rollout.rollout(mj_model, datas, init, ctrl[:, :2])  # warm up the thread pool
     best = best_of(lambda: rollout.rollout(mj_model, datas, init, ctrl), repeats)
     return batch * steps / best
-
-
-def peak_rss_gib() -> float:
-    """Peak resident memory of this process (and waited-for children), GiB."""
-    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return max(own, kids) / 2**20
 
 
 def run_command(argv: list[str], env: dict | None = None) -> tuple[float, float]:

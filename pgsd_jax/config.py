@@ -95,8 +95,9 @@ class MethodConfig:
     seed_batch: int | None = None
     """Seeds vmapped together. None: all seeds in one vmap (fastest for smooth models). A number
     b: ``jax.lax.map`` over the seeds in vmapped batches of b, one batch after another. A
-    performance setting only (the same results to float rounding): forward-mode Jacobians through MJX's
-    contact solver are far slower batched over seeds than seed by seed (see README, the RC car).
+    performance setting only (the same results to float rounding): forward-mode Jacobians
+    through MJX's contact solver are far slower batched over seeds than seed by seed (see
+    README, the RC car).
     """
 
     def __post_init__(self):

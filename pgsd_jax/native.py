@@ -12,7 +12,7 @@ the learner's key schedule, so seed i here sees the w seed i sees under ``jax.vm
 of the simulator reaches the learner: it gets states, controls, features and references.
 
 A task plugs in by name (``run_native_seeds(problem, "arm", ...)``) when its module has
-``load_native()`` or ``load_native(env_config)`` (the native ``MjModel`` of its MJCF) and its
+``load_native(env_config)`` (the native ``MjModel`` of its MJCF under that config) and its
 simulator state can be read from ``MjData``: by default x = (qpos, qvel), u written to
 ``data.ctrl`` and one ``mj_step`` per control step; a task that differs defines
 ``native_bridge(env_config)`` returning a :class:`Bridge` (the car: three actuators for its two
@@ -54,8 +54,6 @@ QPOS_QVEL = Bridge(lambda data: (data.qpos.copy(), data.qvel.copy()), _put_qpos_
 def native_model(task: str, env=None):
     """(mj_model, bridge) of the task ``task`` (a name from envs.TASKS) under its env config
     ``env`` (default: the task's ``Config()``), for tasks whose native model depends on it."""
-    import inspect
-
     import envs
 
     module = envs.load(task)
@@ -64,8 +62,7 @@ def native_model(task: str, env=None):
             f"task: {task!r} has no native MuJoCo model (its module defines no load_native())"
         )
     env = module.Config() if env is None else env
-    takes_env = len(inspect.signature(module.load_native).parameters) > 0
-    mj_model = module.load_native(env) if takes_env else module.load_native()
+    mj_model = module.load_native(env)
     bridge = module.native_bridge(env) if hasattr(module, "native_bridge") else QPOS_QVEL
     return mj_model, bridge
 

@@ -183,8 +183,9 @@ def make_task(backend: str = "mjx") -> Task:
 TASKS = {backend: make_task(backend) for backend in BACKENDS}
 
 
-def load_native():
-    """The native MuJoCo model of the same MJCF (for benchmarks and native loops)."""
+def load_native(cfg: Config | None = None):
+    """The native MuJoCo model of the same MJCF (for benchmarks and native loops); the arm's
+    MJCF does not depend on its config, taken only for the native loops' common signature."""
     import mujoco
 
     return mujoco.MjModel.from_xml_path(str(XML))

@@ -295,9 +295,7 @@ def native_model(cfg: Config):
     return mj_model
 
 
-def load_native(cfg: Config):
-    """The native model for native MuJoCo loops (:mod:`pgsd_jax.native`)."""
-    return native_model(cfg)
+load_native = native_model  # the name native MuJoCo loops look for (pgsd_jax.native)
 
 
 def native_bridge(cfg: Config):
