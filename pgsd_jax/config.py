@@ -158,6 +158,9 @@ class ProblemConfig:
     """A one-step cost above this marks a seed diverged."""
 
 
+MODEL_BASED = ("exact", "lqr")  # methods that need the simulator's Jacobians
+
+
 @dataclass(frozen=True)
 class ExperimentConfig:
     """A full experiment: a task, a problem, the methods to compare, seeds and length."""
@@ -192,6 +195,13 @@ class ExperimentConfig:
             raise ValueError("methods: expected at least one method name, got []")
         from pgsd_jax import estimators
 
+        if getattr(self.env, "backend", None) == "native":
+            model_based = [name for name in self.methods if name in MODEL_BASED]
+            if model_based:
+                raise ValueError(
+                    f"methods: {model_based} differentiate the simulator, and env.backend = "
+                    "'native' (MuJoCo C) gives no derivatives; run them with env.backend = 'mjx'"
+                )
         for name in self.methods:
             check_method_name(name)
             options = self.method[name].options if name in self.method else {}

@@ -17,15 +17,24 @@ simulator state can be read from ``MjData``: by default x = (qpos, qvel), u writ
 ``data.ctrl`` and one ``mj_step`` per control step; a task that differs defines
 ``native_bridge(env_config)`` returning a :class:`Bridge` (the car: three actuators for its two
 controls, two physics steps per control step).
+
+:func:`native_step` is the other way in: the same native MuJoCo step as a JAX function, a
+``jax.pure_callback`` into ``mujoco.rollout``, so that the jitted learner of
+:mod:`pgsd_jax.learn` (and any model-free estimator) runs unchanged on native physics
+(``env.backend = "native"`` on the arm and the car). Under ``jax.vmap`` the callback receives
+every seed at once and steps them in one multi-threaded C call per control step.
 """
 
 from __future__ import annotations
 
+import os
+import threading
 import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from pgsd_jax.asktell import AskTell, learner_noise
@@ -49,6 +58,80 @@ def _put_qpos_qvel(data, x) -> None:
 
 
 QPOS_QVEL = Bridge(lambda data: (data.qpos.copy(), data.qvel.copy()), _put_qpos_qvel)
+
+
+def native_rollout(mj_model, threads: int | None = None, record: bool = False) -> Callable:
+    """run(qpos (nq,), qvel (nv,), ctrl (T, nu)) -> (qpos, qvel) after T physics steps of
+    native MuJoCo C with data.ctrl = ctrl[j] at step j; with ``record``, the states after every
+    step, (T, nq) and (T, nv).
+
+    A ``jax.pure_callback`` into ``mujoco.rollout`` on ``threads`` threads (default: the cores
+    this process may use), each rollout from a cold solver start (zero warm start, as MJX's step
+    from blank data). Under ``jax.vmap`` all seeds go in one call (one C call per control step,
+    or per trial). Not differentiable: estimators that need the simulator's Jacobians (exact,
+    lqr) run on MJX. States come back in qpos's dtype (float32 unless x64 is on), as MJX's.
+    """
+    import copy
+
+    import mujoco
+    from mujoco import rollout
+
+    # An unstable step gives NaN states as in MJX (so the learner flags the seed diverged)
+    # instead of MuJoCo's silent reset to qpos0, which would look like a finite, bad state.
+    mj_model = copy.copy(mj_model)
+    mj_model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+    nq, nv, nu = mj_model.nq, mj_model.nv, mj_model.nu
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    template = np.zeros(mujoco.mj_stateSize(mj_model, spec))
+    mujoco.mj_getState(mj_model, mujoco.MjData(mj_model), template, spec)  # time, qpos, qvel, ..
+    threads = threads or len(os.sched_getaffinity(0))
+    # One thread pool and its MjData, made on the first call and used under a lock: callbacks
+    # may come from several XLA threads, and thread-local storage would die with each
+    # callback's Python thread state (taking the pool with it).
+    lock, pool = threading.Lock(), {}
+
+    def host(packed):  # packed (..., nq + nv + T nu): one argument, one transfer
+        packed = np.asarray(packed)  # it arrives as a jax array: no jax operations in here
+        batch, flat = packed.shape[:-1], packed.reshape(-1, packed.shape[-1])
+        B, T = flat.shape[0], (flat.shape[1] - nq - nv) // nu
+        state = np.tile(template, (B, 1))
+        state[:, 1 : 1 + nq + nv] = flat[:, : nq + nv]
+        control = np.ascontiguousarray(flat[:, nq + nv :].reshape(B, T, nu), np.float64)
+        out = np.empty((B, T, len(template)))
+        with lock:
+            if not pool:
+                pool["rollout"] = rollout.Rollout(nthread=threads if threads > 1 else 0)
+                pool["datas"] = [mujoco.MjData(mj_model) for _ in range(threads)]
+            pool["rollout"].rollout(
+                [mj_model] * B, pool["datas"], state, control,
+                control_spec=mujoco.mjtState.mjSTATE_CTRL.value, skip_checks=True, nstep=T,
+                initial_warmstart=np.zeros((B, nv)), state=out, sensordata=np.empty((B, T, 0)),
+            )  # fmt: skip
+        out = out[:, :, 1 : 1 + nq + nv] if record else out[:, -1, 1 : 1 + nq + nv]
+        return out.reshape(*batch, *out.shape[1:]).astype(packed.dtype)
+
+    def run(qpos, qvel, ctrl):
+        packed = jnp.concatenate([qpos, qvel, ctrl.ravel().astype(qpos.dtype)])
+        shape = (ctrl.shape[0], nq + nv) if record else (nq + nv,)
+        out = jax.pure_callback(
+            host, jax.ShapeDtypeStruct(shape, qpos.dtype), packed, vmap_method="broadcast_all"
+        )
+        return out[..., :nq], out[..., nq:]
+
+    return run
+
+
+def native_step(mj_model, substeps: int = 1, ctrl: Callable | None = None, threads=None):
+    """step(x, u) -> x' on native MuJoCo C for x = (qpos, qvel), u (m,): ``substeps`` physics
+    steps with data.ctrl = ctrl(u) (a JAX function; default u itself). See
+    :func:`native_rollout`."""
+    run = native_rollout(mj_model, threads)
+
+    def step(x, u):
+        c = u if ctrl is None else ctrl(u)
+        return run(x[0], x[1], jnp.broadcast_to(c, (substeps, c.shape[-1])))
+
+    return step
 
 
 def native_model(task: str, env=None):

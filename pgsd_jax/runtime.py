@@ -7,6 +7,11 @@ never call it: importing pgsd_jax changes no global setting.
 * Host devices: as many CPU devices as this process may use cores (``--devices N`` picks N), so
   that ``pgsd run`` shards the seeds over all cores (:mod:`pgsd_jax.shard`). An explicit
   ``--xla_force_host_platform_device_count`` in ``XLA_FLAGS`` is left as it is.
+* Single-threaded Eigen (``--xla_cpu_multi_thread_eigen=false`` added to ``XLA_FLAGS`` unless
+  it names that flag): XLA hands each small matrix product of a vmapped learner to Eigen's
+  thread pool, and the hand-offs cost more than the products. Measured on the JAX arm's PGSD
+  learner, 1000 seeds, one device: 569 -> 339 ns per env step; the PGSD estimate alone 165 -> 26.
+  (It also avoids a wedge of that pool seen in forward mode through the car's contacts.)
 * Compilation cache: JAX's persistent cache in ``$PGSD_CACHE_DIR``, by default
   ``$XDG_CACHE_HOME/pgsd-jax/jax`` (``~/.cache/pgsd-jax/jax``). ``PGSD_CACHE_DIR=off`` turns it
   off. A second run of the same config loads its compiled functions instead of compiling.
@@ -18,6 +23,7 @@ import os
 from pathlib import Path
 
 CACHE_ENV = "PGSD_CACHE_DIR"
+SINGLE_THREADED_EIGEN = "--xla_cpu_multi_thread_eigen=false"
 
 
 def cores() -> int:
@@ -44,7 +50,10 @@ def setup(devices: int | None = None, cache: bool = True) -> None:
 
     if devices is not None and devices < 1:
         raise ValueError(f"--devices: expected a positive number of devices, got {devices}")
-    if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_multi_thread_eigen" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {SINGLE_THREADED_EIGEN}".strip()
+    if "xla_force_host_platform_device_count" not in flags:
         jax.config.update("jax_num_cpu_devices", devices or cores())
     path = cache_dir() if cache else None
     if path is not None:

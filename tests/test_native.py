@@ -1,4 +1,5 @@
-"""Native MuJoCo C through the trace API learns like the MJX learner: same seeds, same noise."""
+"""Native MuJoCo C learns like the MJX learner, same seeds and noise: through the trace API (a
+Python loop around mj_step) and as the jitted learner's step (``env.backend = "native"``)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import pytest
 
 from pgsd_jax import estimators, stats
 from pgsd_jax.learn import make_learner
-from pgsd_jax.native import native_model, run_native_seeds
+from pgsd_jax.native import native_model, native_rollout, native_step, run_native_seeds
 
 
 @pytest.mark.slow
@@ -27,10 +28,66 @@ def test_native_arm_learns_like_the_mjx_arm(arm_problem):
     assert moved > 0.05  # learning happened, so matching parameters is not trivial
     np.testing.assert_allclose(native["theta"], mjx.theta, atol=2e-3 * moved)
     # And the curves lie within each other's 95% CIs in every 50-step bin.
-    for a, b in ((c_nat, c_mjx), (c_mjx, c_nat)):
-        mean, _, _ = stats.mean_ci(stats.binned(a, 50))
-        _, lo, hi = stats.mean_ci(stats.binned(b, 50))
+    _assert_within_cis(c_nat, c_mjx, 50)
+
+    # The jitted learner itself with its step on native MuJoCo C (env.backend = "native"): the
+    # same updates as the trace-API loop, so the same curves.
+    import envs.arm as arm
+
+    backend = arm.build(arm.Config(backend="native"))
+    fused = jax.jit(jax.vmap(learner.run, in_axes=(0, None)))(keys, backend)
+    c_fused = np.asarray(fused.cost, np.float64)
+    np.testing.assert_allclose(c_fused, c_mjx, rtol=5e-3, atol=1e-8)
+    np.testing.assert_allclose(fused.theta, mjx.theta, atol=2e-3 * moved)
+    _assert_within_cis(c_fused, c_mjx, 50)
+
+
+def _assert_within_cis(a, b, bin_steps):
+    for x, y in ((a, b), (b, a)):
+        mean, _, _ = stats.mean_ci(stats.binned(x, bin_steps))
+        _, lo, hi = stats.mean_ci(stats.binned(y, bin_steps))
         assert np.all((lo <= mean) & (mean <= hi))
+
+
+def test_native_step_is_mj_step_batched_and_records_the_states():
+    import mujoco
+
+    import envs.arm as arm
+
+    mj_model = arm.load_native()
+    rng = np.random.default_rng(0)
+    qpos, qvel, u = rng.normal(size=(3, 2)), rng.normal(size=(3, 2)), rng.normal(size=(3, 4, 2))
+    with jax.enable_x64(True):  # float64 in and out: equal to mj_step to rounding
+        run = native_rollout(mj_model, threads=2, record=True)
+        q_traj, v_traj = jax.jit(jax.vmap(run))(qpos, qvel, u)
+        step = native_step(mj_model, substeps=2, ctrl=lambda u: 2.0 * u, threads=1)
+        q2, v2 = jax.vmap(step)((qpos, qvel), u[:, 0])
+    data = mujoco.MjData(mj_model)
+    for i in range(3):
+        data.qpos[:], data.qvel[:] = qpos[i], qvel[i]
+        for j in range(4):
+            data.ctrl[:] = u[i, j]
+            mujoco.mj_step(mj_model, data)
+            np.testing.assert_allclose(q_traj[i, j], data.qpos, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(v_traj[i, j], data.qvel, rtol=0, atol=1e-12)
+        data.qpos[:], data.qvel[:], data.ctrl[:] = qpos[i], qvel[i], 2.0 * u[i, 0]
+        mujoco.mj_step(mj_model, data, nstep=2)
+        np.testing.assert_allclose(q2[i], data.qpos, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(v2[i], data.qvel, rtol=0, atol=1e-12)
+    # An unstable step comes back NaN, as from MJX, not reset to qpos0 as by mj_step.
+    nan, zero = np.full(2, np.nan, np.float32), np.zeros(2, np.float32)
+    q_bad, _ = native_step(mj_model)((nan, zero), zero)
+    assert np.all(np.isnan(q_bad))
+
+
+def test_model_based_methods_are_refused_on_the_native_backend():
+    from pgsd_jax import config
+
+    path = config.repo_root() / "configs" / "arm.toml"
+    with pytest.raises(ValueError, match=r"\['exact'\] differentiate the simulator"):
+        config.load(path, ("env.backend=native",))
+    cfg = config.load(path, ("env.backend=native", 'methods=["pgsd"]'))
+    assert cfg.env.backend == "native"
 
 
 def test_a_task_without_a_native_model_is_refused():

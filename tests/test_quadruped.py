@@ -165,3 +165,41 @@ def test_the_legs_cannot_throw_the_body_off_the_ground():
             lowest.append(min(data.geom_xpos[f][2] for f in feet) - jump.FOOT_R)
         assert max(lowest) < 0.005, (height, max(lowest))
         assert data.qpos[1] > height + 0.01  # the legs did extend: the torso rose
+
+
+def test_the_native_backend_jumps_as_mj_step_does_and_is_read_like_mjx():
+    """simulate_native is one native rollout of the scripted jump: its peak pitch is the
+    highest pitch of an mj_step loop with the same targets, its feet those of the kinematics
+    before the last step (where MJX's last step reads them), and its outcome follows."""
+    import mujoco
+
+    from pgsd_jax.native import native_rollout
+
+    cfg = quadruped.Config(backend="native")
+    with jax.enable_x64(True):
+        params = quadruped.make_params(cfg)
+        mj_model = quadruped.load_native(cfg)
+        run = native_rollout(mj_model, record=True)
+        start, u = jnp.asarray(START), jnp.asarray(0.05)
+        result = quadruped.simulate_native(params, start, u, run, record=True)
+        qpos, qvel = (np.asarray(a) for a in jump.stance(start[0], start[1], cfg.height))
+        ctrl = np.asarray(jump.targets(params.script, start[0], u, params.times))
+    data = mujoco.MjData(mj_model)
+    data.qpos[:], data.qvel[:] = qpos, qvel
+    pitch = [qpos[jump.Q_PITCH]]
+    for c in ctrl[:-1]:
+        data.ctrl[:] = c
+        mujoco.mj_step(mj_model, data)
+        pitch.append(data.qpos[jump.Q_PITCH])
+    mujoco.mj_kinematics(mj_model, data)  # the state the last step starts from
+    foot = data.geom_xpos[mj_model.geom("front_foot").id][::2].copy()
+    data.ctrl[:] = ctrl[-1]
+    mujoco.mj_step(mj_model, data)
+    pitch.append(data.qpos[jump.Q_PITCH])
+    np.testing.assert_allclose(result.qpos[-1], data.qpos, atol=1e-9)
+    np.testing.assert_allclose(result.peak, max(pitch), atol=1e-9)
+    np.testing.assert_allclose(result.foot, foot, atol=1e-9)
+    riser, tread = params.step
+    expected = jump.classify(max(pitch), foot, result.nose, riser, tread, params.flip_pitch)
+    assert int(result.outcome) == int(expected)
+    assert quadruped.build(cfg).task is quadruped.native_task(cfg)  # backend picks the task

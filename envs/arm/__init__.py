@@ -18,6 +18,7 @@ the same order of magnitude (the paper's footnote 4). theta0 is a PD controller.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from pathlib import Path
 from typing import NamedTuple
 
@@ -33,7 +34,7 @@ from pgsd_jax.policy import pd_theta
 from pgsd_jax.problem import Problem, Task, make_problem
 
 XML = Path(__file__).with_name("arm.xml")
-BACKENDS = ("mjx", "jax")
+BACKENDS = ("mjx", "jax", "native")
 L1 = L2 = 0.5  # link lengths in arm.xml (m)
 
 
@@ -59,8 +60,9 @@ class Config:
     """Scales (a_q rad, a_v rad/s, a_a rad/s^2) dividing the angle, velocity and acceleration
     features."""
     backend: str = "mjx"
-    """Physics: 'mjx' (MuJoCo MJX, the default) or 'jax' (the same arm's equations of motion
-    written in JAX, envs/arm/fast.py: a verified fast path for large sweeps)."""
+    """Physics: 'mjx' (MuJoCo MJX, the default), 'jax' (the same arm's equations of motion
+    written in JAX, envs/arm/fast.py: a verified fast path for large sweeps) or 'native'
+    (MuJoCo C through a callback, pgsd_jax.native.native_step: model-free methods only)."""
 
     def __post_init__(self):
         from pgsd_jax.config import check_positive
@@ -153,7 +155,10 @@ def make_task(backend: str = "mjx") -> Task:
     def step_jax(params, x, u):
         return fast.step(params.fast, x, u)
 
-    step = step_mjx if backend == "mjx" else step_jax
+    def step_native(params, x, u):
+        return _native_step()(x, u)
+
+    step = {"mjx": step_mjx, "jax": step_jax, "native": step_native}[backend]
 
     def observe(params, x, t):
         return jnp.concatenate(x)
@@ -183,6 +188,13 @@ def make_task(backend: str = "mjx") -> Task:
 TASKS = {backend: make_task(backend) for backend in BACKENDS}
 
 
+@functools.cache
+def _native_step():
+    from pgsd_jax.native import native_step
+
+    return native_step(load_native())
+
+
 def load_native(cfg: Config | None = None):
     """The native MuJoCo model of the same MJCF (for benchmarks and native loops); the arm's
     MJCF does not depend on its config, taken only for the native loops' common signature."""
@@ -199,7 +211,7 @@ def build(cfg: Config) -> Problem:
         fast_params = None
     else:
         mj_model, model, data0 = load_native(), None, None
-        fast_params = fast.from_mujoco(mj_model, float_dtype())
+        fast_params = fast.from_mujoco(mj_model, float_dtype()) if cfg.backend == "jax" else None
     ref_q, ref_v, ref_a = joint_reference(cfg, float(mj_model.opt.timestep))
     scale = jnp.asarray(cfg.feature_scale, float_dtype())
     params = Params(model, data0, fast_params, ref_q, ref_v, ref_a, scale)

@@ -50,6 +50,7 @@ from pgsd_jax.problem import Problem, Task, make_problem
 
 XML = Path(__file__).with_name("car.xml")
 CONES = {"pyramidal": 0, "elliptic": 1}  # mujoco.mjtCone values, without importing mujoco here
+BACKENDS = ("mjx", "native")
 WHEEL_RADIUS = 0.045  # m, the sphere wheels in car.xml
 N_STATE, N_CONTROL, N_FEATURE = 6, 2, 13
 FEATURES = (
@@ -88,6 +89,9 @@ class Config:
     elliptic cone are NaN at 11-14% of control steps (an unguarded sqrt of the tangential force
     in its line search), which makes the exact gradient diverge; the pyramidal cone's are finite.
     On this car MJX and native MuJoCo agree to about 2e-5 m over 4 s with either cone."""
+    backend: str = "mjx"
+    """Physics: 'mjx' (MuJoCo MJX, the default) or 'native' (MuJoCo C through a callback,
+    pgsd_jax.native.native_step, same model and solver settings: model-free methods only)."""
     throttle_range: tuple[float, float] = (-1.0, 1.0)
     """Valid throttle (actuator ctrlrange and the range penalty's bounds)."""
     steer_range: tuple[float, float] = (-0.5, 0.5)
@@ -126,6 +130,8 @@ class Config:
             check_positive(f"env.{name}", getattr(self, name))
         if self.cone not in CONES:
             raise ValueError(f"env.cone: expected one of {sorted(CONES)}, got {self.cone!r}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"env.backend: expected one of {BACKENDS}, got {self.backend!r}")
         for name in ("substeps", "iterations", "ls_iterations"):
             check_positive(f"env.{name}", getattr(self, name), integer=True)
         if self.iterations < 2:
@@ -298,6 +304,18 @@ def native_model(cfg: Config):
 load_native = native_model  # the name native MuJoCo loops look for (pgsd_jax.native)
 
 
+@functools.cache
+def native_task(cfg: Config) -> Task:
+    """The car's Task with its step on native MuJoCo C (``env.backend = "native"``): the same
+    model, solver settings, substeps and control map as :func:`make_task`'s MJX step."""
+    from pgsd_jax.native import native_step
+
+    step = native_step(
+        native_model(cfg), cfg.substeps, ctrl=lambda u: jnp.stack([u[0], u[1], u[1]])
+    )
+    return make_task(cfg.substeps)._replace(step=lambda params, x, u: step(x, u))
+
+
 def native_bridge(cfg: Config):
     """How the car runs in native MuJoCo: x = (qpos, qvel); the steering control drives both
     front servos; ``cfg.substeps`` physics steps per control step (as :func:`make_task`)."""
@@ -385,7 +403,7 @@ def build(cfg: Config) -> Problem:
     }
     cost = costs.sum_costs(costs.quadratic(), costs.control_range(), costs.control_change())
     return make_problem(
-        make_task(cfg.substeps),
+        make_task(cfg.substeps) if cfg.backend == "mjx" else native_task(cfg),
         cost,
         H=25,
         params=params,

@@ -32,6 +32,7 @@ sign(e) dp/du phi (the l1 error of the failed jumps, through the contact simulat
 from __future__ import annotations
 
 import dataclasses
+import functools
 from pathlib import Path
 from typing import NamedTuple
 
@@ -46,6 +47,7 @@ from pgsd_jax.config import float_dtype
 from pgsd_jax.problem import Problem, Task, make_problem
 
 XML = Path(__file__).with_name("quadruped.xml")
+BACKENDS = ("mjx", "native")
 TREAD = 0.5  # depth of the step's tread (m); longer than the robot, so each jump starts on flat
 
 
@@ -111,6 +113,10 @@ class Config:
     """Constraint solver iterations (MuJoCo opt.iterations)."""
     ls_iterations: int = 8
     """Line-search iterations (MuJoCo opt.ls_iterations)."""
+    backend: str = "mjx"
+    """Physics of the jumps: 'mjx' (MuJoCo MJX, the default) or 'native' (MuJoCo C through a
+    callback, :func:`simulate_native`, the same model and solver settings: model-free methods
+    only)."""
 
     def __post_init__(self):
         from pgsd_jax.config import check_positive
@@ -122,6 +128,8 @@ class Config:
             check_positive(f"env.{name}", getattr(self, name))
         for name in ("eval_steps", "iterations", "ls_iterations"):
             check_positive(f"env.{name}", getattr(self, name), integer=True)
+        if self.backend not in BACKENDS:
+            raise ValueError(f"env.backend: expected one of {BACKENDS}, got {self.backend!r}")
         if not isinstance(self.survey_trials, int) or self.survey_trials < 0:
             raise ValueError(
                 f"env.survey_trials: expected an integer >= 0, got {self.survey_trials!r}"
@@ -226,11 +234,29 @@ def simulate(params: Params, start, u, record: bool = False) -> Jump:
         return (data, jnp.maximum(peak, data.qpos[jump.Q_PITCH])), data.qpos if record else None
 
     (data, peak), traj = jax.lax.scan(body, (data, qpos[jump.Q_PITCH]), ctrl)
+    return _judge(params, peak, data.geom_xpos, traj)
+
+
+def _judge(params: Params, peak, geom_xpos, traj) -> Jump:
     foot_id, nose_id, _ = params.ids
-    foot, nose = data.geom_xpos[foot_id][::2], data.geom_xpos[nose_id][::2]
+    foot, nose = geom_xpos[foot_id][::2], geom_xpos[nose_id][::2]
     riser, tread = params.step[0], params.step[1]
     outcome = jump.classify(peak, foot, nose, riser, tread, params.flip_pitch)
     return Jump(outcome, peak, foot, nose, traj)
+
+
+def simulate_native(params: Params, start, u, run, record: bool = False) -> Jump:
+    """:func:`simulate` on native MuJoCo C: ``run`` is a recording
+    :func:`pgsd_jax.native.native_rollout` of the same model, which steps the whole jump in one
+    C call (all seeds at once under vmap). Read like MJX's: the peak over the states after
+    each step, the feet where the last step's kinematics put them (before its integration)."""
+    mjx = _mjx.mjx()
+    qpos, qvel = jump.stance(start[0], start[1], params.script.height)
+    traj, _ = run(qpos, qvel, jump.targets(params.script, start[0], u, params.times))
+    peak = jnp.maximum(qpos[jump.Q_PITCH], traj[:, jump.Q_PITCH].max())
+    last = traj[-2] if traj.shape[0] > 1 else qpos
+    data = mjx.kinematics(params.model, params.data0.replace(qpos=last))
+    return _judge(params, peak, data.geom_xpos, traj if record else None)
 
 
 def signed_error(params: Params, outcome, peak):
@@ -265,7 +291,9 @@ def _new_trial(params, key, e, outcome, peak, last_start, last_feat, last_u) -> 
     return Trial(start, feat, key, e, outcome, peak, last_start, last_feat, last_u)
 
 
-def make_task() -> Task:
+def make_task(simulator=simulate) -> Task:
+    """The quadruped's Task; ``simulator(params, start, u)`` runs one jump (MJX by default)."""
+
     def init(params, key):
         key = jax.random.key_data(key) if jnp.issubdtype(key.dtype, jax.dtypes.prng_key) else key
         z = jnp.zeros((), float_dtype())
@@ -273,7 +301,7 @@ def make_task() -> Task:
         return _new_trial(params, key, z, jnp.int32(-1), z, zz, zz, z)
 
     def step(params, x, u):
-        result = simulate(params, x.start, u[0])
+        result = simulator(params, x.start, u[0])
         e = signed_error(params, result.outcome, result.peak)
         return _new_trial(params, x.key, e, result.outcome, result.peak, x.start, x.feat, u[0])
 
@@ -302,6 +330,15 @@ def make_task() -> Task:
 
 
 TASK = make_task()
+
+
+@functools.cache
+def native_task(cfg: Config) -> Task:
+    """The Task with its jumps on native MuJoCo C (``env.backend = "native"``)."""
+    from pgsd_jax.native import native_rollout
+
+    run = native_rollout(load_native(cfg), record=True)
+    return make_task(functools.partial(simulate_native, run=run))
 
 
 def load_native(cfg: Config):
@@ -349,7 +386,7 @@ def make_params(cfg: Config) -> Params:
 def build(cfg: Config) -> Problem:
     """The quadruped's Problem: H = 1, the l1 pitch cost, S = (1, 0, 0)^T, a hand-coded theta0."""
     return make_problem(
-        TASK,
+        TASK if cfg.backend == "mjx" else native_task(cfg),
         costs.l1(),
         H=1,
         params=make_params(cfg),
