@@ -8,12 +8,14 @@ Each section prints its measurements and the ratios its issue targets. Sections:
           sharded over one host device per core, at 20 and 1000 seeds, against native MuJoCo C
           forward-only throughput on the same MJCF; wall time and peak memory of the default
           `pgsd run`, with an empty compilation cache and again with the cache it filled.
-    car   car learner control-steps/s at 10 seeds (PGSD, exact) against native MuJoCo C
+    car   car learner control-steps/s at 10 seeds (PGSD, exact; PGSD with its step on native
+          MuJoCo C, env.backend = "native", at 10 and 100 seeds) against native MuJoCo C
           stepping car.xml forward (control steps = substeps physics steps); wall time of
           `pgsd run configs/car.toml`.
     quadruped  simulated jumps (trials) per second at 20 seeds: MJX (vmapped), the PGSD,
-          exact and finite-difference learners, against native MuJoCo C (mujoco.rollout) on
-          the same MJCF and targets; wall time of `pgsd run configs/quadruped.toml`.
+          exact and finite-difference learners (and PGSD on native MuJoCo C), against native
+          MuJoCo C (mujoco.rollout) on the same MJCF and targets; wall time of
+          `pgsd run configs/quadruped.toml`.
     baselines  per method of Fig. 4/5 on the arm at 20 seeds: simulator steps and wall time per
           update (after compiling), as ratios to PGSD, measured in one run; LQR's planning time.
     profile  per task, ns per env step of the simulator step alone, the closed loop, the
@@ -33,6 +35,8 @@ import tempfile
 import time
 
 from pgsd_jax import benchmark, config, experiment, runtime
+
+_NATIVE = ("env.backend=native", 'methods=["pgsd"]')  # the PGSD learner on native MuJoCo C
 
 
 def _mesh():
@@ -137,6 +141,16 @@ def section_car(args) -> None:
             f"{name:>6} learner  seeds={seeds:3d}  {r.steps_per_s:10,.0f} control-steps/s  "
             f"(compile {r.compile_s:5.1f} s)  = {r.steps_per_s / native:6.3f}x native"
         )
+    on_native = experiment.build_problem(config.load(path, _NATIVE))
+    for n in (seeds, 10 * seeds):
+        forward = native if n == seeds else benchmark.native_rate(
+            car.native_model(cfg.env), n, steps * sub) / sub  # fmt: skip
+        r = benchmark.learner_rate(on_native, cfg.method["pgsd"], n, steps, repeats=2)
+        print(
+            f"  pgsd learner on native C (env.backend = 'native') seeds={n:3d}  "
+            f"{r.steps_per_s:10,.0f} control-steps/s = {r.steps_per_s / forward:6.3f}x native "
+            f"forward ({forward:,.0f}) (target >= 0.5)"
+        )
     with tempfile.TemporaryDirectory() as out:
         wall, mem = _timed_run([str(path), "--out", out])
     print(
@@ -189,10 +203,12 @@ def section_quadruped(args) -> None:
     native_rate = seeds / benchmark.best_of(lambda: rollout.rollout(native, datas, init, ctrl))
     print(f"native jumps  seeds={seeds}  {native_rate:8.1f} trials/s")
     print(f"ratio MJX / native trials per second at {seeds} seeds: {mjx_rate / native_rate:.3f}")
-    for name in cfg.methods:
-        r = benchmark.learner_rate(problem, cfg.method[name], seeds, trials, repeats=1)
+    on_native = experiment.build_problem(config.load(path, _NATIVE))
+    for name, prob in [(m, problem) for m in cfg.methods] + [("pgsd", on_native)]:
+        r = benchmark.learner_rate(prob, cfg.method[name], seeds, trials, repeats=1)
+        label = name + (" (native C)" if prob is on_native else "")
         print(
-            f"{name:>11} learner seeds={seeds}  {r.steps_per_s:8.1f} trials/s  "
+            f"{label:>18} learner seeds={seeds}  {r.steps_per_s:8.1f} trials/s  "
             f"(compile {r.compile_s:5.1f} s) = {r.steps_per_s / native_rate:.3f}x native"
         )
     with tempfile.TemporaryDirectory() as out:

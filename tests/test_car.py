@@ -305,14 +305,18 @@ def test_a_short_pgsd_run_beats_pd_keeps_masked_parameters_zero_and_draws_the_fi
         problem, "car", experiment.seed_keys(cfg), 1000 // problem.H, optimizer, cfg.env
     )
     assert not native["diverged"].any()
-    c_mjx, c_nat = np.asarray(cost, np.float64), native["cost"]
-    # float32 MJX against float64 C on contacts: per step to a few percent at worst.
-    assert np.median(np.abs(c_nat - c_mjx) / c_mjx) < 1e-3
-    np.testing.assert_allclose(native["theta"], results["pgsd_theta"], atol=1e-3)
-    for a, b in ((c_nat, c_mjx), (c_mjx, c_nat)):
-        mean, _, _ = stats.mean_ci(stats.binned(a, 100))
-        _, lo, hi = stats.mean_ci(stats.binned(b, 100))
-        assert np.all((lo <= mean) & (mean <= hi))
+    c_mjx = np.asarray(cost, np.float64)
+
+    def same_curves(c_other, theta_other):
+        # float32 MJX against float64 C on contacts: per step to a few percent at worst.
+        assert np.median(np.abs(c_other - c_mjx) / c_mjx) < 1e-3
+        np.testing.assert_allclose(theta_other, results["pgsd_theta"], atol=1e-3)
+        for a, b in ((c_other, c_mjx), (c_mjx, c_other)):
+            mean, _, _ = stats.mean_ci(stats.binned(a, 100))
+            _, lo, hi = stats.mean_ci(stats.binned(b, 100))
+            assert np.all((lo <= mean) & (mean <= hi))
+
+    same_curves(native["cost"], native["theta"])
 
     # And `pgsd run` with the learner's step on native MuJoCo C (env.backend = "native": one
     # batched C call per control step inside the jitted learner) gives the same curves again.
@@ -320,11 +324,5 @@ def test_a_short_pgsd_run_beats_pd_keeps_masked_parameters_zero_and_draws_the_fi
     fused_args = [*args, "--set", "env.backend=native", "--out", str(fused_out), "--quiet"]
     assert cli.main(fused_args) == 0
     fused = files.load_npz(fused_out / "results.npz")
-    c_fused = np.asarray(fused["pgsd_cost"], np.float64)
     assert not fused["pgsd_diverged"].any()
-    assert np.median(np.abs(c_fused - c_mjx) / c_mjx) < 1e-3
-    np.testing.assert_allclose(fused["pgsd_theta"], results["pgsd_theta"], atol=1e-3)
-    for a, b in ((c_fused, c_mjx), (c_mjx, c_fused)):
-        mean, _, _ = stats.mean_ci(stats.binned(a, 100))
-        _, lo, hi = stats.mean_ci(stats.binned(b, 100))
-        assert np.all((lo <= mean) & (mean <= hi))
+    same_curves(np.asarray(fused["pgsd_cost"], np.float64), fused["pgsd_theta"])
