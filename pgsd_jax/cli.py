@@ -35,7 +35,8 @@ def _add_run(sub) -> None:
     p.add_argument(
         "--devices",
         type=int,
-        help="shard the seeds over this many host devices (default: one per core; 1: unsharded)",
+        help="shard the seeds over this many host devices (default: one per core, one when "
+        "env.backend = native; 1: unsharded)",
     )
     p.set_defaults(handler=cmd_run)
 
@@ -95,7 +96,9 @@ def cmd_run(args) -> int:
     path, cfg = resolve_config(args)
     out = Path(args.out) if args.out else Path("runs") / path.stem
     start = time.perf_counter()
-    mesh = run_mesh(args.devices)
+    native = getattr(cfg.env, "backend", None) == "native"
+    # Native MuJoCo's callback already steps all seeds on every core, from one device.
+    mesh = run_mesh(1 if native and args.devices is None else args.devices)
     results = experiment.run_experiment(cfg, out, progress=not args.quiet, mesh=mesh)
     plot.curves(out, cfg.methods, title=f"{cfg.task}: average cost, 95% CI over {cfg.seeds} seeds")
     plot.trajectories(out, cfg.methods)
