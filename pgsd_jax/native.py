@@ -21,13 +21,13 @@ controls, two physics steps per control step).
 :func:`native_step` is the other way in: the same native MuJoCo step as a JAX function, a
 ``jax.pure_callback`` into ``mujoco.rollout``, so that the jitted learner of
 :mod:`pgsd_jax.learn` (and any model-free estimator) runs unchanged on native physics
-(``env.backend = "native"`` on the arm and the car). Under ``jax.vmap`` the callback receives
-every seed at once and steps them in one multi-threaded C call per control step.
+(``env.backend = "native"`` on the arm, the car and the quadruped). Under ``jax.vmap`` the
+callback receives every seed at once and steps them in one multi-threaded C call per control
+step (per jump on the quadruped).
 """
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from collections.abc import Callable
@@ -39,6 +39,7 @@ import numpy as np
 
 from pgsd_jax.asktell import AskTell, learner_noise
 from pgsd_jax.problem import Problem
+from pgsd_jax.runtime import cores
 
 
 class Bridge(NamedTuple):
@@ -78,13 +79,18 @@ def native_rollout(mj_model, threads: int | None = None, record: bool = False) -
 
     # An unstable step gives NaN states as in MJX (so the learner flags the seed diverged)
     # instead of MuJoCo's silent reset to qpos0, which would look like a finite, bad state.
+    if mj_model.na:  # the state passed in and out is (qpos, qvel) alone
+        raise ValueError(
+            f"native_rollout: the model has {mj_model.na} actuator activations; only models "
+            "whose state is (qpos, qvel) are supported"
+        )
     mj_model = copy.copy(mj_model)
     mj_model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
     nq, nv, nu = mj_model.nq, mj_model.nv, mj_model.nu
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     template = np.zeros(mujoco.mj_stateSize(mj_model, spec))
     mujoco.mj_getState(mj_model, mujoco.MjData(mj_model), template, spec)  # time, qpos, qvel, ..
-    threads = threads or len(os.sched_getaffinity(0))
+    threads = threads or cores()
     # One thread pool and its MjData, made on the first call and used under a lock: callbacks
     # may come from several XLA threads, and thread-local storage would die with each
     # callback's Python thread state (taking the pool with it).

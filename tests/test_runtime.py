@@ -27,14 +27,15 @@ def test_cache_dir_default_override_and_off(monkeypatch, tmp_path):
 
 
 SETUP = """
-import json, sys, jax, jax.numpy as jnp
+import json, os, sys, jax, jax.numpy as jnp
 from pgsd_jax import runtime
 runtime.setup(None if sys.argv[1] == "None" else int(sys.argv[1]))
 # A function that takes over the cache's 0.1 s minimum to compile (400 unrolled steps).
 step = lambda x, _: (jnp.sin(x) @ jnp.cos(x).T, None)
 f = jax.jit(lambda x: jax.lax.scan(step, x, None, length=400, unroll=400)[0])
 f(jnp.ones((8, 8))).block_until_ready()
-print(json.dumps({"devices": len(jax.devices()), "cores": runtime.cores()}))
+flags = os.environ.get("XLA_FLAGS", "")
+print(json.dumps({"devices": len(jax.devices()), "cores": runtime.cores(), "flags": flags}))
 """
 
 
@@ -51,6 +52,9 @@ def _setup(devices, tmp_path, xla_flags=""):
 def test_setup_gives_one_device_per_core_or_as_asked_and_fills_the_cache(tmp_path):
     out = _setup(None, tmp_path)
     assert out["devices"] == out["cores"]
+    assert runtime.SINGLE_THREADED_EIGEN in out["flags"].split()
+    user = "--xla_cpu_multi_thread_eigen=true"  # a user's own choice is kept
+    assert _setup(None, tmp_path, user)["flags"] == user
     assert _setup(3, tmp_path)["devices"] == 3
     # An explicit XLA flag of the user's wins over the default.
     flag = "--xla_force_host_platform_device_count=1"

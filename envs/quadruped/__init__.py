@@ -116,7 +116,8 @@ class Config:
     backend: str = "mjx"
     """Physics of the jumps: 'mjx' (MuJoCo MJX, the default) or 'native' (MuJoCo C through a
     callback, :func:`simulate_native`, the same model and solver settings: model-free methods
-    only)."""
+    only). The two do not jump alike here (MJX's implicitfast integrator differs from native
+    MuJoCo's: peak pitch a median 0.015 rad apart), so their results are not interchangeable."""
 
     def __post_init__(self):
         from pgsd_jax.config import check_positive
