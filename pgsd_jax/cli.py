@@ -96,9 +96,8 @@ def cmd_run(args) -> int:
     path, cfg = resolve_config(args)
     out = Path(args.out) if args.out else Path("runs") / path.stem
     start = time.perf_counter()
-    native = getattr(cfg.env, "backend", None) == "native"
     # Native MuJoCo's callback already steps all seeds on every core, from one device.
-    mesh = run_mesh(1 if native and args.devices is None else args.devices)
+    mesh = run_mesh(1 if cfg.native and args.devices is None else args.devices)
     results = experiment.run_experiment(cfg, out, progress=not args.quiet, mesh=mesh)
     plot.curves(out, cfg.methods, title=f"{cfg.task}: average cost, 95% CI over {cfg.seeds} seeds")
     plot.trajectories(out, cfg.methods)

@@ -195,7 +195,7 @@ class ExperimentConfig:
             raise ValueError("methods: expected at least one method name, got []")
         from pgsd_jax import estimators
 
-        if getattr(self.env, "backend", None) == "native":
+        if self.native:
             model_based = [name for name in self.methods if name in MODEL_BASED]
             if model_based:
                 raise ValueError(
@@ -214,6 +214,11 @@ class ExperimentConfig:
                     f"method.{name}: no settings for method {name!r}; add a [method.{name}] "
                     "section with at least alpha = <step size>"
                 )
+
+    @property
+    def native(self) -> bool:
+        """Whether the task's physics is native MuJoCo C (``env.backend = "native"``)."""
+        return getattr(self.env, "backend", None) == "native"
 
     def to_dict(self) -> dict:
         """Plain data (for meta.json and hashing)."""

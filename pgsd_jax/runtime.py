@@ -11,7 +11,8 @@ never call it: importing pgsd_jax changes no global setting.
   it names that flag): XLA hands each small matrix product of a vmapped learner to Eigen's
   thread pool, and the hand-offs cost more than the products. Measured on the JAX arm's PGSD
   learner, 1000 seeds, one device: 569 -> 339 ns per env step; the PGSD estimate alone 165 -> 26.
-  (It also avoids a wedge of that pool seen in forward mode through the car's contacts.)
+  (The tests set it too, first against a wedge of XLA CPU in vmapped forward mode through the
+  car's contacts; with it set that run still looked wedged once, so the car keeps seed_batch.)
 * Compilation cache: JAX's persistent cache in ``$PGSD_CACHE_DIR``, by default
   ``$XDG_CACHE_HOME/pgsd-jax/jax`` (``~/.cache/pgsd-jax/jax``). ``PGSD_CACHE_DIR=off`` turns it
   off. A second run of the same config loads its compiled functions instead of compiling.

@@ -36,6 +36,14 @@ def mean_ci(x, level: float = 0.95, axis: int = 0):
     return mean, mean - half, mean + half
 
 
+def inside_ci(x, y, width: int, level: float = 0.95):
+    """Per bin of ``width`` steps: is the seed mean of x inside the CI of y? x, y: (seeds, T)
+    -> (T // width,) bool. The check of two learning curves agreeing bin by bin."""
+    mean, _, _ = mean_ci(binned(x, width), level)
+    _, lo, hi = mean_ci(binned(y, width), level)
+    return (lo <= mean) & (mean <= hi)
+
+
 def binned(x, width: int):
     """Means over consecutive bins of ``width`` steps along the last axis: (..., T) ->
     (..., T // width). A trailing partial bin is dropped."""

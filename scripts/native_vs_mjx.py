@@ -26,9 +26,7 @@ def compare(results: dict, bin: int) -> dict:
     a, b = results["mjx_cost"].astype(np.float64), results["native_cost"].astype(np.float64)
     out = {}
     for name, x, y in (("native_in_mjx_ci", b, a), ("mjx_in_native_ci", a, b)):
-        mean, _, _ = stats.mean_ci(stats.binned(x, bin))
-        _, lo, hi = stats.mean_ci(stats.binned(y, bin))
-        inside = (lo <= mean) & (mean <= hi)
+        inside = stats.inside_ci(x, y, bin)
         out[name] = f"{int(inside.sum())}/{inside.size} bins"
     rel = np.abs(a - b) / np.maximum(np.abs(a), 1e-12)
     out["max_rel_diff_per_step"] = float(np.nanmax(rel))

@@ -311,10 +311,8 @@ def test_a_short_pgsd_run_beats_pd_keeps_masked_parameters_zero_and_draws_the_fi
         # float32 MJX against float64 C on contacts: per step to a few percent at worst.
         assert np.median(np.abs(c_other - c_mjx) / c_mjx) < 1e-3
         np.testing.assert_allclose(theta_other, results["pgsd_theta"], atol=1e-3)
-        for a, b in ((c_other, c_mjx), (c_mjx, c_other)):
-            mean, _, _ = stats.mean_ci(stats.binned(a, 100))
-            _, lo, hi = stats.mean_ci(stats.binned(b, 100))
-            assert np.all((lo <= mean) & (mean <= hi))
+        assert np.all(stats.inside_ci(c_other, c_mjx, 100))
+        assert np.all(stats.inside_ci(c_mjx, c_other, 100))
 
     same_curves(native["cost"], native["theta"])
 

@@ -43,10 +43,7 @@ def test_native_arm_learns_like_the_mjx_arm(arm_problem):
 
 
 def _assert_within_cis(a, b, bin_steps):
-    for x, y in ((a, b), (b, a)):
-        mean, _, _ = stats.mean_ci(stats.binned(x, bin_steps))
-        _, lo, hi = stats.mean_ci(stats.binned(y, bin_steps))
-        assert np.all((lo <= mean) & (mean <= hi))
+    assert np.all(stats.inside_ci(a, b, bin_steps)) and np.all(stats.inside_ci(b, a, bin_steps))
 
 
 def test_native_step_is_mj_step_batched_and_records_the_states():

@@ -14,6 +14,13 @@ def test_t_quantiles_are_the_tabulated_values():
     assert np.isnan(stats.t_quantile(1))
 
 
+def test_inside_ci_compares_one_curves_bin_means_with_the_others_band():
+    y = np.array([[0.0, 0.0, 10.0, 10.0], [2.0, 2.0, 12.0, 12.0]])  # bins: mean 1 and 11
+    half = 12.7062 * np.sqrt(2.0) / np.sqrt(2.0)  # t_{0.975, 1} * sd / sqrt(n), sd = sqrt(2)
+    x = np.array([[1.0 + half - 0.1] * 2 + [11.0 + half + 0.1] * 2] * 3)
+    np.testing.assert_array_equal(stats.inside_ci(x, y, 2), [True, False])
+
+
 def test_mean_ci_by_hand_and_nan_seeds_left_out():
     x = np.array([[1.0, 10.0], [2.0, np.nan], [4.0, 14.0], [5.0, 12.0]])
     mean, lo, hi = stats.mean_ci(x)

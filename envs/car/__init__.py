@@ -231,6 +231,12 @@ def pose_of_state(params, s, t):
     return params.xy[i] + s[0] * T + s[1] * N, params.psi[i] + s[2]
 
 
+def actuator_controls(u):
+    """car.xml's three actuators from the two controls: throttle, and the steering angle on
+    both front servos. (m,) -> (3,)."""
+    return jnp.stack([u[0], u[1], u[1]])
+
+
 @functools.cache
 def make_task(substeps: int) -> Task:
     """The car's Task with ``substeps`` MJX steps per control step (cached: one Task, hence one
@@ -250,8 +256,7 @@ def make_task(substeps: int) -> Task:
 
     def step(params, x, u):
         qpos, qvel = x
-        ctrl = jnp.stack([u[0], u[1], u[1]])
-        data = params.data0.replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
+        data = params.data0.replace(qpos=qpos, qvel=qvel, ctrl=actuator_controls(u))
         data = jax.lax.fori_loop(0, substeps, lambda _, d: mjx.step(params.model, d), data)
         return (data.qpos, data.qvel)
 
@@ -310,9 +315,7 @@ def native_task(cfg: Config) -> Task:
     model, solver settings, substeps and control map as :func:`make_task`'s MJX step."""
     from pgsd_jax.native import native_step
 
-    step = native_step(
-        native_model(cfg), cfg.substeps, ctrl=lambda u: jnp.stack([u[0], u[1], u[1]])
-    )
+    step = native_step(native_model(cfg), cfg.substeps, ctrl=actuator_controls)
     return make_task(cfg.substeps)._replace(step=lambda params, x, u: step(x, u))
 
 
