@@ -5,7 +5,7 @@
 
 Both learn the same policy class (a = theta^T phi, from the PD theta0) on the same MJX arm with
 the same cost and noise. PGSD: the online learner of configs/arm.toml (H = 5, SGD), one learner
-per seed. APG: brax's trainer through :mod:`pgsd_jax.apg`, one per seed and learning rate.
+per seed. APG: brax's trainer through :mod:`pgsd_jax.interop.apg`, one per seed and learning rate.
 Every learned theta is scored the same way: the mean one-step cost of one pass of the path
 (500 steps) from the start, over the same evaluation keys (``experiment.evaluate``).
 Writes DIR/results.npz, DIR/summary.json and DIR/apg_vs_pgsd.png.
@@ -21,9 +21,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from pgsd_jax import config, experiment, files, stats
-from pgsd_jax.apg import run_apg
-from pgsd_jax.learn import make_learner
+from pgsd_jax import files, stats
+from pgsd_jax.experiments import config, experiment
+from pgsd_jax.interop.apg import run_apg
+from pgsd_jax.learning.learn import make_learner
 
 
 def timed(fn):

@@ -29,12 +29,14 @@ Each section prints its measurements and the ratios its issue targets. Sections:
 from __future__ import annotations
 
 import argparse
+import io
 import subprocess
 import sys
 import tempfile
 import time
 
-from pgsd_jax import benchmark, config, experiment, runtime
+from pgsd_jax.cli.sweep import Bar
+from pgsd_jax.experiments import benchmark, config, experiment, runtime
 
 _NATIVE = ("env.backend=native", 'methods=["pgsd"]')  # the PGSD learner on native MuJoCo C
 
@@ -43,7 +45,7 @@ def _mesh():
     """The seeds sharded over every host device (one per core, see main), None on one."""
     import jax
 
-    from pgsd_jax import shard
+    from pgsd_jax.experiments import shard
 
     return shard.seed_mesh() if len(jax.devices()) > 1 else None
 
@@ -222,8 +224,9 @@ def section_quadruped(args) -> None:
 def section_baselines(args) -> None:
     import jax
 
-    from pgsd_jax import controllers, estimators
-    from pgsd_jax.config import MethodConfig
+    from pgsd_jax import estimators
+    from pgsd_jax.experiments.config import MethodConfig
+    from pgsd_jax.learning import controllers
 
     cfg = config.load(config.default_config_path())
     problem = experiment.build_problem(cfg)
@@ -260,7 +263,7 @@ def section_baselines(args) -> None:
 
 SHARDED = """
 import json, sys
-from pgsd_jax import benchmark, config, experiment, shard
+from pgsd_jax.experiments import benchmark, config, experiment, shard
 cfg = config.load(config.default_config_path())
 problem = experiment.build_problem(cfg)
 seeds, steps = int(sys.argv[1]), int(sys.argv[2])
@@ -275,7 +278,7 @@ def section_sweep(args) -> None:
     import json
     import os
 
-    from pgsd_jax import sweep
+    from pgsd_jax.experiments import sweep
 
     print("== sweep (arm, PGSD learner through experiment.learn: chunks, seeds sharded) ==")
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
@@ -300,7 +303,7 @@ def section_sweep(args) -> None:
         cell = sweep.from_dict(raw).cells[0]
         problem = experiment.build_problem(cell.config)
         with tempfile.TemporaryDirectory() as out:
-            o = benchmark.cell_overhead(cell, problem, out)
+            o = benchmark.cell_overhead(cell, problem, out, Bar(0, "bar", io.StringIO()))
         print(
             f"cell seeds={seeds:5d} steps={cell.config.steps}: compute {o.compute:6.2f} s "
             f"(one jitted call), chunked + progress {o.chunked:6.2f} s, store {o.store:5.3f} s; "
@@ -326,8 +329,8 @@ def _profile_task(name: str) -> str:
     import jax.numpy as jnp
 
     import envs.arm as arm
-    from pgsd_jax.learn import window_keys
-    from pgsd_jax.rollout import rollout
+    from pgsd_jax.core.rollout import rollout
+    from pgsd_jax.learning.learn import window_keys
 
     path, seeds, steps, methods = PROFILE_RUNS[name]
     cfg = config.load(config.repo_root() / "configs" / path)

@@ -17,7 +17,8 @@ import jax
 import numpy as np
 
 from envs.car import gradients
-from pgsd_jax import config, experiment, stats
+from pgsd_jax import stats
+from pgsd_jax.experiments import config, experiment
 
 
 def main() -> None:

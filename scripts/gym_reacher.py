@@ -40,9 +40,9 @@ import numpy as np
 import optax
 
 from pgsd_jax import files, stats
-from pgsd_jax.asktell import AskTell
-from pgsd_jax.gym_adapter import GymLoop
-from pgsd_jax.trace_api import TraceUpdater
+from pgsd_jax.interop.asktell import AskTell
+from pgsd_jax.interop.gym_adapter import GymLoop
+from pgsd_jax.interop.trace_api import TraceUpdater
 
 L1, L2 = 0.1, 0.11  # reacher.xml: link0 0.1 m, fingertip 0.11 m beyond the elbow
 KP, KD, VSCALE = 0.05, 0.005, 10.0

@@ -17,8 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from pgsd_jax import config, experiment, files, plot, stats
-from pgsd_jax.native import run_native_seeds
+from pgsd_jax import files, stats
+from pgsd_jax.experiments import config, experiment
+from pgsd_jax.experiments.tasks import native_model
+from pgsd_jax.interop.native import run_native_seeds
+from pgsd_jax.plotting import curves as plot
 
 
 def compare(results: dict, bin: int) -> dict:
@@ -60,7 +63,7 @@ def main(argv=None) -> int:
 
     mjx, mjx_wall = experiment.learn(problem, method, keys, cfg.steps)
     _, optimizer = method.make()
-    native = run_native_seeds(problem, cfg.task, keys, n_updates, optimizer, cfg.env)
+    native = run_native_seeds(problem, native_model(cfg.task, cfg.env), keys, n_updates, optimizer)
     results = {
         "mjx_cost": mjx.cost,
         "mjx_theta": mjx.theta,

@@ -15,7 +15,7 @@ import sys
 import numpy as np
 
 from envs.quadruped import report
-from pgsd_jax import config, experiment
+from pgsd_jax.experiments import config, experiment
 
 
 def main() -> None:

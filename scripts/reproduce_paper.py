@@ -3,7 +3,7 @@
     python scripts/reproduce_paper.py                  # every paper sweep -> runs/paper
     python scripts/reproduce_paper.py --only arm --out DIR
 
-For each task of PAPER whose sweep file exists and whose task is registered (envs.TASKS): run
+For each task of PAPER whose sweep file exists and whose task is registered (envs.names()): run
 its cells into OUT/<task> (a result store: rerunning skips finished cells, so an interrupted
 reproduction resumes), print its summary table, then draw each [[figure]] of the sweep file into
 OUT/figures/<name>.png. A figure whose methods are not all implemented yet is drawn with those
@@ -22,9 +22,10 @@ import time
 from pathlib import Path
 
 import envs
-from pgsd_jax import runtime, sweep
-from pgsd_jax import sweep_report as report
-from pgsd_jax.config import repo_root
+from pgsd_jax.cli.sweep import Bar
+from pgsd_jax.experiments import runtime, sweep
+from pgsd_jax.experiments import sweep_report as report
+from pgsd_jax.experiments.config import repo_root
 
 SWEEPS = repo_root() / "configs" / "sweeps"
 PAPER = {
@@ -49,14 +50,14 @@ def main() -> int:
         if task not in PAPER:
             sys.exit(f"reproduce_paper: unknown task {task!r}; expected some of {sorted(PAPER)}")
         path = PAPER[task]
-        if task not in envs.TASKS or not path.exists():
+        if task not in envs.names() or not path.exists():
             print(f"{task}: skipped (task or {path.name} not in this checkout yet)")
             missing_any = True
             continue
         start = time.perf_counter()
         sw = sweep.load(path)
         mode = "off" if args.quiet else ("bar" if sys.stderr.isatty() else "lines")
-        summary = sweep.run(sw, out / task, progress=mode)
+        summary = sweep.run(sw, out / task, progress=Bar(0, mode))
         print(f"{task}: {len(summary.ran)} cells run, {summary.skipped} already done")
         if summary.failed:
             print(f"{task}: failed cells {summary.failed}; see {out / task}/index.jsonl")

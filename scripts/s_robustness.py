@@ -17,7 +17,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from pgsd_jax import analysis, config, experiment, files, robustness
+from pgsd_jax import files
+from pgsd_jax.analysis import robustness
+from pgsd_jax.analysis import theorem1 as analysis
+from pgsd_jax.experiments import config, experiment
 
 
 def main(argv=None) -> int:

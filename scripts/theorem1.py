@@ -20,9 +20,11 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from pgsd_jax import config, experiment, files, plot, stats
+from pgsd_jax import files, stats
 from pgsd_jax.estimators import Estimator
 from pgsd_jax.estimators.exact import exact_gradient
+from pgsd_jax.experiments import config, experiment
+from pgsd_jax.plotting import curves as plot
 
 
 def _ci(x) -> list[float]:

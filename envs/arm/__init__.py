@@ -24,18 +24,22 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from envs import _mjx
 from envs.arm import fast
-from pgsd_jax import costs
-from pgsd_jax.config import float_dtype
-from pgsd_jax.policy import pd_theta
-from pgsd_jax.problem import Problem, Task, make_problem
+from pgsd_jax._checks import check_positive, float_dtype
+from pgsd_jax.core import costs
+from pgsd_jax.core.policy import pd_theta
+from pgsd_jax.core.problem import Problem, Task, make_problem
+from pgsd_jax.interop.native import native_step
+from pgsd_jax.plotting import report
 
 XML = Path(__file__).with_name("arm.xml")
 BACKENDS = ("mjx", "jax", "native")
 L1 = L2 = 0.5  # link lengths in arm.xml (m)
+POSITION_UNITS = "m"  # Task.position: the hand in the arm's plane
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,10 +66,9 @@ class Config:
     backend: str = "mjx"
     """Physics: 'mjx' (MuJoCo MJX, the default), 'jax' (the same arm's equations of motion
     written in JAX, envs/arm/fast.py: a verified fast path for large sweeps) or 'native'
-    (MuJoCo C through a callback, pgsd_jax.native.native_step: model-free methods only)."""
+    (MuJoCo C through a callback, pgsd_jax.interop.native.native_step: model-free methods only)."""
 
     def __post_init__(self):
-        from pgsd_jax.config import check_positive
 
         check_positive("env.period", self.period, integer=True)
         check_positive("env.kp", self.kp)
@@ -190,7 +193,6 @@ TASKS = {backend: make_task(backend) for backend in BACKENDS}
 
 @functools.cache
 def _native_step():
-    from pgsd_jax.native import native_step
 
     return native_step(load_native())
 
@@ -198,7 +200,6 @@ def _native_step():
 def load_native(cfg: Config | None = None):
     """The native MuJoCo model of the same MJCF (for benchmarks and native loops); the arm's
     MJCF does not depend on its config, taken only for the native loops' common signature."""
-    import mujoco
 
     return mujoco.MjModel.from_xml_path(str(XML))
 
@@ -239,7 +240,6 @@ def build(cfg: Config) -> Problem:
 
 
 def figures(out, cfg) -> None:
-    """The paper's Fig. 4 and 5 and summary.md for a run (``pgsd run`` calls this)."""
-    from pgsd_jax import report
-
-    report.report(out, cfg)
+    """The paper's Fig. 4 and 5 and summary.md for a run (``pgsd run`` calls this); the
+    summary's last pass is one evaluation pass, ``period`` steps (or the run, if shorter)."""
+    report.report(out, cfg.seeds, min(cfg.steps, cfg.env.period))

@@ -27,7 +27,8 @@ the longitudinal deviation and its rate. S: longitudinal deviation (and rate) by
 sign +1, lateral and angular (and rates) by steering with sign +1 (a left turn moves the car to
 the left and turns it left). Cost: 1/2 (Q_lon e_lon^2 + Q_lat e_lat^2 + Q_ang e_ang^2), plus a
 penalty on control outside its valid range and on control changing by more than a set amount
-between two steps (:func:`pgsd_jax.costs.control_range`, :func:`~pgsd_jax.costs.control_change`).
+between two steps (:func:`pgsd_jax.core.costs.control_range`,
+:func:`~pgsd_jax.core.costs.control_change`).
 theta0 is a PD controller with a speed feed-forward but no steering feed-forward.
 """
 
@@ -40,17 +41,21 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from envs import _mjx
+from envs.car import plots
 from envs.car import track as track_lib
-from pgsd_jax import costs
-from pgsd_jax.config import check_positive, float_dtype
-from pgsd_jax.problem import Problem, Task, make_problem
+from pgsd_jax._checks import check_positive, float_dtype
+from pgsd_jax.core import costs
+from pgsd_jax.core.problem import Problem, Task, make_problem
+from pgsd_jax.interop.native import QPOS_QVEL, native_step
 
 XML = Path(__file__).with_name("car.xml")
-CONES = {"pyramidal": 0, "elliptic": 1}  # mujoco.mjtCone values, without importing mujoco here
+CONES = {"pyramidal": 0, "elliptic": 1}  # mujoco.mjtCone values
 BACKENDS = ("mjx", "native")
+POSITION_UNITS = "m"  # Task.position: the car's centre on the floor
 WHEEL_RADIUS = 0.045  # m, the sphere wheels in car.xml
 N_STATE, N_CONTROL, N_FEATURE = 6, 2, 13
 FEATURES = (
@@ -91,7 +96,8 @@ class Config:
     On this car MJX and native MuJoCo agree to about 2e-5 m over 4 s with either cone."""
     backend: str = "mjx"
     """Physics: 'mjx' (MuJoCo MJX, the default) or 'native' (MuJoCo C through a callback,
-    pgsd_jax.native.native_step, same model and solver settings: model-free methods only)."""
+    pgsd_jax.interop.native.native_step, same model and solver settings: model-free methods
+    only)."""
     throttle_range: tuple[float, float] = (-1.0, 1.0)
     """Valid throttle (actuator ctrlrange and the range penalty's bounds)."""
     steer_range: tuple[float, float] = (-0.5, 0.5)
@@ -123,6 +129,11 @@ class Config:
     """A one-step cost above this marks a seed diverged."""
 
     def __post_init__(self):
+        for i, point in enumerate(self.points):
+            if np.ndim(point) != 1 or len(point) != 2:
+                raise ValueError(
+                    f"env.points: expected a list of [x, y] pairs, got {point!r} at index {i}"
+                )
         track_lib.check_points(self.points)
         if len(self.speeds) != 2 or any(not (v > 0) for v in self.speeds):
             raise ValueError(f"env.speeds: expected two speeds > 0 (m/s), got {self.speeds}")
@@ -294,7 +305,6 @@ def make_task(substeps: int) -> Task:
 def native_model(cfg: Config):
     """The native MjModel of car.xml with the config's timestep, solver, cone and control
     ranges."""
-    import mujoco
 
     mj_model = mujoco.MjModel.from_xml_path(str(XML))
     mj_model.opt.timestep = cfg.control_dt / cfg.substeps
@@ -306,14 +316,13 @@ def native_model(cfg: Config):
     return mj_model
 
 
-load_native = native_model  # the name native MuJoCo loops look for (pgsd_jax.native)
+load_native = native_model  # the name native MuJoCo loops look for (pgsd_jax.interop.native)
 
 
 @functools.cache
 def native_task(cfg: Config) -> Task:
     """The car's Task with its step on native MuJoCo C (``env.backend = "native"``): the same
     model, solver settings, substeps and control map as :func:`make_task`'s MJX step."""
-    from pgsd_jax.native import native_step
 
     step = native_step(native_model(cfg), cfg.substeps, ctrl=actuator_controls)
     return make_task(cfg.substeps)._replace(step=lambda params, x, u: step(x, u))
@@ -322,7 +331,6 @@ def native_task(cfg: Config) -> Task:
 def native_bridge(cfg: Config):
     """How the car runs in native MuJoCo: x = (qpos, qvel); the steering control drives both
     front servos; ``cfg.substeps`` physics steps per control step (as :func:`make_task`)."""
-    from pgsd_jax.native import QPOS_QVEL
 
     return QPOS_QVEL._replace(ctrl=lambda u: np.array([u[0], u[1], u[1]]), substeps=cfg.substeps)
 
@@ -331,7 +339,6 @@ def start_state(mj_model, trk: track_lib.Track):
     """(qpos, qvel) numpy: the car on the trajectory at step 0, at the desired
     velocity, wheels rolling, resting on its contacts (the height settled at rest by 0.5 s of
     native MuJoCo)."""
-    import mujoco
 
     data = mujoco.MjData(mj_model)
     for _ in range(int(0.5 / mj_model.opt.timestep)):
@@ -421,6 +428,5 @@ def build(cfg: Config) -> Problem:
 
 def figures(out_dir, cfg) -> None:
     """fig7.png, fig8.png, fig9.png from out_dir/results.npz (see :mod:`envs.car.plots`)."""
-    from envs.car import plots
 
     plots.write_all(out_dir, cfg)

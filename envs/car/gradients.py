@@ -28,9 +28,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pgsd_jax.core.rollout import replay_cost, rollout
 from pgsd_jax.estimators.exact import exact_gradient
 from pgsd_jax.estimators.pgsd import pgsd_gradient
-from pgsd_jax.rollout import replay_cost, rollout
 
 
 class GradientStats(NamedTuple):

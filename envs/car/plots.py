@@ -12,14 +12,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from pgsd_jax import files, stats  # noqa: E402
-from pgsd_jax.plot import method_names  # noqa: E402
+from pgsd_jax import files, stats
+from pgsd_jax.plotting.curves import method_names
 
 
 def _path_axes(ax, ref_xy, xy, label, title):

@@ -19,9 +19,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pgsd_jax import costs
-from pgsd_jax.config import float_dtype
-from pgsd_jax.problem import Problem, Task, make_problem
+from pgsd_jax._checks import check_positive, float_dtype
+from pgsd_jax.core import costs
+from pgsd_jax.core.problem import Problem, Task, make_problem
 
 FEATURES = ("tracking", "time")
 
@@ -46,9 +46,19 @@ class Config:
     """Initial proportional gain: theta0 maps the deviation to u = -gain * S^T (s - s*)."""
 
     def __post_init__(self):
-        from pgsd_jax.config import check_positive
 
-        A, B = np.asarray(self.A, float), np.asarray(self.B, float)
+        arrays = {}
+        for name in ("A", "B"):
+            value = getattr(self, name)
+            try:
+                arrays[name] = np.asarray(value, float)
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"env.{name}: expected a matrix (rows of equal length), got {value!r}"
+                ) from None
+            if not np.all(np.isfinite(arrays[name])):
+                raise ValueError(f"env.{name}: expected finite entries, got {value!r}")
+        A, B = arrays["A"], arrays["B"]
         if A.ndim != 2 or A.shape[0] != A.shape[1]:
             raise ValueError(f"env.A: expected a square (n, n) matrix, got shape {A.shape}")
         if B.ndim != 2 or B.shape[0] != A.shape[0]:

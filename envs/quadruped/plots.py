@@ -10,14 +10,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import mujoco
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from envs.quadruped import jump  # noqa: E402
-from pgsd_jax import stats  # noqa: E402
+from envs.quadruped import jump
+from envs.quadruped import task as quadruped
+from pgsd_jax import stats
 
 BIN = 10
 
@@ -52,18 +51,18 @@ def success_rate(out: Path, outcomes: dict) -> Path:
     return out / "success_rate.png"
 
 
-def failures_histogram(out: Path, summaries: dict) -> Path:
-    """failures_hist.png: failures before the first full three-step climb, per method."""
-    from envs.quadruped.report import PAPER
+def failures_histogram(out: Path, summaries: dict, paper: int) -> Path:
+    """failures_hist.png: failures before the first full three-step climb, per method, beside
+    the paper's count ``paper``."""
 
     fig, ax = plt.subplots(figsize=(6, 4))
     values = {m: s["first_climb"][np.isfinite(s["first_climb"])] for m, s in summaries.items()}
-    top = max([v.max() for v in values.values() if v.size] + [PAPER["first_climb"]])
+    top = max([v.max() for v in values.values() if v.size] + [paper])
     bins = np.arange(0, top + 3, 2)
     for name, v in values.items():
         n = summaries[name]["first_climb"].size
         ax.hist(v, bins=bins, alpha=0.5, label=f"{name} ({v.size} of {n} seeds climbed)")
-    ax.axvline(PAPER["first_climb"], color="k", ls="--", label="paper (LittleDog): 28")
+    ax.axvline(paper, color="k", ls="--", label=f"paper (LittleDog): {paper}")
     ax.set_xlabel("failures before the first climb of all three steps")
     ax.set_ylabel("seeds")
     ax.legend()
@@ -75,9 +74,6 @@ def failures_histogram(out: Path, summaries: dict) -> Path:
 
 def replay_native(env_cfg, start, u):
     """Replay one jump in native MuJoCo: (qpos (T, 7), outcome, peak pitch)."""
-    import mujoco
-
-    import envs.quadruped as quadruped
 
     model = quadruped.load_native(env_cfg)
     data = mujoco.MjData(model)

@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from envs.quadruped import jump
+from envs.quadruped import jump, plots
+from envs.quadruped import survey as sv
 from pgsd_jax import files, stats
 
 WINDOW = 20
@@ -146,18 +147,16 @@ def summary_markdown(results: dict, survey: str | None = None) -> str:
 
 def write_all(out: Path, cfg) -> None:
     """success_rate.png, failures_hist.png, jumps.png and summary.md in ``out``."""
-    from envs.quadruped import plots
-
     results = files.load_npz(out / "results.npz")
     if not methods_in(results):
         return
     kept = {m: kept_outcomes(results, m) for m in methods_in(results)}
     plots.success_rate(out, kept)
-    plots.failures_histogram(out, {m: method_summary(o) for m, o in kept.items() if len(o)})
+    plots.failures_histogram(
+        out, {m: method_summary(o) for m, o in kept.items() if len(o)}, PAPER["first_climb"]
+    )
     plots.strip(out, results, cfg.env)
     survey = None
     if (out / "gradients.npz").exists():
-        from envs.quadruped import survey as sv
-
         survey = sv.describe(files.load_npz(out / "gradients.npz"))
     (out / "summary.md").write_text(summary_markdown(results, survey))

@@ -19,10 +19,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs.quadruped import task as quadruped
+from pgsd_jax import files
+
 
 def jump_cost(params, start, u):
     """J = |e| of one jump (MJX). start (2,), u () -> ()."""
-    import envs.quadruped as quadruped
 
     result = quadruped.simulate(params, start, u)
     return jnp.abs(quadruped.signed_error(params, result.outcome, result.peak))
@@ -30,7 +32,6 @@ def jump_cost(params, start, u):
 
 def gradients(params, starts, us, h: float):
     """Per trial (N,): (e, exact dJ/du, secant slope over [u-h, u+h]). starts (N, 2), us (N,)."""
-    import envs.quadruped as quadruped
 
     def one(start, u):
         def e_of(u):
@@ -47,7 +48,6 @@ def gradients(params, starts, us, h: float):
 
 def run(out, problem, results: dict, method: str = "pgsd", trials: int = 10, h: float = 0.005):
     """Survey the first ``trials`` trials of every seed of ``method``; write gradients.npz."""
-    from pgsd_jax import files
 
     starts = np.asarray(results[f"{method}_start"])[:, :trials].reshape(-1, 2)
     us = np.asarray(results[f"{method}_u"])[:, :trials].reshape(-1)

@@ -28,10 +28,10 @@ import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
-from pgsd_jax.costs import window_grads
-from pgsd_jax.estimators import Estimator
+from pgsd_jax.core.costs import window_grads
+from pgsd_jax.core.rollout import StepJacobians, replay, replay_jacobians, rollout
+from pgsd_jax.estimators.base import Estimator
 from pgsd_jax.estimators.pgsd import policy_gradient
-from pgsd_jax.rollout import StepJacobians, replay, replay_jacobians, rollout
 
 Array = jax.Array
 MODES = ("auto", "per_step", "replay")

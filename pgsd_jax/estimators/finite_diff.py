@@ -28,10 +28,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from pgsd_jax.estimators import Estimator
+from pgsd_jax.core.rollout import replay_cost
+from pgsd_jax.estimators.base import Estimator
 from pgsd_jax.estimators.pgsd import policy_gradient
 from pgsd_jax.estimators.reinforce import check_count, check_sigma
-from pgsd_jax.rollout import replay_cost
 
 Array = jax.Array
 DIRECTIONS = ("coordinate", "random", "control")

@@ -7,7 +7,8 @@ with respect to an earlier control. PGSD replaces all of them by one fixed sign 
     theta    <- theta - alpha/H * sum_{t=0..H-1} phi(s_t, t) grad_u_t^T       (step 3)
 
 For a general one-step cost, Q_t' (s_t' - s*_t') becomes grad_s C_t' and R_t u_t becomes the
-direct gradient of the control cost (see :mod:`pgsd_jax.costs`). No model and no simulator call:
+direct gradient of the control cost (see :mod:`pgsd_jax.core.costs`). No model and no simulator
+call:
 the estimate is a few matrix products on the executed trace.
 """
 
@@ -16,8 +17,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from pgsd_jax.costs import window_grads
-from pgsd_jax.estimators import Estimator
+from pgsd_jax.core.costs import window_grads
+from pgsd_jax.estimators.base import Estimator
 
 Array = jax.Array
 

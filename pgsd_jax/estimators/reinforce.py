@@ -26,9 +26,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from pgsd_jax.config import check_positive
-from pgsd_jax.estimators import Estimator
-from pgsd_jax.rollout import rollout, trace_costs
+from pgsd_jax._checks import check_positive
+from pgsd_jax.core.rollout import rollout, trace_costs
+from pgsd_jax.estimators.base import Estimator
 
 Array = jax.Array
 BASELINES = ("state", "none")

@@ -12,13 +12,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from pgsd_jax import files, stats  # noqa: E402
+from pgsd_jax import files, stats
 
 
 def method_names(results: dict) -> list[str]:
@@ -75,35 +72,43 @@ def curves(out: str | Path, methods=None, name: str = "curves.png", title: str =
     return out / name
 
 
-def trajectories(out: str | Path, methods=None, name: str = "trajectory.png"):
-    """Write ``name``: desired path vs PD and vs each learned controller (seed 0, one pass)."""
+def trajectories(out: str | Path, methods=None, name: str = "trajectory.png", units=None):
+    """Write ``name``: desired path vs PD and vs each learned controller (seed 0, one pass);
+    ``units`` of the task's positions for the axis labels (e.g. "m"), if it has any."""
     out = Path(out)
     results = files.load_npz(out / "results.npz")
-    fig = trajectory_figure(results, methods)
+    fig = trajectory_figure(results, methods, units=units)
     if fig is None:
         return None
-    fig.savefig(out / name, dpi=120)
+    fig.savefig(out / name, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return out / name
 
 
-def trajectory_figure(results: dict, methods=None, labels=None):
+def trajectory_figure(results: dict, methods=None, labels=None, units=None):
     """The figure of :func:`trajectories` from a results dict (None without positions);
-    ``labels`` maps a method to its panel title (default 'learned: METHOD')."""
+    ``labels`` maps a method to its panel title (default 'learned: METHOD'). Positions are the
+    task's ``position`` points, in ``units`` where given (the arm's hand and the car's centre
+    are in metres)."""
     if "ref_xy" not in results:
         return None
     methods = [m for m in (methods or method_names(results)) if f"{m}_eval_xy" in results]
     labels = labels or {}
     rows = [("initial PD", "pd")] + [(labels.get(m, f"learned: {m}"), m) for m in methods]
-    fig, axes = plt.subplots(len(rows), 1, figsize=(5, 3.2 * len(rows)), sharex=True, sharey=True)
-    for ax, (title, key) in zip(np.atleast_1d(axes), rows, strict=True):
+    fig, axes = plt.subplots(
+        len(rows), 1, figsize=(5.5, 3.4 * len(rows)), sharex=True, sharey=True, layout="constrained"
+    )
+    axes = np.atleast_1d(axes)
+    for ax, (title, key) in zip(axes, rows, strict=True):
         ref = results["ref_xy"]
         ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.5, label="desired")
         xy = results[f"{key}_eval_xy"]
         cost = np.mean(results[f"{key}_eval_cost"])
-        ax.plot(xy[:, 0], xy[:, 1], lw=1.2, label=f"{title} (mean cost {cost:.2e})")
+        ax.plot(xy[:, 0], xy[:, 1], lw=1.2, label=title)
+        ax.set_title(f"{title} (mean one-step cost {cost:.2e})", fontsize=9)
         ax.set_aspect("equal")
-        ax.legend(loc="upper right", fontsize=8)
+        ax.set_ylabel(f"y ({units})" if units else "y")
+        ax.legend(loc="best", fontsize=8)
         ax.grid(True, alpha=0.3)
-    fig.tight_layout()
+    axes[-1].set_xlabel(f"x ({units})" if units else "x")
     return fig

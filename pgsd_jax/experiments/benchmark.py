@@ -6,14 +6,21 @@ nothing here asserts a speed. ``scripts/bench.py`` is the entry point.
 
 from __future__ import annotations
 
+import os
+import subprocess
 import time
 from typing import NamedTuple
 
 import jax
+import mujoco
 import numpy as np
+from mujoco import rollout
 
-from pgsd_jax.learn import make_learner
-from pgsd_jax.problem import Problem
+from pgsd_jax.core.problem import Problem
+from pgsd_jax.experiments import experiment, shard, sweep
+from pgsd_jax.experiments.experiment import over_seeds
+from pgsd_jax.experiments.store import Store, done_record
+from pgsd_jax.learning.learn import make_learner
 
 
 class Rate(NamedTuple):
@@ -41,8 +48,6 @@ def learner_rate(
     """Env-steps/s of the full learner (execute, estimate, update) for ``method`` (a
     MethodConfig, its seed_batch honoured) at ``seeds`` seeds, ``steps`` steps per seed, as one
     jitted call; with ``mesh``, the seeds sharded over its devices."""
-    from pgsd_jax import shard
-    from pgsd_jax.experiment import over_seeds
 
     estimator, optimizer = method.make()
     learner = make_learner(estimator, optimizer, steps // problem.H)
@@ -60,8 +65,6 @@ def learner_rate(
 def native_rate(mj_model, batch: int, steps: int, threads: int = 2, repeats: int = 3) -> float:
     """Forward-only steps/s of native MuJoCo C (``mujoco.rollout``, open loop, ``threads``
     threads) for ``batch`` rollouts of ``steps`` steps with random controls."""
-    import mujoco
-    from mujoco import rollout
 
     datas = [mujoco.MjData(mj_model) for _ in range(threads)]
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -77,8 +80,6 @@ def native_rate(mj_model, batch: int, steps: int, threads: int = 2, repeats: int
 def run_command(argv: list[str], env: dict | None = None) -> tuple[float, float]:
     """Run a command to completion (stdout discarded). Returns (wall seconds, its own peak
     resident memory in GiB, from the kernel's accounting of that child alone)."""
-    import os
-    import subprocess
 
     start = time.perf_counter()
     proc = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL)
@@ -93,7 +94,6 @@ def run_command(argv: list[str], env: dict | None = None) -> tuple[float, float]
 def sharded_rate(problem: Problem, method, seeds: int, steps: int, mesh, repeats: int = 2):
     """Env-steps/s of ``experiment.learn`` (the sweep's path: chunks, seeds sharded over
     ``mesh``, or on one device when None) after a first, compiling call."""
-    from pgsd_jax import experiment
 
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     experiment.learn(problem, method, keys, steps, mesh=mesh)  # compile
@@ -122,13 +122,11 @@ class Overhead(NamedTuple):
         return 100 * (self.chunked_cpu - self.compute_cpu + self.store) / self.compute_cpu
 
 
-def cell_overhead(cell, problem, out_dir, repeats: int = 5) -> Overhead:
+def cell_overhead(cell, problem, out_dir, progress, repeats: int = 5) -> Overhead:
     """The store's and the progress reporting's cost for one sweep cell (after compilation),
-    against the same learning run as a single jitted call."""
-    import io
-
-    from pgsd_jax import experiment, sweep
-    from pgsd_jax.store import Store, done_record
+    against the same learning run as a single jitted call. ``progress``: the sweep progress
+    object to measure (``begin(index, total, cell)`` -> per-chunk callback), e.g. the CLI's
+    bar drawing into a string buffer."""
 
     cfg = cell.config
     method = cfg.method[cell.method]
@@ -137,9 +135,8 @@ def cell_overhead(cell, problem, out_dir, repeats: int = 5) -> Overhead:
     learner = make_learner(estimator, optimizer, cfg.steps // problem.H)
     run = jax.jit(jax.vmap(learner.run, in_axes=(0, None)))
     keys = jax.device_put(keys, jax.local_devices()[0])
-    bar = sweep.Bar(1, "bar", io.StringIO())
     jax.block_until_ready(run(keys, problem))  # compile both
-    experiment.learn(problem, method, keys, cfg.steps, bar.begin(0, cell))
+    experiment.learn(problem, method, keys, cfg.steps, progress.begin(0, 1, cell))
     compute, chunked, compute_cpu, chunked_cpu = [], [], [], []
     for _ in range(repeats):  # interleaved, so that a burst of load hits both alike
         start, cpu = time.perf_counter(), time.process_time()
@@ -147,7 +144,9 @@ def cell_overhead(cell, problem, out_dir, repeats: int = 5) -> Overhead:
         compute.append(time.perf_counter() - start)
         compute_cpu.append(time.process_time() - cpu)
         cpu = time.process_time()
-        chunked.append(experiment.learn(problem, method, keys, cfg.steps, bar.begin(0, cell))[1])
+        chunked.append(
+            experiment.learn(problem, method, keys, cfg.steps, progress.begin(0, 1, cell))[1]
+        )
         chunked_cpu.append(time.process_time() - cpu)
     arrays, meta = sweep.compute_cell(cell, problem, options=sweep.SweepOptions(evaluate=False))
     store = Store(out_dir)

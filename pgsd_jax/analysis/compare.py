@@ -2,7 +2,8 @@
 
 A learning run of the config's learner (``--learner``, default its first method) is stopped every
 ``every`` updates; at each stop the window the learner executes next is rebuilt exactly (same
-state, same key split as :func:`pgsd_jax.learn.update`) and on it, with the same noise and the
+state, same key split as :func:`pgsd_jax.learning.learn.update`) and on it, with the same noise and
+the
 same estimator key for all (common random numbers):
 
     ds_du, du_du  closed-loop Jacobians (forward mode), g* = the exact gradient from them
@@ -10,30 +11,32 @@ same estimator key for all (common random numbers):
                   executed with their parameter noise: the same control noise w)
     cos(g_e, g*), ||g_e - g*|| / ||g*||        per window, per seed
 
-and, on the host, Theorem 1's decomposition J = D (S + E) (:mod:`pgsd_jax.analysis`) with one D
+and, on the host, Theorem 1's decomposition J = D (S + E) (:mod:`pgsd_jax.analysis.theorem1`) with
+one D
 fitted over the whole run (and one per stage), its epsilon per window, the sign agreement of S
 with each Jacobian row, and PGSD against the D-scaled gradient g~ (state cost weighted by 1/D).
 Stages of learning are fractions of the run: start, middle and end (``STAGES``).
 
-Writes ``compare.npz`` (all per-window numbers), ``compare.md`` (tables per stage) and figures
-(``compare_plot``). ``pgsd suggest-s`` (also here) proposes S from Jacobians along the initial
-policy's run.
+:func:`compare` returns the arrays of ``compare.npz`` (all per-window numbers), :func:`report`
+the text of ``compare.md`` (tables per stage); :mod:`pgsd_jax.experiments.compare` runs it from a
+config and :mod:`pgsd_jax.plotting.compare` draws the figures. :func:`suggest_windows` and
+:func:`window_jacobians` give ``pgsd suggest-s`` its Jacobians along the initial policy's run.
 """
 
 from __future__ import annotations
 
-import sys
 import time
 import warnings
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
-from pgsd_jax import analysis, estimators, files, stats
-from pgsd_jax.costs import window_grads
+from pgsd_jax import estimators, stats
+from pgsd_jax.analysis import theorem1 as analysis
+from pgsd_jax.core.costs import window_grads
+from pgsd_jax.core.rollout import rollout, trace_costs
 from pgsd_jax.estimators.exact import (
     closed_loop_jacobians,
     exact_control_gradients,
@@ -41,22 +44,10 @@ from pgsd_jax.estimators.exact import (
     step_jacobians_to_closed_loop,
 )
 from pgsd_jax.estimators.pgsd import policy_gradient
-from pgsd_jax.learn import make_learner
-from pgsd_jax.rollout import rollout, trace_costs
+from pgsd_jax.learning.learn import make_learner
 
 STAGES = (("start", 0.0, 0.1), ("middle", 0.45, 0.55), ("end", 0.9, 1.0))
 """(name, from, to): the updates of each stage as fractions of the run."""
-
-
-def make_estimators(cfg, names=None) -> dict:
-    """Estimator values by name: ``names`` (default every registered one), built with the
-    config's [method.NAME] options where it has them, defaults otherwise."""
-    names = list(names) if names else estimators.names()
-    out = {}
-    for name in names:
-        options = cfg.method[name].options if name in cfg.method else {}
-        out[name] = estimators.make(name, **options)
-    return out
 
 
 def capture_states(problem, estimator, optimizer, keys, n_updates: int, every: int):
@@ -84,7 +75,7 @@ def window_quantities(problem, ests: tuple, state) -> dict:
     Returns ds_du (H, n, H, m), du_du (H, m, H, m), g_s (H, n), g_u (H, m), phi (H, k),
     exact (k, m), grads (E, k, m) for the E estimators in ``ests``, cost () of the window.
     """
-    _, k_roll, k_est = jax.random.split(state.key, 3)  # as pgsd_jax.learn.update splits it
+    _, k_roll, k_est = jax.random.split(state.key, 3)  # as pgsd_jax.learning.learn.update splits it
     theta = state.theta
     args = (problem, theta, state.x, state.t, state.u_prev, k_roll, problem.H)
     if resolve_mode(problem, state.x, "auto") == "per_step":  # Jacobians in the same pass
@@ -230,47 +221,59 @@ def _mean_by_lag(Jp, lag) -> np.ndarray:
     return np.stack([Jp[:, lag == L].mean(axis=(0, 1)) for L in range(1, lag.max() + 1)])
 
 
-def run_compare(cfg, learner: str, names, every, out: Path, progress: bool = True):
-    """Learn, capture, measure and analyse; write compare.npz. Returns the arrays.
-    every: analyse a window every so many updates (None: about 100 windows per seed)."""
-    from pgsd_jax import experiment
-
-    problem = experiment.build_problem(cfg)
-    analysis.check_s_rows(problem.S, analysis.cost_rows(problem))
-    if learner not in cfg.method:
-        raise ValueError(
-            f"--learner: no [method.{learner}] section in the config; "
-            f"expected one of {sorted(cfg.method)}"
-        )
-    n_updates = cfg.steps // problem.H
-    every = max(1, n_updates // 100) if every is None else every
-    if every < 1 or every > n_updates:
-        raise ValueError(f"--every: expected 1..{n_updates} updates, got {every}")
-    ests = make_estimators(cfg, names)
-    start = time.perf_counter()
-    estimator, optimizer = cfg.method[learner].make()
-    states, run_cost = capture_states(
-        problem, estimator, optimizer, experiment.seed_keys(cfg), n_updates, every
+def suggest_windows(problem, keys, n_windows: int, steps: int):
+    """Learner states along a run of the *initial* policy (no update), one every
+    steps / n_windows steps: (seeds, n_windows) states for :func:`window_quantities`.
+    keys: (seeds, 2)."""
+    n_updates = max(steps // problem.H, 1)
+    every = max(n_updates // n_windows, 1)
+    states, _ = capture_states(
+        problem,
+        estimators.make("pgsd"),
+        optax.set_to_zero(),
+        keys,
+        every * min(n_windows, n_updates),
+        every,
     )
-    if progress:
-        print(
-            f"[{cfg.task}] compare: learned with {learner} ({cfg.seeds} seeds, {cfg.steps} "
-            f"steps) in {time.perf_counter() - start:.1f} s",
-            file=sys.stderr,
-        )
+    return states
+
+
+def window_jacobians(problem, states, perturb: float | None = None):
+    """ds_du (seeds, C, H, H, n, m) of the windows ``states`` (leading axes (seeds, C)) and a
+    line saying how they were taken: exact forward-mode Jacobians, or, with ``perturb`` = h,
+    central differences of replays with each control perturbed by +-h (no model needed)."""
+    if perturb is None:
+        return measure(problem, {}, states)["ds_du"], "exact forward-mode Jacobians"
+    if not perturb > 0:
+        raise ValueError(f"--perturb: expected a positive step, got {perturb}")
+
+    def jac(state):
+        _, k_roll, _ = jax.random.split(state.key, 3)
+        trace, _ = rollout(problem, state.theta, state.x, state.t, state.u_prev, k_roll, problem.H)
+        return analysis.perturbation_jacobians(problem, state.theta, trace, perturb)
+
+    ds_du = np.asarray(jax.jit(jax.vmap(jax.vmap(jac)))(states))
+    return ds_du, f"central differences of replays, controls perturbed by +-{perturb}"
+
+
+def compare(
+    problem, estimator, optimizer, ests: dict, keys, n_updates: int, every: int, progress_fn=None
+) -> dict:
+    """Learn with ``estimator`` and ``optimizer`` for n_updates over ``keys`` (seeds, 2); every
+    ``every`` updates measure the estimators ``ests`` (name -> Estimator) on the window executed
+    next, and analyse (:func:`analyse`). Returns the arrays of compare.npz.
+
+    ``progress_fn(stage, seconds)``, if given, is called after the learning run ("learned")
+    and after the measurements ("measured")."""
+    start = time.perf_counter()
+    states, run_cost = capture_states(problem, estimator, optimizer, keys, n_updates, every)
+    if progress_fn:
+        progress_fn("learned", time.perf_counter() - start)
     start = time.perf_counter()
     q = measure(problem, ests, states)
-    if progress:
-        C = q["cost"].shape[1]
-        print(
-            f"[{cfg.task}] compare: {cfg.seeds} x {C} windows, estimators {list(ests)}, "
-            f"in {time.perf_counter() - start:.1f} s",
-            file=sys.stderr,
-        )
-    arrays = analyse(problem, list(ests), q, np.asarray(states.diverged), every, run_cost)
-    arrays["learner"] = np.array(learner)
-    files.save_npz(out / "compare.npz", arrays)
-    return arrays
+    if progress_fn:
+        progress_fn("measured", time.perf_counter() - start)
+    return analyse(problem, list(ests), q, np.asarray(states.diverged), every, run_cost)
 
 
 def _per_seed_median(x, idx) -> tuple[float, float, float]:
@@ -415,174 +418,3 @@ def poor_lines(r: dict, level: float = 0.9) -> list[str]:
     else:
         out.append(f"- Negative descent margins in {100 * np.mean(neg):.1f}% of windows.")
     return out
-
-
-def _add_compare(sub) -> None:
-    p = sub.add_parser(
-        "compare",
-        help="exact vs signed (and other) gradients on the same "
-        "windows of a learning run; Theorem 1's epsilon and kappa(D)",
-    )
-    p.add_argument("config", nargs="?", help="experiment TOML (default: configs/arm.toml)")
-    p.add_argument("--seeds", type=int, help="number of seeds (default: the config's)")
-    p.add_argument("--steps", type=int, help="simulator steps of the run (default: the config's)")
-    p.add_argument(
-        "--every",
-        type=int,
-        help="analyse a window every N updates (default: about 100 windows per seed)",
-    )
-    p.add_argument(
-        "--estimators", help="comma-separated estimators to compare (default: all registered)"
-    )
-    p.add_argument(
-        "--learner", help="the method whose run gives the windows (default: the config's first)"
-    )
-    p.add_argument("--out", help="output directory (default: runs/<config name>_compare)")
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override any config key (repeatable)",
-    )
-    p.add_argument("--quiet", action="store_true", help="no progress output")
-    p.set_defaults(handler=cmd_compare, methods=None)
-
-
-def cmd_compare(args) -> int:
-    from pgsd_jax import compare_plot
-    from pgsd_jax.cli import resolve_config
-
-    path, cfg = resolve_config(args)
-    out = Path(args.out) if args.out else Path("runs") / f"{path.stem}_compare"
-    names = [x.strip() for x in args.estimators.split(",")] if args.estimators else None
-    learner = args.learner or cfg.methods[0]
-    start = time.perf_counter()
-    r = run_compare(cfg, learner, names, args.every, out, progress=not args.quiet)
-    text = report(r, f"Config `{path}`; `pgsd compare {' '.join(sys.argv[2:])}`.")
-    files.write_atomic(out / "compare.md", text.encode())
-    figs = compare_plot.all_figures(out)
-    print(text)
-    print(
-        f"wrote {out}/compare.npz, compare.md, {', '.join(p.name for p in figs)} in "
-        f"{time.perf_counter() - start:.1f} s"
-    )
-    return 0
-
-
-def suggest_windows(cfg, problem, n_windows: int, steps: int):
-    """Learner states along a run of the *initial* policy (no update), one every
-    steps / n_windows steps: (seeds, n_windows) states for :func:`window_quantities`."""
-    n_updates = max(steps // problem.H, 1)
-    every = max(n_updates // n_windows, 1)
-    from pgsd_jax import experiment
-
-    keys = experiment.seed_keys(cfg)
-    states, _ = capture_states(
-        problem,
-        estimators.make("pgsd"),
-        optax.set_to_zero(),
-        keys,
-        every * min(n_windows, n_updates),
-        every,
-    )
-    return states
-
-
-def _add_suggest_s(sub) -> None:
-    p = sub.add_parser(
-        "suggest-s",
-        help="propose a sign matrix S from Jacobians along the "
-        "initial policy's run, with agreement statistics and warnings",
-    )
-    p.add_argument("config", nargs="?", help="experiment TOML (default: configs/arm.toml)")
-    p.add_argument("--windows", type=int, default=20, help="windows per seed (default 20)")
-    p.add_argument("--seeds", type=int, default=2, help="seeds (default 2)")
-    p.add_argument(
-        "--steps",
-        type=int,
-        help="steps of the run the windows are spread over (default: one pass of the task)",
-    )
-    p.add_argument(
-        "--perturb",
-        type=float,
-        metavar="H",
-        help="no model: Jacobians from "
-        "replays with each control perturbed by +-H (central differences)",
-    )
-    p.add_argument(
-        "--threshold",
-        type=float,
-        default=0.7,
-        help="warn when the second control "
-        "is at least this fraction of the dominant one (default 0.7)",
-    )
-    p.add_argument("--out", help="also write suggest_s.json here")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    p.set_defaults(handler=cmd_suggest_s, methods=None)
-
-
-def cmd_suggest_s(args) -> int:
-    from pgsd_jax import experiment
-    from pgsd_jax.cli import resolve_config
-
-    steps_arg, args.steps = args.steps, None
-    path, cfg = resolve_config(args)
-    problem = experiment.build_problem(cfg)
-    steps = steps_arg or experiment.eval_steps(cfg)
-    if args.windows < 1:
-        raise ValueError(f"--windows: expected a positive integer, got {args.windows}")
-    states = suggest_windows(cfg, problem, args.windows, steps)
-    if args.perturb is not None:
-        if not args.perturb > 0:
-            raise ValueError(f"--perturb: expected a positive step, got {args.perturb}")
-
-        def jac(state):
-            _, k_roll, _ = jax.random.split(state.key, 3)
-            trace, _ = rollout(
-                problem, state.theta, state.x, state.t, state.u_prev, k_roll, problem.H
-            )
-            return analysis.perturbation_jacobians(problem, state.theta, trace, args.perturb)
-
-        ds_du = np.asarray(jax.jit(jax.vmap(jax.vmap(jac)))(states))
-        how = f"central differences of replays, controls perturbed by +-{args.perturb}"
-    else:
-        ds_du = measure(problem, {}, states)["ds_du"]
-        how = "exact forward-mode Jacobians"
-    rows = analysis.cost_rows(problem)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        sug = analysis.suggest_s(ds_du, rows, threshold=args.threshold)
-    current = analysis.sign_agreement(ds_du, problem.S).agree.reshape(-1, problem.task.n)
-    print(
-        f"{cfg.task}: S from {how}, {ds_du.shape[0]} seeds x {ds_du.shape[1]} windows of the "
-        f"initial policy, H = {problem.H}"
-    )
-    print("S = " + str(sug.S.astype(int).tolist()))
-    print(
-        "state | suggested row | mean d s/d u over pairs | 2nd/1st | agreement | config S row "
-        "| its agreement"
-    )
-    for i in range(problem.task.n):
-        cur = np.nanmean(current[:, i]) if np.isfinite(current[:, i]).any() else np.nan
-        print(
-            f"s[{i}]{' (cost)' if rows[i] else '       '} | {sug.S[i].astype(int).tolist()} | "
-            f"{np.array2string(sug.strength[i], precision=3)} | {sug.ratio[i]:.2f} | "
-            f"{100 * sug.agreement[i]:.0f}% | {np.asarray(problem.S[i]).astype(int).tolist()} "
-            f"| {100 * cur:.0f}%"
-        )
-    for w in caught:
-        print(f"pgsd: warning: {w.message}", file=sys.stderr)
-    if args.out:
-        files.save_json(
-            Path(args.out) / "suggest_s.json",
-            {
-                "S": sug.S,
-                "strength": sug.strength,
-                "ratio": sug.ratio,
-                "agreement": sug.agreement,
-                "warnings": sug.warnings,
-                "how": how,
-            },
-        )
-    return 0

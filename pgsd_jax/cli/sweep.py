@@ -1,23 +1,28 @@
-"""The ``pgsd sweep``, ``pgsd table`` and ``pgsd plot`` commands.
+"""``pgsd sweep``: run a sweep's cells into a resumable result store.
 
     pgsd sweep SWEEP.toml [--out DIR] [--set K=V] [--devices N] [--split seeds|cells] [--quiet]
-               [--coordinator HOST:PORT --num-processes P --process-id I | --distributed]
-    pgsd table DIR [--where K=V]
-    pgsd plot DIR [--by KEY,...] [--where K=V] [--out FILE]
+               [--progress] [--coordinator HOST:PORT --num-processes P --process-id I |
+               --distributed]
 
-``pgsd sweep`` runs the cells of a sweep file into a store (pgsd_jax.store) and skips the cells
-already there; rerunning the same command after an interrupt resumes it. SIGTERM (what Slurm
-sends at the time limit) is handled like Ctrl-C: the cell in flight is logged as interrupted.
+Runs the cells of a sweep file into a store (:mod:`pgsd_jax.experiments.store`) and skips the
+cells already there; rerunning the same command after an interrupt resumes it. SIGTERM (what
+Slurm sends at the time limit) is handled like Ctrl-C: the cell in flight is logged as
+interrupted.
 """
 
 from __future__ import annotations
 
 import signal
 import sys
+import time
 from pathlib import Path
 
+import jax
 
-def _add_sweep(sub) -> None:
+from pgsd_jax.experiments import shard, sweep
+
+
+def add_parser(sub) -> None:
     p = sub.add_parser("sweep", help="run a sweep's cells into a resumable result store")
     p.add_argument("sweep", help="sweep TOML (see configs/sweeps/)")
     p.add_argument("--out", help="store directory (default: runs/sweeps/<sweep name>)")
@@ -52,25 +57,63 @@ def _add_sweep(sub) -> None:
         action="store_true",
         help="join a multi-process run detected from the environment (Slurm, Open MPI, ...)",
     )
-    p.set_defaults(handler=cmd_sweep)
+    p.set_defaults(handler=run)
+
+
+class Bar:
+    """Progress over cells and, inside a cell, over chunks of steps.
+
+    mode 'bar': one line rewritten in place (a terminal); 'lines': one line per finished cell;
+    'off': nothing. Called on the host between jitted chunks, never inside them."""
+
+    def __init__(self, total: int, mode: str = "off", stream=None):
+        self.total, self.mode = total, mode
+        self.stream = stream or sys.stderr
+        self.start = time.perf_counter()
+        self.index, self.cell = 0, None
+
+    def begin(self, index: int, total: int, cell):
+        """Start cell ``index`` (0-based); returns the per-chunk callback for learn()."""
+        self.index, self.total, self.cell = index, total, cell
+        self.cell_start = time.perf_counter()
+        self(0)
+        return self if self.mode == "bar" else None
+
+    def __call__(self, done: int) -> None:
+        if self.mode != "bar":
+            return
+        steps = self.cell.config.steps
+        k = int(20 * self.index / max(self.total, 1))
+        line = (
+            f"[{'#' * k}{'.' * (20 - k)}] cell {self.index + 1}/{self.total} "
+            f"{self.cell.name}: {done}/{steps} steps "
+            f"{time.perf_counter() - self.cell_start:5.1f} s (sweep {self.elapsed():6.1f} s)"
+        )
+        print(f"\r{line[:150]:<150}", end="", file=self.stream, flush=True)
+
+    def end(self, status: str, wall: float, diverged: int = 0) -> None:
+        if self.mode == "off":
+            return
+        tail = f", {diverged} seeds diverged" if diverged else ""
+        line = (
+            f"cell {self.index + 1}/{self.total} {self.cell.name} [{self.cell.hash}]: "
+            f"{status} in {wall:.1f} s{tail}"
+        )
+        lead = "\r" if self.mode == "bar" else ""
+        print(f"{lead}{line:<150}"[: len(lead) + 150].rstrip(), file=self.stream, flush=True)
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.start
 
 
 def _interrupt(signum, frame):
-    from pgsd_jax.sweep import Interrupted
-
-    raise Interrupted(f"signal {signum}")
+    raise sweep.Interrupted(f"signal {signum}")
 
 
-def cmd_sweep(args) -> int:
-    from pgsd_jax import shard
-
+def run(args) -> int:
     explicit = (args.coordinator, args.num_processes, args.process_id)
     if args.distributed or any(v is not None for v in explicit):
         shard.initialize(*explicit)  # before anything touches a device
-    import jax
-
-    from pgsd_jax import sweep
-
     path = Path(args.sweep)
     sw = sweep.load(path, tuple(args.set))
     out = Path(args.out) if args.out else Path("runs") / "sweeps" / path.stem
@@ -81,7 +124,7 @@ def cmd_sweep(args) -> int:
         mode = "bar" if args.progress or sys.stderr.isatty() else "lines"
     previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
-        summary = sweep.run(sw, out, mesh=mesh, split=args.split, progress=mode)
+        summary = sweep.run(sw, out, mesh=mesh, split=args.split, progress=Bar(0, mode))
     except KeyboardInterrupt:
         print(f"pgsd: interrupted; rerun the same command to resume ({out})", file=sys.stderr)
         return 130
@@ -97,37 +140,3 @@ def cmd_sweep(args) -> int:
         for name in summary.failed:
             print(f"  failed: {name} (see {out}/index.jsonl)", file=sys.stderr)
     return 1 if summary.failed else 0
-
-
-def _add_table(sub) -> None:
-    p = sub.add_parser("table", help="summary table of a sweep's store")
-    p.add_argument("store", help="store directory of `pgsd sweep`")
-    p.add_argument("--where", action="append", default=[], metavar="KEY=VALUE")
-    p.set_defaults(handler=cmd_table)
-
-
-def cmd_table(args) -> int:
-    from pgsd_jax import sweep_report as report
-
-    print(report.table(args.store, report.parse_where(args.where)))
-    return 0
-
-
-def _add_plot(sub) -> None:
-    p = sub.add_parser("plot", help="learning curves (95%% CI) from a sweep's store")
-    p.add_argument("store", help="store directory of `pgsd sweep`")
-    p.add_argument("--by", help="comma-separated keys: one line per value, seeds pooled")
-    p.add_argument("--where", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--out", help="figure file (default: STORE/curves.png)")
-    p.add_argument("--bin", type=int, default=20, help="steps per bin of the curves")
-    p.set_defaults(handler=cmd_plot)
-
-
-def cmd_plot(args) -> int:
-    from pgsd_jax import sweep_report as report
-
-    by = [k.strip() for k in args.by.split(",") if k.strip()] if args.by else None
-    out = Path(args.out) if args.out else Path(args.store) / "curves.png"
-    path = report.curves(args.store, out, by, report.parse_where(args.where), args.bin)
-    print(f"wrote {path}")
-    return 0

@@ -17,14 +17,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from pgsd_jax import files, plot, stats  # noqa: E402
-from pgsd_jax.config import is_controller  # noqa: E402
+from pgsd_jax import files, stats
+from pgsd_jax.plotting import curves as plot
 
 FIG4 = ("pgsd", "reinforce", "reinforce_noreset", "finite_diff")
 FIG5 = ("pgsd", "exact", "lqr")
@@ -110,7 +107,7 @@ def summary_table(results: dict, meta: dict, last: int) -> list[str]:
         half_text = _ci(half[~np.isnan(half)], "{:.0f}") + (f"; {never} never" if never else "")
         per_update = meta.get("update_time_ms", {}).get(name)
         steps = meta.get("steps_per_update", {}).get(name)
-        if is_controller(name):
+        if _is_controller(meta, name):
             per_update_text, steps_text = "— (no updates)", "— (planned once from the model)"
         else:
             per_update_text = "n/a" if per_update is None else f"{per_update:.3g}"
@@ -155,7 +152,7 @@ def write_summary(out: str | Path, last: int) -> Path:
     for name in cfg["methods"]:
         m = cfg["method"].get(name, {})
         shown = {"alpha": m.get("alpha")} | m.get("options", {})
-        if not is_controller(name):
+        if not _is_controller(meta, name):
             shown["optimizer"] = m.get("optimizer")
         shown = {k: v for k, v in shown.items() if v is not None}
         lines.append(f"- {name}: " + (", ".join(f"{k} = {v}" for k, v in shown.items()) or "-"))
@@ -191,15 +188,20 @@ def comparisons(results: dict, methods, reference: str = "pgsd", bin: int = BIN)
     return lines
 
 
+def _is_controller(meta: dict, name: str) -> bool:
+    """Whether method ``name`` of a run was a controller (such as lqr): the config it saved has
+    no step size for it (every learner's has one)."""
+    return meta["config"]["method"].get(name, {}).get("alpha") is None
+
+
 def _horizon(meta) -> str:
     H = meta["config"].get("problem", {}).get("H")
     return str(H) if H is not None else "the task's"
 
 
-def report(out: str | Path, cfg) -> list[Path]:
-    """fig4.png, fig5.png and summary.md for a finished run of ``cfg`` in ``out``."""
-    from pgsd_jax.experiment import eval_steps
-
-    paths = figures(out, cfg.seeds)
-    paths.append(write_summary(out, min(cfg.steps, eval_steps(cfg))))
+def report(out: str | Path, seeds: int, last: int) -> list[Path]:
+    """fig4.png, fig5.png and summary.md for a finished run of ``seeds`` seeds in ``out``;
+    ``last``: the steps of one evaluation pass (the summary's "last pass")."""
+    paths = figures(out, seeds)
+    paths.append(write_summary(out, last))
     return paths

@@ -1,6 +1,7 @@
 """Reading a sweep's store back: summary tables and learning-curve figures (nothing recomputed).
 
-Every finished cell (pgsd_jax.store) is an :class:`Entry`. Its *keys* are the sweep's axes as
+Every finished cell (pgsd_jax.experiments.store) is an :class:`Entry`. Its *keys* are the sweep's
+axes as
 named there (``method``, ``alpha``, ``H``, ...) plus a flat view of its config: ``task``,
 ``seeds``, ``steps``, ``seed``, ``method``, ``alpha``, ``optimizer``, the method's options by
 name, the [problem] overrides by name (``H``, ``S``, ...) and ``env.FIELD``. Plots and tables
@@ -17,10 +18,13 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+import matplotlib.pyplot as plt
 import numpy as np
 
 from pgsd_jax import stats
-from pgsd_jax.store import Store, canonical
+from pgsd_jax.experiments.store import Store, canonical
+from pgsd_jax.experiments.sweep import show
+from pgsd_jax.plotting import curves as plot
 
 
 @dataclass
@@ -104,17 +108,11 @@ def varying(items: list[Entry]) -> list[str]:
     return [k for k in order if len({repr(canonical(e.keys.get(k))) for e in items}) > 1]
 
 
-def _show(value) -> str:
-    from pgsd_jax.sweep import _show as show
-
-    return show(value)
-
-
 def label(entry: Entry, keys: list[str]) -> str:
     """'k=v ...' for ``keys``; a lone method is shown by its name."""
     if keys == ["method"]:
         return entry.method
-    return " ".join(f"{k}={_show(entry.keys.get(k))}" for k in keys) or entry.name
+    return " ".join(f"{k}={show(entry.keys.get(k))}" for k in keys) or entry.name
 
 
 def final_costs(arrays: dict, method: str, config: dict) -> np.ndarray:
@@ -183,9 +181,6 @@ def curves(
     """Learning curves of a store: one panel per task, one line per cell (labelled by the keys
     that vary among the panel's cells) or, with ``by``, one line per distinct value of those
     keys, pooling the seeds of the cells that share it. Returns the written path."""
-    import matplotlib.pyplot as plt
-
-    from pgsd_jax import plot
 
     store = Store(root)
     items = select(entries(root), where or {})
@@ -236,9 +231,6 @@ def figure(root: str | Path, spec: dict, out_dir: str | Path) -> tuple[Path | No
     order; those without a finished cell are reported missing, e.g. not yet implemented),
     title, and where (extra key filters). A trajectory figure shows seed 0's evaluation pass
     of the PD controller and of each method's learned controller against the desired path."""
-    import matplotlib.pyplot as plt
-
-    from pgsd_jax import plot
 
     name, kind = spec.get("name"), spec.get("kind", "curves")
     if not name or kind not in ("curves", "trajectory"):

@@ -13,18 +13,22 @@ A sweep file (``configs/sweeps/*.toml``)::
     method = ["pgsd"]         # their union (e.g. a step-size grid per method)
     alpha = [5.0, 10.0]
     [sweep]                   # options: evaluate (true), full (false); see SweepOptions
-    [[figure]]                # optional figures for scripts/reproduce_paper.py (pgsd_jax.report)
+    [[figure]]                # optional figures for scripts/reproduce_paper.py
+    (pgsd_jax.plotting.report)
 
 Axis names: ``method``; ``task``, ``seeds``, ``steps``, ``seed``; ``alpha``, ``optimizer`` and any
 estimator option (e.g. ``sigma``), all of the cell's method; a [problem] field (``H``, ``S``,
 ``Q``, ``R``, ``theta0``, ``mask``, ``noise_std``, ``diverge_cost``); or a dotted key under
 ``env.``, ``problem.`` or ``method.NAME.``. A cell runs one method (without a method axis, the
 base's methods are one), so its resolved config holds only that method's settings; its store
-hash is the hash of that config (pgsd_jax.store). Two cells with one resolved config are an
+hash is the hash of that config (pgsd_jax.experiments.store). Two cells with one resolved config
+are an
 error, as are unknown axes and empty ones.
 
-Each cell is one chunked ``jit(vmap(...))`` over its seeds (pgsd_jax.experiment.learn) with the
-seed axis sharded over the devices (pgsd_jax.shard). Under ``jax.distributed`` with P processes,
+Each cell is one chunked ``jit(vmap(...))`` over its seeds (pgsd_jax.experiments.experiment.learn)
+with the
+seed axis sharded over the devices (pgsd_jax.experiments.shard). Under ``jax.distributed`` with P
+processes,
 ``split="seeds"`` runs every cell on all devices of all processes and has process j % P write the
 j-th pending cell; ``split="cells"`` gives process r the pending cells r, r + P, ... to run on
 its own devices (no collective inside a cell).
@@ -39,7 +43,6 @@ import inspect
 import itertools
 import json
 import os
-import sys
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -47,12 +50,14 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from jax.experimental import multihost_utils
 
 import envs
-from pgsd_jax import config, experiment, shard
-from pgsd_jax.config import ExperimentConfig, ProblemConfig
-from pgsd_jax.problem import Problem
-from pgsd_jax.store import Store, config_hash, done_record
+from pgsd_jax import estimators
+from pgsd_jax.core.problem import Problem
+from pgsd_jax.experiments import config, experiment, shard
+from pgsd_jax.experiments.config import ExperimentConfig, ProblemConfig
+from pgsd_jax.experiments.store import Store, config_hash, done_record
 
 TOP_AXES = ("task", "seeds", "steps", "seed")
 METHOD_AXES = ("alpha", "optimizer")
@@ -93,14 +98,14 @@ class Sweep:
     cells: tuple[Cell, ...]
     options: SweepOptions = SweepOptions()
     figures: tuple = ()
-    """The raw [[figure]] tables (see pgsd_jax.report.figure)."""
+    """The raw [[figure]] tables (see pgsd_jax.experiments.sweep_report.figure)."""
 
 
 def option_names() -> set[str]:
     """Every option name any registered estimator takes (e.g. sigma)."""
-    from pgsd_jax import estimators
-
-    return {p for f in estimators._registry().values() for p in inspect.signature(f).parameters}
+    return {
+        p for f in estimators.registry._registry().values() for p in inspect.signature(f).parameters
+    }
 
 
 def target(axis: str, method: str) -> tuple[str, ...]:
@@ -148,7 +153,7 @@ def _set_path(raw: dict, path: tuple[str, ...], value) -> None:
     node[path[-1]] = copy.deepcopy(value)
 
 
-def _show(value) -> str:
+def show(value) -> str:
     if isinstance(value, float):
         return f"{value:g}"
     if isinstance(value, str | int):
@@ -253,7 +258,7 @@ def expand(
                 a: labels[a][i] if a in labels else values[a]
                 for a, i in zip(names, combo, strict=True)
             }
-            name = " ".join(f"{a}={_show(v)}" for a, v in shown.items())
+            name = " ".join(f"{a}={show(v)}" for a, v in shown.items())
             method = values["method"]
             if not isinstance(method, str):
                 raise ValueError(f"axes.method: expected estimator names, got {method!r}")
@@ -289,51 +294,6 @@ def _plain(value):
 
 class Interrupted(KeyboardInterrupt):
     """Raised by the SIGTERM handler of ``pgsd sweep`` so that cleanup runs."""
-
-
-class Bar:
-    """Progress over cells and, inside a cell, over chunks of steps.
-
-    mode 'bar': one line rewritten in place (a terminal); 'lines': one line per finished cell;
-    'off': nothing. Called on the host between jitted chunks, never inside them."""
-
-    def __init__(self, total: int, mode: str = "off", stream=None):
-        self.total, self.mode = total, mode
-        self.stream = stream or sys.stderr
-        self.start = time.perf_counter()
-        self.index, self.cell = 0, None
-
-    def begin(self, index: int, cell: Cell):
-        """Start cell ``index`` (0-based); returns the per-chunk callback for learn()."""
-        self.index, self.cell, self.cell_start = index, cell, time.perf_counter()
-        self(0)
-        return self if self.mode == "bar" else None
-
-    def __call__(self, done: int) -> None:
-        if self.mode != "bar":
-            return
-        steps = self.cell.config.steps
-        k = int(20 * self.index / max(self.total, 1))
-        line = (
-            f"[{'#' * k}{'.' * (20 - k)}] cell {self.index + 1}/{self.total} "
-            f"{self.cell.name}: {done}/{steps} steps "
-            f"{time.perf_counter() - self.cell_start:5.1f} s (sweep {self.elapsed():6.1f} s)"
-        )
-        print(f"\r{line[:150]:<150}", end="", file=self.stream, flush=True)
-
-    def end(self, status: str, wall: float, diverged: int = 0) -> None:
-        if self.mode == "off":
-            return
-        tail = f", {diverged} seeds diverged" if diverged else ""
-        line = (
-            f"cell {self.index + 1}/{self.total} {self.cell.name} [{self.cell.hash}]: "
-            f"{status} in {wall:.1f} s{tail}"
-        )
-        lead = "\r" if self.mode == "bar" else ""
-        print(f"{lead}{line:<150}"[: len(lead) + 150].rstrip(), file=self.stream, flush=True)
-
-    def elapsed(self) -> float:
-        return time.perf_counter() - self.start
 
 
 @dataclass
@@ -404,14 +364,16 @@ def run(
     *,
     mesh=None,
     split: str = "seeds",
-    progress: str = "off",
+    progress=None,
     compute=compute_cell,
 ) -> Summary:
     """Run every unfinished cell of ``sweep`` into the store at ``out``.
 
     mesh: the devices of a cell's seed axis (default: all devices of all processes for split
-    'seeds', this process's devices for 'cells'). progress: 'bar', 'lines' or 'off' (process 0
-    only). A cell that raises is logged as failed and the others still run; an interrupt
+    'seeds', this process's devices for 'cells'). progress (process 0 only; None: silent): an object
+    with ``begin(index, total, cell)``, returning a per-chunk callback ``done -> None`` or
+    None, and ``end(status, wall_s, diverged)`` (``pgsd_jax.cli.sweep.Bar`` prints them). A cell
+    that raises is logged as failed and the others still run; an interrupt
     (SIGINT, or SIGTERM under ``pgsd sweep``) logs the running cell as interrupted and
     re-raises. Bad configs raise ValueError before anything is computed."""
     if split not in ("seeds", "cells"):
@@ -427,8 +389,6 @@ def run(
     kept = dataclasses.asdict(sweep.options)  # which arrays the cell files hold
     finished = np.array([store.finished(c.hash, c.config.to_dict(), kept) for c in sweep.cells])
     if nproc > 1:  # one view of what is done, so every process walks the same cells
-        from jax.experimental import multihost_utils
-
         finished = np.asarray(multihost_utils.broadcast_one_to_all(finished), bool)
     if rank == 0:
         _recover_index(store, [c for c, f in zip(sweep.cells, finished, strict=True) if f])
@@ -440,7 +400,7 @@ def run(
         mine = [(c, j % nproc == rank) for j, c in enumerate(pending)]
         mesh = mesh or shard.seed_mesh()
     summary = Summary(total=len(sweep.cells), skipped=int(finished.sum()))
-    bar = Bar(len(mine), progress if rank == 0 else "off")
+    bar = progress if (progress is not None and rank == 0) else _Silent()
     stamp = {"versions": experiment.versions(), "git_commit": experiment.git_commit()}
     in_flight = None
     try:
@@ -449,7 +409,7 @@ def run(
             if writes:
                 store.log({**head, "status": "running", "axes": cell.axes})
             in_flight, t0 = (head if writes else None), time.perf_counter()
-            chunks = bar.begin(j, cell)
+            chunks = bar.begin(j, len(mine), cell)
             try:
                 arrays, meta = compute(cell, problems(cell.config), mesh, chunks, sweep.options)
             except Exception as err:  # a failing cell is logged; the sweep goes on
@@ -476,12 +436,20 @@ def run(
             bar.end("interrupted", time.perf_counter() - t0)
         raise
     if nproc > 1:
-        from jax.experimental import multihost_utils
-
         multihost_utils.sync_global_devices("pgsd sweep: all cells written")
     summary.finished = sum(store.finished(c.hash, c.config.to_dict(), kept) for c in sweep.cells)
     summary.wall_s = time.perf_counter() - start
     return summary
+
+
+class _Silent:
+    """The progress of a sweep run without one."""
+
+    def begin(self, index: int, total: int, cell: Cell):
+        return None
+
+    def end(self, status: str, wall: float, diverged: int = 0) -> None:
+        pass
 
 
 def _recover_index(store: Store, finished: list[Cell]) -> None:

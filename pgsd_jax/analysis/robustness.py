@@ -20,10 +20,11 @@ import warnings
 from pathlib import Path
 
 import jax
+import matplotlib.pyplot as plt
 import numpy as np
 
 from pgsd_jax import files, stats
-from pgsd_jax.learn import make_learner
+from pgsd_jax.learning.learn import make_learner
 
 
 def s_variants(S, rows, key, draws: int = 5):
@@ -76,11 +77,6 @@ def learn_with_each_s(problem, estimator, optimizer, keys, S_stack, steps: int, 
 
 def plot(out: str | Path, name: str = "s_robustness.png") -> Path:
     """Final cost against the number of wrong entries, from s_robustness.npz in ``out``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     out = Path(out)
     r = files.load_npz(out / "s_robustness.npz")
     final, kind, n_wrong = r["final"], r["kind"], r["n_wrong"]

@@ -21,6 +21,7 @@ import math
 
 import jax
 import numpy as np
+from jax.experimental import multihost_utils
 from jax.sharding import AxisType, Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
@@ -89,7 +90,6 @@ def replicate(mesh: Mesh, tree):
 def get(tree, n: int | None = None):
     """Numpy copies of every leaf, gathered from all processes, first ``n`` rows of axis 0 (the
     padding dropped) where ``n`` is given."""
-    from jax.experimental import multihost_utils
 
     def one(x):
         if isinstance(x, jax.Array) and not x.is_fully_addressable:

@@ -5,7 +5,7 @@ the command line calls :func:`setup` right after parsing its arguments. Library 
 never call it: importing pgsd_jax changes no global setting.
 
 * Host devices: as many CPU devices as this process may use cores (``--devices N`` picks N), so
-  that ``pgsd run`` shards the seeds over all cores (:mod:`pgsd_jax.shard`). An explicit
+  that ``pgsd run`` shards the seeds over all cores (:mod:`pgsd_jax.experiments.shard`). An explicit
   ``--xla_force_host_platform_device_count`` in ``XLA_FLAGS`` is left as it is.
 * Single-threaded Eigen (``--xla_cpu_multi_thread_eigen=false`` added to ``XLA_FLAGS`` unless
   it names that flag): XLA hands each small matrix product of a vmapped learner to Eigen's
@@ -20,19 +20,19 @@ never call it: importing pgsd_jax changes no global setting.
 
 from __future__ import annotations
 
+import importlib.metadata
+import importlib.util
 import os
+import pkgutil
+import re
 from pathlib import Path
+
+import jax
+
+from pgsd_jax._checks import cores
 
 CACHE_ENV = "PGSD_CACHE_DIR"
 SINGLE_THREADED_EIGEN = "--xla_cpu_multi_thread_eigen=false"
-
-
-def cores() -> int:
-    """CPU cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
 
 
 def cache_dir() -> Path | None:
@@ -44,13 +44,46 @@ def cache_dir() -> Path | None:
     return Path(base) / "pgsd-jax" / "jax"
 
 
+def _accelerator_plugins() -> bool:
+    """Whether a JAX plugin (a GPU or TPU backend) is installed: then ``--devices`` counts its
+    devices, not host cores (:func:`pgsd_jax.experiments.shard.seed_mesh` checks them)."""
+    spec = importlib.util.find_spec("jax_plugins")  # a namespace package, only with a plugin
+    if spec is not None and any(
+        True for _ in pkgutil.iter_modules(spec.submodule_search_locations)
+    ):
+        return True
+    return bool(importlib.metadata.entry_points(group="jax_plugins"))
+
+
+def check_devices(devices) -> None:
+    """ValueError unless ``devices`` (``--devices``; None: the default) is a positive integer
+    that the host can give: at most :func:`cores` host devices, or the count an explicit
+    ``--xla_force_host_platform_device_count`` in ``XLA_FLAGS`` forces. Reads no JAX state."""
+    if devices is None:
+        return
+    if isinstance(devices, bool) or not isinstance(devices, int) or devices < 1:
+        raise ValueError(f"--devices: expected a positive number of devices, got {devices!r}")
+    platforms = os.environ.get("JAX_PLATFORMS", "").strip().lower()
+    if platforms and not platforms.startswith("cpu"):
+        return  # devices of another platform: the mesh checks them against jax.devices()
+    if not platforms and _accelerator_plugins():
+        return
+    forced = re.search(
+        r"--xla_force_host_platform_device_count=(\d+)", os.environ.get("XLA_FLAGS", "")
+    )
+    if forced:
+        limit, what = int(forced[1]), "the host devices XLA_FLAGS forces"
+    else:
+        limit, what = cores(), "one host device per core this process may use"
+    if devices > limit:
+        raise ValueError(f"--devices: expected at most {limit} ({what}), got {devices}")
+
+
 def setup(devices: int | None = None, cache: bool = True) -> None:
     """Set the host device count (default: :func:`cores`) and, with ``cache``, the compilation
-    cache (benchmarks that time compilation turn it off)."""
-    import jax
-
-    if devices is not None and devices < 1:
-        raise ValueError(f"--devices: expected a positive number of devices, got {devices}")
+    cache (benchmarks that time compilation turn it off). ValueError on a ``devices`` the host
+    cannot give (:func:`check_devices`), before any setting changes."""
+    check_devices(devices)
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_cpu_multi_thread_eigen" not in flags:
         os.environ["XLA_FLAGS"] = f"{flags} {SINGLE_THREADED_EIGEN}".strip()

@@ -11,20 +11,21 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from pgsd_jax import files, stats  # noqa: E402
-from pgsd_jax.compare import STAGES  # noqa: E402
+from pgsd_jax import files, stats
 
 
 def _lags(H: int) -> list[int]:
     if H <= 6:
         return list(range(1, H + 1))
     return sorted({1, 2, max(H // 4, 1), max(H // 2, 1), H})
+
+
+def _stages(r) -> list[str]:
+    """The stages of learning compare.npz holds (``Jbar_<stage>`` entries), in saved order."""
+    return [key.removeprefix("Jbar_") for key in r if key.startswith("Jbar_")]
 
 
 def jacobians(out: str | Path, name: str = "jacobians.png") -> Path:
@@ -34,14 +35,15 @@ def jacobians(out: str | Path, name: str = "jacobians.png") -> Path:
     S = r["S"]
     n, m = S.shape
     lags = _lags(int(r["H"]))
-    vmax = max(1.0, max(np.nanmax(np.abs(r[f"Jbar_{s}"])) for s, _, _ in STAGES))
+    stages = _stages(r)
+    vmax = max(1.0, max(np.nanmax(np.abs(r[f"Jbar_{s}"])) for s in stages))
     fig, axes = plt.subplots(
-        len(STAGES),
+        len(stages),
         len(lags) + 1,
         squeeze=False,
         figsize=(1.0 + 1.1 * m * (len(lags) + 1), 0.9 + 0.55 * n * 3),
     )
-    for row, (stage, _, _) in enumerate(STAGES):
+    for row, stage in enumerate(stages):
         mats = [("S", S)] + [(f"lag {L}", r[f"Jbar_{stage}"][L - 1]) for L in lags]
         for col, (title, M) in enumerate(mats):
             ax = axes[row, col]

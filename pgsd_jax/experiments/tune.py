@@ -27,9 +27,8 @@ from __future__ import annotations
 
 import itertools
 import re
-import sys
-import textwrap
 import time
+import tomllib
 from pathlib import Path
 
 import jax
@@ -37,8 +36,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from pgsd_jax import estimators
-from pgsd_jax.learn import finish, make_learner
+from pgsd_jax import estimators, files
+from pgsd_jax.experiments import experiment
+from pgsd_jax.learning.learn import finish, make_learner
 
 TUNE_SEED_OFFSET = 1000
 COMMENT = "# tune: "
@@ -75,8 +75,6 @@ def scores(cost, diverged):
 
 def parse_grid(items) -> dict[str, list]:
     """['sigma=0.1,0.3', 'K=5,10'] -> {'sigma': [0.1, 0.3], 'K': [5, 10]} (ints stay ints)."""
-    import tomllib
-
     grid = {}
     for item in items:
         if "=" not in item:
@@ -103,12 +101,11 @@ def pick(tried: dict, margin: bool = True) -> float | None:
     return min(ok, key=lambda j: tried[j][1]) if ok else None
 
 
-def tune(cfg, name: str, grid: dict, seeds: int, factors, extend: int, seed: int, log=print):
+def tune(cfg, name: str, grid: dict, seeds: int, factors, extend: int, seed: int, progress_fn=None):
     """Run the grid for method ``name`` of ``cfg`` (module docstring). Returns a dict with the
     choice ("alpha", "options", "score") and "rows": (alpha, options, score, diverged, chosen
-    candidate) per cell. grid: option name -> values; factors: exponents j of alpha0 * 2^j."""
-    from pgsd_jax import experiment
-
+    candidate) per cell. grid: option name -> values; factors: exponents j of alpha0 * 2^j.
+    ``progress_fn(line)``, if given, gets a line of text after each option setting."""
     method = cfg.method[name]
     problem = experiment.build_problem(cfg)
     n_updates = cfg.steps // problem.H
@@ -147,10 +144,11 @@ def tune(cfg, name: str, grid: dict, seeds: int, factors, extend: int, seed: int
             rows.append(tried[j][:1] + (options,) + tried[j][1:] + (j == best,))
         if best is not None:
             best_rows.append((tried[best][0], options, tried[best][1]))
-        log(
-            f"[{name}] {_fmt_options(dict(zip(names, combo, strict=True))) or 'alpha only'}: "
-            f"{len(tried)} step sizes x {seeds} seeds in {time.perf_counter() - start:.1f} s"
-        )
+        if progress_fn is not None:
+            progress_fn(
+                f"[{name}] {format_options(dict(zip(names, combo, strict=True))) or 'alpha only'}: "
+                f"{len(tried)} step sizes x {seeds} seeds in {time.perf_counter() - start:.1f} s"
+            )
     if not best_rows:
         raise ValueError(
             f"tune: every setting of {name} diverged on some seed; widen the grid (--factors)"
@@ -159,7 +157,7 @@ def tune(cfg, name: str, grid: dict, seeds: int, factors, extend: int, seed: int
     return {"alpha": alpha, "options": options, "score": score, "rows": rows, "grid": grid}
 
 
-def _fmt_options(options: dict) -> str:
+def format_options(options: dict) -> str:
     return ", ".join(f"{k} = {_toml_value(v)}" for k, v in options.items())
 
 
@@ -182,8 +180,6 @@ def write_method_table(path: str | Path, name: str, values: dict, comment: list[
     """Set ``values`` in the ``[method.NAME]`` table of the TOML file at ``path``, keeping its
     other keys and the rest of the file; replace the ``# tune:`` comment above the table by
     ``comment`` (or append the table when it is missing). A text edit: tomllib cannot write."""
-    from pgsd_jax import files
-
     path = Path(path)
     lines = path.read_text().splitlines()
     header = re.compile(rf"^\[method\.{re.escape(name)}\]\s*(#.*)?$")
@@ -215,87 +211,3 @@ def write_method_table(path: str | Path, name: str, values: dict, comment: list[
         body[insert_at:insert_at] = extra
         lines = lines[:top] + new_comment + [lines[start]] + body + lines[end:]
     files.write_atomic(path, ("\n".join(lines) + "\n").encode())
-
-
-def _add_tune(sub) -> None:
-    p = sub.add_parser(
-        "tune", help="grid-search a method's step size (and options); pick the fastest stable"
-    )
-    p.add_argument("config", nargs="?", help="experiment TOML (default: configs/arm.toml)")
-    p.add_argument("--method", required=True, help="the method to tune (an estimator)")
-    p.add_argument(
-        "--grid",
-        action="append",
-        default=[],
-        metavar="NAME=V1,V2",
-        help="estimator option values to try, e.g. --grid sigma=0.03,0.1 (repeatable)",
-    )
-    p.add_argument("--seeds", type=int, default=5, help="tuning seeds per cell (default 5)")
-    p.add_argument("--steps", type=int, help="steps per run (default: the config's)")
-    p.add_argument(
-        "--factors",
-        default="-3,-2,-1,0,1,2,3",
-        help="exponents j of the step sizes alpha0 * 2^j (default -3..3)",
-    )
-    p.add_argument(
-        "--extend", type=int, default=2, help="extensions of an edge optimum (default 2)"
-    )
-    p.add_argument("--seed", type=int, help="root seed of the tuning seeds (default seed + 1000)")
-    p.add_argument(
-        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key"
-    )
-    p.add_argument("--write", action="store_true", help="write the choice into the config file")
-    p.set_defaults(handler=cmd_tune)
-
-
-def cmd_tune(args) -> int:
-    from pgsd_jax import config
-    from pgsd_jax.cli import resolve_config
-
-    args.methods = args.method
-    path, cfg = resolve_config(args)
-    name = args.method
-    if config.is_controller(name):
-        raise ValueError(f"--method: {name} is a controller; it has no step size to tune")
-    if args.seeds < 1:
-        raise ValueError(f"--seeds: expected a positive integer, got {args.seeds}")
-    try:
-        factors = [int(f) for f in args.factors.split(",")]
-    except ValueError:
-        raise ValueError(
-            f"--factors: expected integers like -2,-1,0,1,2, got {args.factors!r}"
-        ) from None
-    grid = parse_grid(args.grid)
-    estimators.make(name, **(cfg.method[name].options | {k: v[0] for k, v in grid.items()}))
-    seed = cfg.seed + TUNE_SEED_OFFSET if args.seed is None else args.seed
-    res = tune(cfg, name, grid, args.seeds, factors, args.extend, seed, log=_err)
-    print(f"{'alpha':>12} {'options':<28} {'mean cost':>11} diverged")
-    for alpha, options, score, bad, best in res["rows"]:
-        shown = _fmt_options({k: options[k] for k in grid})
-        mark = "  <- best of these options" if best else ""
-        print(f"{alpha:12.5g} {shown:<28} {score:11.4e} {bad}/{args.seeds}{mark}")
-    chosen = {"alpha": res["alpha"]} | {k: res["options"][k] for k in grid}
-    print(f"chosen for {name}: {_fmt_options(chosen)} (mean cost {res['score']:.4e})")
-    if args.write:
-        command = f"pgsd tune {path} --method {name}" + "".join(f" --grid {g}" for g in args.grid)
-        if args.seeds != 5:
-            command += f" --seeds {args.seeds}"
-        grid_text = "; ".join(f"{k} in {{{', '.join(map(str, v))}}}" for k, v in grid.items())
-        text = (
-            f"`{command}` chose these: the lowest mean cost over {cfg.steps} steps, averaged "
-            f"over {args.seeds} tuning seeds (root seed {seed}), among stable settings (below "
-            f"the smallest step size where a seed diverged, less the largest of those); "
-            f"step sizes "
-            f"{cfg.method[name].alpha:g} * 2^j, j = {min(factors)}..{max(factors)}, extended "
-            f"at an edge, then refined in quarter octaves"
-            + (f"; {grid_text}" if grid_text else "")
-            + f". Mean cost of the choice: {res['score']:.3e}."
-        )
-        comment = textwrap.wrap(text, 100 - len(COMMENT))
-        write_method_table(path, name, chosen, comment)
-        print(f"wrote [method.{name}] of {path}")
-    return 0
-
-
-def _err(line: str) -> None:
-    print(line, file=sys.stderr, flush=True)

@@ -36,9 +36,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pgsd_jax.core.rollout import replay
 from pgsd_jax.estimators.exact import exact_control_gradients
 from pgsd_jax.estimators.pgsd import policy_gradient
-from pgsd_jax.rollout import replay
 
 Array = jax.Array
 

@@ -1,0 +1,91 @@
+"""``pgsd tune``: a method's step size (and estimator options) by the grid procedure of
+:mod:`pgsd_jax.experiments.tune`.
+
+    pgsd tune [CONFIG] --method M [--grid NAME=V1,V2] [--seeds 5] [--steps T] [--factors -3..3]
+              [--extend 2] [--seed S] [--set K=V] [--write]
+"""
+
+from __future__ import annotations
+
+import textwrap
+
+from pgsd_jax import estimators
+from pgsd_jax.cli.common import err, resolve_config
+from pgsd_jax.experiments import config, tune
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "tune", help="grid-search a method's step size (and options); pick the fastest stable"
+    )
+    p.add_argument("config", nargs="?", help="experiment TOML (default: configs/arm.toml)")
+    p.add_argument("--method", required=True, help="the method to tune (an estimator)")
+    p.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="NAME=V1,V2",
+        help="estimator option values to try, e.g. --grid sigma=0.03,0.1 (repeatable)",
+    )
+    p.add_argument("--seeds", type=int, default=5, help="tuning seeds per cell (default 5)")
+    p.add_argument("--steps", type=int, help="steps per run (default: the config's)")
+    p.add_argument(
+        "--factors",
+        default="-3,-2,-1,0,1,2,3",
+        help="exponents j of the step sizes alpha0 * 2^j (default -3..3)",
+    )
+    p.add_argument(
+        "--extend", type=int, default=2, help="extensions of an edge optimum (default 2)"
+    )
+    p.add_argument("--seed", type=int, help="root seed of the tuning seeds (default seed + 1000)")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key"
+    )
+    p.add_argument("--write", action="store_true", help="write the choice into the config file")
+    p.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    args.methods = args.method
+    path, cfg = resolve_config(args)
+    name = args.method
+    if config.is_controller(name):
+        raise ValueError(f"--method: {name} is a controller; it has no step size to tune")
+    if args.seeds < 1:
+        raise ValueError(f"--seeds: expected a positive integer, got {args.seeds}")
+    try:
+        factors = [int(f) for f in args.factors.split(",")]
+    except ValueError:
+        raise ValueError(
+            f"--factors: expected integers like -2,-1,0,1,2, got {args.factors!r}"
+        ) from None
+    grid = tune.parse_grid(args.grid)
+    estimators.make(name, **(cfg.method[name].options | {k: v[0] for k, v in grid.items()}))
+    seed = cfg.seed + tune.TUNE_SEED_OFFSET if args.seed is None else args.seed
+    res = tune.tune(cfg, name, grid, args.seeds, factors, args.extend, seed, progress_fn=err)
+    print(f"{'alpha':>12} {'options':<28} {'mean cost':>11} diverged")
+    for alpha, options, score, bad, best in res["rows"]:
+        shown = tune.format_options({k: options[k] for k in grid})
+        mark = "  <- best of these options" if best else ""
+        print(f"{alpha:12.5g} {shown:<28} {score:11.4e} {bad}/{args.seeds}{mark}")
+    chosen = {"alpha": res["alpha"]} | {k: res["options"][k] for k in grid}
+    print(f"chosen for {name}: {tune.format_options(chosen)} (mean cost {res['score']:.4e})")
+    if args.write:
+        command = f"pgsd tune {path} --method {name}" + "".join(f" --grid {g}" for g in args.grid)
+        if args.seeds != 5:
+            command += f" --seeds {args.seeds}"
+        grid_text = "; ".join(f"{k} in {{{', '.join(map(str, v))}}}" for k, v in grid.items())
+        text = (
+            f"`{command}` chose these: the lowest mean cost over {cfg.steps} steps, averaged "
+            f"over {args.seeds} tuning seeds (root seed {seed}), among stable settings (below "
+            f"the smallest step size where a seed diverged, less the largest of those); "
+            f"step sizes "
+            f"{cfg.method[name].alpha:g} * 2^j, j = {min(factors)}..{max(factors)}, extended "
+            f"at an edge, then refined in quarter octaves"
+            + (f"; {grid_text}" if grid_text else "")
+            + f". Mean cost of the choice: {res['score']:.3e}."
+        )
+        comment = textwrap.wrap(text, 100 - len(tune.COMMENT))
+        tune.write_method_table(path, name, chosen, comment)
+        print(f"wrote [method.{name}] of {path}")
+    return 0

@@ -1,0 +1,141 @@
+"""What a task is, and the learning problem built on it.
+
+A *task* is a handful of pure functions over pytrees (the gymnax convention): the simulator state
+``x`` goes in, the next one comes out, and every physical constant lives in a ``params`` pytree
+passed as an argument, so it can be vmapped. The learner sees the state ``s = observe(x, t)``
+(``n`` numbers), the reference ``s*_t``, the features ``phi(s, t)`` (``k`` numbers) and applies
+``m`` controls ``u = theta^T phi``.
+
+A :class:`Problem` adds what the paper's Algorithm 1 needs on top: the horizon ``H``, the signed
+derivative ``S`` (n, m), the one-step cost and its weights, the initial parameters ``theta0``
+(k, m) and a mask of parameters forced to zero. A Problem is a pytree: its arrays are traced
+(so ``S`` or ``params`` can change without recompiling, and can be vmapped over), while the
+functions and sizes are static.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from pgsd_jax._checks import check_array, check_positive, float_dtype
+from pgsd_jax.core.costs import Cost
+
+Array = jax.Array
+PyTree = Any
+
+
+class Task(NamedTuple):
+    """A controlled system as pure functions. Sizes: n states, m controls, k features.
+
+    init(params, key) -> x                      simulator state at t = 0 (any pytree)
+    step(params, x, u) -> x                     one control step; u (m,) already includes noise
+    observe(params, x, t) -> s                  the learner's state, (n,)
+    reference(params, t) -> s_star              desired state at step t, (n,)
+    features(params, s, t) -> phi               policy features, (k,)
+    position(params, s, t) -> xy or None        a 2-D point to draw the path (plots only)
+    info(params, x) -> dict of arrays or None   what to record after each update (optional;
+                                                the learner logs it per update, ``pgsd run``
+                                                saves entry KEY as results.npz ``M_KEY``)
+    """
+
+    name: str
+    n: int
+    m: int
+    k: int
+    init: Callable[[PyTree, Array], PyTree]
+    step: Callable[[PyTree, PyTree, Array], PyTree]
+    observe: Callable[[PyTree, PyTree, Array], Array]
+    reference: Callable[[PyTree, Array], Array]
+    features: Callable[[PyTree, Array, Array], Array]
+    position: Callable[[PyTree, Array, Array], Array] | None = None
+    info: Callable[[PyTree, PyTree], dict] | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Problem:
+    """A task plus everything Algorithm 1 needs. A pytree: arrays are leaves, the rest static.
+
+    Fields (shapes with n states, m controls, k features):
+      task: the :class:`Task` (static).
+      cost: the one-step :class:`~pgsd_jax.core.costs.Cost` (static functions).
+      H: horizon, steps per update (static).
+      params: the task's physical constants and reference (pytree).
+      cost_params: weights of the cost, e.g. ``{"Q": (n,), "R": (m,)}`` (pytree).
+      S: the signed derivative, (n, m).
+      theta0: initial policy parameters, (k, m).
+      mask: 1 where a parameter is free, 0 where it is forced to zero, (k, m).
+      noise_std: standard deviation of the Gaussian noise added to each control, (m,).
+      diverge_cost: a one-step cost above this marks a seed as diverged, ().
+    """
+
+    task: Task
+    cost: Cost
+    H: int
+    params: PyTree
+    cost_params: PyTree
+    S: Array
+    theta0: Array
+    mask: Array
+    noise_std: Array
+    diverge_cost: Array
+
+    def replace(self, **changes) -> Problem:
+        return dataclasses.replace(self, **changes)
+
+
+jax.tree_util.register_dataclass(
+    Problem,
+    data_fields=["params", "cost_params", "S", "theta0", "mask", "noise_std", "diverge_cost"],
+    meta_fields=["task", "cost", "H"],
+)
+
+
+def make_problem(
+    task: Task,
+    cost: Cost,
+    *,
+    H: int,
+    params: PyTree,
+    cost_params: PyTree,
+    S,
+    theta0,
+    mask=None,
+    noise_std=0.0,
+    diverge_cost: float = 1e6,
+) -> Problem:
+    """Build a :class:`Problem`, checking every shape and sign once, outside jit.
+
+    Raises ``ValueError`` naming the field, the expected shape and what was given.
+    """
+
+    n, m, k = task.n, task.m, task.k
+    check_positive("H", H, integer=True)
+    check_positive("diverge_cost", diverge_cost)
+    S = check_array("S", S, (n, m), f"(n={n} states, m={m} controls)")
+    theta0 = check_array("theta0", theta0, (k, m), f"(k={k} features, m={m} controls)")
+    if mask is None:
+        mask = jnp.ones((k, m), float_dtype())
+    mask = check_array("mask", mask, (k, m), f"(k={k} features, m={m} controls)")
+    if not bool(jnp.all((mask == 0) | (mask == 1))):
+        raise ValueError("mask: expected entries 0 (forced to zero) or 1 (free)")
+    noise_std = jnp.broadcast_to(jnp.asarray(noise_std, float_dtype()), (m,))
+    if not bool(jnp.all(noise_std >= 0)):
+        raise ValueError(f"noise_std: expected entries >= 0, got {noise_std.tolist()}")
+    cost.check(cost_params, n, m)
+    return Problem(
+        task=task,
+        cost=cost,
+        H=int(H),
+        params=params,
+        cost_params=cost_params,
+        S=S,
+        theta0=theta0 * mask,
+        mask=mask,
+        noise_std=noise_std,
+        diverge_cost=jnp.asarray(diverge_cost, float_dtype()),
+    )

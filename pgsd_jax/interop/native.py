@@ -1,0 +1,228 @@
+"""PGSD on native MuJoCo C: the task's MJCF stepped by ``mujoco.mj_step``, learning from the
+trace alone through the ask/tell loop (:mod:`pgsd_jax.interop.asktell`).
+
+Each step, in plain Python around the C simulator:
+
+    s_t = observe(x_t, t);  u_t = agent.act(s_t, t);  ctrl = u_t + w_t;  mj_step;
+    agent.observe(s_{t+1})
+
+with the same noise model as the MJX learner (Gaussian on the controls, ``problem.noise_std``)
+and, per seed, the very same noise sequence: :func:`pgsd_jax.interop.asktell.learner_noise`
+reproduces
+the learner's key schedule, so seed i here sees the w seed i sees under ``jax.vmap``. Nothing
+of the simulator reaches the learner: it gets states, controls, features and references.
+
+A task plugs in by name (``run_native_seeds(problem, "arm", ...)``) when its module has
+``load_native(env_config)`` (the native ``MjModel`` of its MJCF under that config) and its
+simulator state can be read from ``MjData``: by default x = (qpos, qvel), u written to
+``data.ctrl`` and one ``mj_step`` per control step; a task that differs defines
+``native_bridge(env_config)`` returning a :class:`Bridge` (the car: three actuators for its two
+controls, two physics steps per control step).
+
+:func:`native_step` is the other way in: the same native MuJoCo step as a JAX function, a
+``jax.pure_callback`` into ``mujoco.rollout``, so that the jitted learner of
+:mod:`pgsd_jax.learning.learn` (and any model-free estimator) runs unchanged on native physics
+(``env.backend = "native"`` on the arm, the car and the quadruped). Under ``jax.vmap`` the
+callback receives every seed at once and steps them in one multi-threaded C call per control
+step (per jump on the quadruped).
+"""
+
+from __future__ import annotations
+
+import copy
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import rollout
+
+from pgsd_jax._checks import cores
+from pgsd_jax.core.problem import Problem
+from pgsd_jax.interop.asktell import AskTell, learner_noise
+
+
+class Bridge(NamedTuple):
+    """How a task lives in native MuJoCo. get(data) -> x; put(data, x) sets the state;
+    ctrl(u) -> the values written to data.ctrl for the (noisy) control u (None: u itself);
+    substeps: mj_step calls per control step."""
+
+    get: Callable[[Any], Any]
+    put: Callable[[Any, Any], None]
+    ctrl: Callable[[np.ndarray], np.ndarray] | None = None
+    substeps: int = 1
+
+
+def _put_qpos_qvel(data, x) -> None:
+    data.qpos[:] = np.asarray(x[0])
+    data.qvel[:] = np.asarray(x[1])
+
+
+QPOS_QVEL = Bridge(lambda data: (data.qpos.copy(), data.qvel.copy()), _put_qpos_qvel)
+
+
+def native_rollout(mj_model, threads: int | None = None, record: bool = False) -> Callable:
+    """run(qpos (nq,), qvel (nv,), ctrl (T, nu)) -> (qpos, qvel) after T physics steps of
+    native MuJoCo C with data.ctrl = ctrl[j] at step j; with ``record``, the states after every
+    step, (T, nq) and (T, nv).
+
+    A ``jax.pure_callback`` into ``mujoco.rollout`` on ``threads`` threads (default: the cores
+    this process may use), each rollout from a cold solver start (zero warm start, as MJX's step
+    from blank data). Under ``jax.vmap`` all seeds go in one call (one C call per control step,
+    or per trial). Not differentiable: estimators that need the simulator's Jacobians (exact,
+    lqr) run on MJX. States come back in qpos's dtype (float32 unless x64 is on), as MJX's.
+    """
+    # An unstable step gives NaN states as in MJX (so the learner flags the seed diverged)
+    # instead of MuJoCo's silent reset to qpos0, which would look like a finite, bad state.
+    if mj_model.na:  # the state passed in and out is (qpos, qvel) alone
+        raise ValueError(
+            f"native_rollout: the model has {mj_model.na} actuator activations; only models "
+            "whose state is (qpos, qvel) are supported"
+        )
+    mj_model = copy.copy(mj_model)
+    mj_model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+    nq, nv, nu = mj_model.nq, mj_model.nv, mj_model.nu
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    template = np.zeros(mujoco.mj_stateSize(mj_model, spec))
+    mujoco.mj_getState(mj_model, mujoco.MjData(mj_model), template, spec)  # time, qpos, qvel, ..
+    threads = threads or cores()
+    # One thread pool and its MjData, made on the first call and used under a lock: callbacks
+    # may come from several XLA threads, and thread-local storage would die with each
+    # callback's Python thread state (taking the pool with it).
+    lock, pool = threading.Lock(), {}
+
+    def host(packed):  # packed (..., nq + nv + T nu): one argument, one transfer
+        packed = np.asarray(packed)  # it arrives as a jax array: no jax operations in here
+        batch, flat = packed.shape[:-1], packed.reshape(-1, packed.shape[-1])
+        B, T = flat.shape[0], (flat.shape[1] - nq - nv) // nu
+        state = np.tile(template, (B, 1))
+        state[:, 1 : 1 + nq + nv] = flat[:, : nq + nv]
+        control = np.ascontiguousarray(flat[:, nq + nv :].reshape(B, T, nu), np.float64)
+        out = np.empty((B, T, len(template)))
+        with lock:
+            if not pool:
+                pool["rollout"] = rollout.Rollout(nthread=threads if threads > 1 else 0)
+                pool["datas"] = [mujoco.MjData(mj_model) for _ in range(threads)]
+            pool["rollout"].rollout(
+                [mj_model] * B, pool["datas"], state, control,
+                control_spec=mujoco.mjtState.mjSTATE_CTRL.value, skip_checks=True, nstep=T,
+                initial_warmstart=np.zeros((B, nv)), state=out, sensordata=np.empty((B, T, 0)),
+            )  # fmt: skip
+        out = out[:, :, 1 : 1 + nq + nv] if record else out[:, -1, 1 : 1 + nq + nv]
+        return out.reshape(*batch, *out.shape[1:]).astype(packed.dtype)
+
+    def run(qpos, qvel, ctrl):
+        packed = jnp.concatenate([qpos, qvel, ctrl.ravel().astype(qpos.dtype)])
+        shape = (ctrl.shape[0], nq + nv) if record else (nq + nv,)
+        out = jax.pure_callback(
+            host, jax.ShapeDtypeStruct(shape, qpos.dtype), packed, vmap_method="broadcast_all"
+        )
+        return out[..., :nq], out[..., nq:]
+
+    return run
+
+
+def native_step(mj_model, substeps: int = 1, ctrl: Callable | None = None, threads=None):
+    """step(x, u) -> x' on native MuJoCo C for x = (qpos, qvel), u (m,): ``substeps`` physics
+    steps with data.ctrl = ctrl(u) (a JAX function; default u itself). See
+    :func:`native_rollout`."""
+    run = native_rollout(mj_model, threads)
+
+    def step(x, u):
+        c = u if ctrl is None else ctrl(u)
+        return run(x[0], x[1], jnp.broadcast_to(c, (substeps, c.shape[-1])))
+
+    return step
+
+
+class NativeResult(NamedTuple):
+    """One seed on native MuJoCo, laid out like :class:`pgsd_jax.learning.learn.Result`.
+
+    cost: (T,) one-step costs (NaN after divergence); theta: (k, m) final; theta_hist:
+    (U, k, m) after each update; diverged: bool; diverged_step: int (-1 if never);
+    seconds: wall time of the loop."""
+
+    cost: np.ndarray
+    theta: np.ndarray
+    theta_hist: np.ndarray
+    diverged: bool
+    diverged_step: int
+    seconds: float
+
+
+class NativeLoop:
+    """Learning on native MuJoCo for one problem; the jitted pieces (features, reference,
+    observation, the PGSD update) are compiled once and reused by every seed."""
+
+    def __init__(self, problem: Problem, mj_model, optimizer, bridge: Bridge = QPOS_QVEL):
+        task, params = problem.task, problem.params
+        self.problem, self.mj_model, self.bridge = problem, mj_model, bridge
+        self.agent = AskTell.from_problem(problem, optimizer)
+        self.observe = jax.jit(lambda x, t: task.observe(params, x, t))
+
+    def run(self, key, n_updates: int) -> NativeResult:
+        """Learn for ``n_updates`` windows of H steps on native MuJoCo from seed ``key``.
+
+        Divergence as in the jitted learner: a window with a non-finite state or a one-step
+        cost above ``problem.diverge_cost`` stops the seed; theta stays as before that window.
+        """
+        problem, agent, observe = self.problem, self.agent, self.observe
+        H, m = problem.H, problem.task.m
+        agent.restart()
+        k_init, w = learner_noise(problem, key, n_updates)
+        w = np.asarray(w, np.float64).reshape(-1, m)
+        data = mujoco.MjData(self.mj_model)
+        self.bridge.put(data, problem.task.init(problem.params, k_init))
+        mujoco.mj_forward(self.mj_model, data)
+
+        T = n_updates * H
+        cost = np.full(T, np.nan)
+        hist = np.zeros((n_updates, *agent.theta.shape))
+        diverged_step = -1
+        start = time.perf_counter()
+        s = np.asarray(observe(self.bridge.get(data), 0))
+        ctrl = self.bridge.ctrl or (lambda u: u)
+        for t in range(T):
+            u = agent.act(s, t)
+            data.ctrl[:] = ctrl(u + w[t])
+            for _ in range(self.bridge.substeps):
+                mujoco.mj_step(self.mj_model, data)
+            s = np.asarray(observe(self.bridge.get(data), t + 1))
+            if not np.all(np.isfinite(s)):
+                diverged_step = t - t % H
+                break
+            before = agent.theta
+            out = agent.observe(s)
+            if out is None:
+                continue
+            costs = np.asarray(out.costs, np.float64)
+            if not np.all(np.isfinite(costs)) or np.any(costs > float(problem.diverge_cost)):
+                agent.theta, diverged_step = before, t + 1 - H
+                break
+            cost[t + 1 - H : t + 1] = costs
+            hist[t // H] = np.asarray(agent.theta)
+        if diverged_step >= 0:
+            hist[diverged_step // H :] = np.asarray(agent.theta)
+        return NativeResult(
+            cost=cost,
+            theta=np.asarray(agent.theta),
+            theta_hist=hist,
+            diverged=diverged_step >= 0,
+            diverged_step=diverged_step,
+            seconds=time.perf_counter() - start,
+        )
+
+
+def run_native_seeds(problem: Problem, native: tuple, keys, n_updates: int, optimizer) -> dict:
+    """:meth:`NativeLoop.run` for each key in turn (a loop, as on real systems). ``native``:
+    (mj_model, bridge) of the task (:func:`pgsd_jax.experiments.tasks.native_model` looks them
+    up by task name). Returns a dict of arrays with a leading seeds axis: cost (seeds, T), theta,
+    theta_hist, diverged, diverged_step, and seconds (seeds,)."""
+    mj_model, bridge = native
+    loop = NativeLoop(problem, mj_model, optimizer, bridge)
+    runs = [loop.run(k, n_updates) for k in keys]
+    return {f: np.stack([np.asarray(getattr(r, f)) for r in runs]) for f in NativeResult._fields}

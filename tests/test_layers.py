@@ -1,0 +1,81 @@
+"""The layer contract: each layer imports only from the layers below it, no package has import
+cycles (import-linter, configured in pyproject.toml), and imports inside functions are only
+there for a stated reason."""
+
+from __future__ import annotations
+
+import ast
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+REASON = "deferred import:"  # the comment that must explain an import inside a function
+
+
+def test_import_contracts_hold():
+    lint = shutil.which("lint-imports") or str(Path(sys.executable).with_name("lint-imports"))
+    if not Path(lint).exists():
+        pytest.skip("import-linter is not installed (pip install -e '.[dev]')")
+    run = subprocess.run([lint], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-2000:]
+    assert "2 kept, 0 broken" in run.stdout
+
+
+def _function_imports(path: Path) -> list[tuple[int, str]]:
+    """(line, source) of every import statement nested in a function or class body."""
+    source = path.read_text()
+    lines = source.splitlines()
+    found = []
+
+    def visit(node, nested: bool):
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.Import | ast.ImportFrom) and nested:
+                found.append((child.lineno, lines[child.lineno - 1].strip()))
+            inner = nested or isinstance(
+                child, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef | ast.Lambda
+            )
+            visit(child, inner)
+
+    visit(ast.parse(source), False)
+    return found
+
+
+def test_imports_inside_functions_say_why():
+    unexplained = []
+    for package in ("pgsd_jax", "envs"):
+        for path in sorted((ROOT / package).rglob("*.py")):
+            lines = path.read_text().splitlines()
+            for lineno, text in _function_imports(path):
+                context = lines[max(0, lineno - 3) : lineno]  # the import and the two lines above
+                if not any(REASON in line for line in context):
+                    unexplained.append(f"{path.relative_to(ROOT)}:{lineno}: {text}")
+    assert not unexplained, "imports inside functions without a '# deferred import:' reason:\n" + (
+        "\n".join(unexplained)
+    )
+
+
+def test_the_check_finds_a_function_level_import(tmp_path):
+    # The scan above must see nested imports, or it would pass on any code.
+    sample = tmp_path / "m.py"
+    sample.write_text("import os\n\ndef f():\n    import json\n    return json\n")
+    assert _function_imports(sample) == [(4, "import json")]
+
+
+def test_importing_the_library_sets_no_backend_and_creates_no_device():
+    # No side effects at import: no matplotlib backend forced, no JAX backend initialised.
+    code = (
+        "import matplotlib, sys; before = matplotlib.get_backend.__module__;"
+        "import pgsd_jax, pgsd_jax.cli, envs.arm, envs.car, envs.quadruped, envs.linear;"
+        "from pgsd_jax.experiments import experiment, sweep, tune;"
+        "from jax._src import xla_bridge;"
+        "assert not xla_bridge.backends_are_initialized(), 'a JAX backend was created';"
+        "import matplotlib.pyplot as plt;"
+        "assert matplotlib.rcParams._get_backend_or_none() is None, matplotlib.rcParams['backend']"
+    )
+    env = {k: v for k, v in __import__("os").environ.items() if k != "MPLBACKEND"}
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert run.returncode == 0, run.stderr[-3000:]

@@ -1,0 +1,111 @@
+"""The public extension points (envs.register, pgsd_jax.estimators.register) and the deprecated
+0.1 module paths."""
+
+from __future__ import annotations
+
+import importlib
+import warnings
+
+import jax
+import numpy as np
+import pytest
+
+import envs
+import envs.linear as linear
+import pgsd_jax
+from pgsd_jax import estimators
+from pgsd_jax.core.rollout import rollout
+from pgsd_jax.estimators import pgsd as pgsd_module
+from pgsd_jax.experiments import config
+from pgsd_jax.interop import brax_env as new_brax_env
+from pgsd_jax.learning import learn as new_learn
+
+
+def test_a_registered_estimator_is_built_by_name_with_checked_options(linear_problem):
+    def halved(scale: float = 0.5):
+        base = pgsd_module.pgsd()
+        return base._replace(
+            name="halved", gradient=lambda *a: scale * base.gradient(*a), window=None
+        )
+
+    estimators.register("halved_test", halved)
+    try:
+        assert "halved_test" in estimators.names()
+        est = pgsd_jax.make_estimator("halved_test", scale=0.25)
+        p = linear_problem
+        trace, _ = rollout(p, p.theta0, p.task.init(p.params, jax.random.PRNGKey(0)), 0,
+                           np.zeros(p.task.m), jax.random.PRNGKey(1), p.H)  # fmt: skip
+        g = est.gradient(p, p.theta0, trace, jax.random.PRNGKey(2))
+        ref = pgsd_module.pgsd().gradient(p, p.theta0, trace, jax.random.PRNGKey(2))
+        np.testing.assert_allclose(g, 0.25 * np.asarray(ref), rtol=1e-6)
+        with pytest.raises(ValueError, match=r"unknown option\(s\) \['sigma'\]"):
+            estimators.make("halved_test", sigma=1.0)
+        with pytest.raises(ValueError, match="already registered; pass replace=True"):
+            estimators.register("halved_test", halved)
+        estimators.register("halved_test", halved, replace=True)
+        # configs name it like a built-in estimator
+        cfg = config.from_dict(
+            {
+                "task": "linear",
+                "methods": ["halved_test"],
+                "method": {"halved_test": {"alpha": 0.1}},
+            }
+        )
+        assert cfg.methods == ("halved_test",)
+    finally:
+        estimators.registry._added.pop("halved_test", None)
+    with pytest.raises(ValueError, match="'pgsd' is already registered"):
+        estimators.register("pgsd", halved, replace=True)
+    with pytest.raises(ValueError, match="expected a callable factory"):
+        estimators.register("x", 3)
+
+
+def test_a_registered_task_is_loaded_by_name_and_checked():
+    envs.register("linear_copy_test", linear)
+    try:
+        assert "linear_copy_test" in envs.names()
+        assert envs.load("linear_copy_test") is linear
+        cfg = config.from_dict({"task": "linear_copy_test", "methods": ["lqr"]})
+        assert cfg.env == linear.Config()
+        envs.register("dotted_test", "envs.linear")  # imported on first load
+        assert envs.load("dotted_test") is linear
+    finally:
+        envs._added.pop("linear_copy_test", None)
+        envs._added.pop("dotted_test", None)
+    with pytest.raises(ValueError, match="'arm' is already registered"):
+        envs.register("arm", linear)
+    with pytest.raises(ValueError, match="has no Config or build"):
+        envs.register("empty_test", object())
+    with pytest.raises(ValueError, match="unknown task 'nope'"):
+        envs.load("nope")
+
+
+@pytest.mark.parametrize(
+    ("old", "name", "new"),
+    [
+        ("pgsd_jax.learn", "init_state", new_learn.init_state),
+        ("pgsd_jax.brax_env", "make_env", new_brax_env.make_env),
+        ("pgsd_jax.costs", "quadratic", pgsd_jax.costs.quadratic),
+    ],
+)
+def test_old_module_paths_forward_with_a_deprecation_warning(old, name, new):
+    module = importlib.import_module(old)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert getattr(module, name) is new
+    assert any(
+        issubclass(w.category, DeprecationWarning) and "moved to" in str(w.message) for w in caught
+    )
+    with pytest.raises(AttributeError):
+        module.__no_such_name__  # noqa: B018
+
+
+def test_the_public_face_lists_what_it_exports():
+    assert pgsd_jax.__version__ and pgsd_jax.__version__ != "0+unknown"
+    for name in pgsd_jax.__all__:
+        assert hasattr(pgsd_jax, name), name
+    needed = {"Task", "Problem", "make_problem", "Cost", "Trace", "rollout", "replay",
+              "Estimator", "make_estimator", "register_estimator", "pgsd_gradient",
+              "exact_gradient", "make_learner", "init_state", "update", "TraceUpdater",
+              "AskTell"}  # fmt: skip
+    assert needed <= set(pgsd_jax.__all__)
