@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 
 import envs.linear as linear
-from pgsd_jax import analysis, estimators
-from pgsd_jax.costs import window_grads
+from pgsd_jax import estimators
+from pgsd_jax.analysis import theorem1 as analysis
+from pgsd_jax.core.costs import window_grads
+from pgsd_jax.core.rollout import rollout
 from pgsd_jax.estimators.exact import closed_loop_jacobians, exact_gradient
-from pgsd_jax.rollout import rollout
 
 
 def _system(A, B, S=None, features="time"):
@@ -60,8 +61,10 @@ def test_on_jacobians_D_S_epsilon_is_zero_D_is_recovered_and_pgsd_is_the_D_scale
     assert dec.lag.tolist() == [lag for tp in range(1, 6) for lag in range(tp, 0, -1)]
 
     cp = problem.cost_params
-    g_s, g_u = window_grads(problem.cost, cp, trace.s, trace.ref, trace.u, trace.u_prev, trace.t)
-    pgsd = estimators.make("pgsd").gradient(problem, theta, trace, None)
+    g_s, g_u = jax.jit(window_grads, static_argnums=0)(
+        problem.cost, cp, trace.s, trace.ref, trace.u, trace.u_prev, trace.t
+    )
+    pgsd = jax.jit(estimators.make("pgsd").gradient)(problem, theta, trace, None)
     g_tilde = analysis.scaled_gradient(ds_du, du_du, g_s, g_u, trace.phi, 1.0 / dec.D)
     np.testing.assert_allclose(g_tilde, pgsd, rtol=1e-5, atol=1e-7)
     jitted = analysis.scaled_gradient_jax(ds_du, du_du, g_s, g_u, trace.phi, 1.0 / dec.D)
@@ -70,7 +73,8 @@ def test_on_jacobians_D_S_epsilon_is_zero_D_is_recovered_and_pgsd_is_the_D_scale
     scaled = problem.replace(
         cost_params={"Q": cp["Q"] / jnp.asarray(D, cp["Q"].dtype), "R": cp["R"]}
     )
-    np.testing.assert_allclose(exact_gradient(scaled, theta, trace), pgsd, rtol=1e-5, atol=1e-7)
+    exact = jax.jit(exact_gradient)(scaled, theta, trace)
+    np.testing.assert_allclose(exact, pgsd, rtol=1e-5, atol=1e-7)
     # The paper's Q~ = D Q is not it: its gradient points elsewhere.
     paper = analysis.scaled_gradient(ds_du, du_du, g_s, g_u, trace.phi, dec.D)
     best = np.sum(paper * pgsd) / np.sum(paper * paper)  # even at its best scale
@@ -195,31 +199,63 @@ def test_suggest_s_warns_when_two_controls_are_equally_dominant_or_none_drives()
     assert sug.S[2].tolist() == [0.0, 0.0] and sug.S[1].tolist() == [0.0, 1.0]
 
 
-def test_s_variants_and_learning_with_each_s_at_once():
-    """Variants count their wrong entries; a changed row the cost ignores changes nothing, the
-    vmapped sweep equals separate runs, and a flipped sign on a weighted state hurts."""
+ROBUST_S = np.array([[1.0, 0.0], [0.0, -1.0]])
+
+
+def test_s_variants_change_only_cost_rows_and_count_their_wrong_entries():
+    """The variants of S: the original first, each cost-row entry changed alone to each value it
+    can take (named by its entry string), then random ones with k wrong entries per k."""
+    from pgsd_jax.analysis import robustness
+
+    S, rows, draws = ROBUST_S, np.array([True, False]), 2
+    stack, kind, n_wrong, entry = robustness.s_variants(S, rows, jax.random.PRNGKey(0), draws)
+    assert kind[0] == "original" and n_wrong[0] == 0 and np.array_equal(stack[0], S)
+    assert np.all(stack[:, 1] == S[1])  # the ignored row is never changed
+    assert np.all(np.isin(stack, [-1.0, 0.0, 1.0]))
+    assert np.all(np.sum(stack != S, axis=(1, 2)) == n_wrong)
+    # One at a time: each entry of the cost row changed alone, to each value it can take (a
+    # nonzero one flipped or zeroed, a zero one set to +-1), named by its entry string.
+    single = np.flatnonzero(kind != "random")[1:]
+    changed = set()
+    for v in single:
+        ((i, j),) = np.argwhere(stack[v] != S)
+        old, new = S[i, j], stack[v, i, j]
+        assert kind[v] == ("add" if old == 0 else "flip" if new == -old else "zero"), v
+        assert entry[v] == f"S[{i},{j}] {'0' if old == 0 else f'{old:+.0f}'} -> {new:+.0f}", v
+        changed.add((int(i), int(j), float(new)))
+    assert changed == {(0, 0, -1.0), (0, 0, 0.0), (0, 1, 1.0), (0, 1, -1.0)}
+    assert len(single) == len(changed)
+    # Random: `draws` variants with k wrong entries for each k = 1 .. the 2 cost-row entries,
+    # drawn from the key (the same key, the same variants; another key, others).
+    random = kind == "random"
+    assert sorted(n_wrong[random].tolist()) == [1] * draws + [2] * draws
+    assert np.all(entry[random] == "")
+    again = robustness.s_variants(S, rows, jax.random.PRNGKey(0), draws)[0]
+    np.testing.assert_array_equal(again, stack)
+    others = [robustness.s_variants(S, rows, jax.random.PRNGKey(k), draws)[0] for k in range(1, 6)]
+    assert all(np.array_equal(o[~random], stack[~random]) for o in others)
+    assert any(not np.array_equal(o[random], stack[random]) for o in others)
+
+
+@pytest.mark.slow
+def test_learning_with_each_s_at_once_equals_separate_runs_and_a_flipped_sign_diverges():
+    """A changed row the cost ignores changes nothing, the vmapped sweep equals separate runs,
+    and a flipped sign on a weighted state hurts."""
     import optax
 
-    from pgsd_jax import robustness
-    from pgsd_jax.learn import make_learner
+    from pgsd_jax.analysis import robustness
+    from pgsd_jax.learning.learn import make_learner
 
-    S = np.array([[1.0, 0.0], [0.0, -1.0]])
+    S = ROBUST_S
     problem = _system(np.eye(2), np.diag([0.3, 0.2]) @ S, S, features="tracking")
     problem = problem.replace(cost_params={"Q": jnp.array([1.0, 0.0]), "R": jnp.zeros(2)})
-    rows = np.array([True, False])
-    stack, kind, n_wrong, entry = robustness.s_variants(S, rows, jax.random.PRNGKey(0), draws=2)
-    assert kind[0] == "original" and n_wrong[0] == 0
-    assert kind[1:5].tolist() == ["flip", "zero", "add", "add"]
-    assert entry[1] == "S[0,0] +1 -> -1" and entry[4] == "S[0,1] 0 -> -1"
-    assert np.all(stack[:, 1] == S[1])  # the ignored row is never changed
-    assert n_wrong[5:].tolist() == [1, 1, 2, 2]
-    assert np.all(np.sum(stack != S, axis=(1, 2)) == n_wrong)
-
     est, opt = estimators.make("pgsd"), optax.sgd(0.5)
     keys = jax.random.split(jax.random.PRNGKey(1), 3)
     ignored = S.copy()
     ignored[1] = [1.0, 1.0]  # a row the cost does not weigh
-    variants = np.stack([S, stack[1], stack[2], ignored])  # original, flip, zero, ignored row
+    flip, zero = S.copy(), S.copy()
+    flip[0, 0], zero[0, 0] = -1.0, 0.0  # the weighted state's sign flipped, or dropped
+    variants = np.stack([S, flip, zero, ignored])  # original, flip, zero, ignored row
     final, diverged = robustness.learn_with_each_s(problem, est, opt, keys, variants, 200, 50)
     assert final.shape == (4, 3)
     assert diverged.tolist() == [[False] * 3, [True] * 3, [False] * 3, [False] * 3]

@@ -9,9 +9,11 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from conftest import ARM_METHODS
 
 import envs.arm as arm
-from pgsd_jax import cli, config, experiment, files
+from pgsd_jax import files
+from pgsd_jax.experiments import experiment
 
 
 def test_joint_reference_puts_the_hand_on_the_path_and_its_derivatives_are_consistent():
@@ -46,36 +48,26 @@ def test_mjx_arm_steps_like_native_mujoco(arm_problem):
 
 
 @pytest.mark.slow
-def test_a_short_pgsd_run_lowers_the_cost_below_the_pd_controller(tmp_path):
-    raw = config.load_raw(config.default_config_path())
-    raw.update(seeds=4, steps=500, methods=["pgsd"])
-    cfg = config.from_dict(raw)
-    results = experiment.run_experiment(cfg, tmp_path, progress=False)
-    assert not results["pgsd_diverged"].any()
-    pd, learned = results["pd_eval_cost"], results["pgsd_eval_cost"]
-    assert np.all(learned < 0.2 * pd), (pd, learned)
-    cost = results["pgsd_cost"]
-    assert cost[:, -100:].mean() < 0.2 * cost[:, :50].mean()
+def test_a_short_pgsd_run_lowers_the_cost_below_the_pd_controller(arm_pgsd):
+    cfg, problem, result = arm_pgsd  # 4 seeds, 300 steps (shared with tests/test_native.py)
+    assert not result.diverged.any()
+    # Each controller on the same 500-step pass of the path with the same noise (the online
+    # costs are no measure: the path's first 300 steps are easier than its average).
+    keys, n_eval = experiment.eval_keys(cfg), experiment.eval_steps(cfg)
+
+    def evaluate(theta):
+        return experiment.evaluate_seeds(problem, theta, keys, n_eval)[0]
+
+    pd = evaluate(np.broadcast_to(problem.theta0, result.theta.shape))
+    early, learned = evaluate(result.theta_hist[:, 9]), evaluate(result.theta)
+    # Measured, relative to PD: 0.39-0.52 after 10 updates, 0.017-0.023 after 60.
+    assert np.all(learned < 0.1 * pd), (pd, learned)
+    assert np.all(learned < 0.2 * early), (early, learned)
 
 
 @pytest.mark.slow
-def test_pgsd_run_cli_writes_results_meta_and_figures(tmp_path, capsys):
-    out = tmp_path / "run"
-    code = cli.main(
-        [
-            "run",
-            "--seeds",
-            "2",
-            "--steps",
-            "50",
-            "--methods",
-            "pgsd,exact",
-            "--out",
-            str(out),
-            "--quiet",
-        ]
-    )
-    assert code == 0
+def test_pgsd_run_cli_writes_results_meta_and_figures(arm_cli_run):
+    out, printed = arm_cli_run  # one `pgsd run` with every method (tests/conftest.py)
     results = files.load_npz(out / "results.npz")
     for m in ("pgsd", "exact"):
         assert results[f"{m}_cost"].shape == (2, 50)
@@ -83,40 +75,43 @@ def test_pgsd_run_cli_writes_results_meta_and_figures(tmp_path, capsys):
         assert results[f"{m}_diverged"].shape == (2,)
         assert np.all(np.isfinite(results[f"{m}_cost"]))
     meta = json.loads((out / "meta.json").read_text())
-    assert meta["config"]["seeds"] == 2 and meta["config"]["methods"] == ["pgsd", "exact"]
-    assert set(meta["wall_time_s"]) == {"pgsd", "exact"}
+    assert meta["config"]["seeds"] == 2 and meta["config"]["methods"] == ARM_METHODS
+    assert set(meta["wall_time_s"]) == set(ARM_METHODS)
     assert meta["versions"]["jax"] and meta["git_commit"]
     for png in ("curves.png", "trajectory.png"):
         assert (out / png).stat().st_size > 10_000
-    assert "pgsd: mean cost over the last 50 steps" in capsys.readouterr().out
+    for m in ARM_METHODS:
+        assert f"{m}: mean cost over the last 50 steps" in printed
 
 
 @pytest.mark.slow
-def test_jax_backend_agrees_with_mjx_over_a_pass_and_in_its_jacobians():
+def test_jax_backend_agrees_with_mjx_over_a_pass_and_in_its_jacobians(arm_problem):
     """The hand-written arm (envs/arm/fast.py) is the MJX arm: states over a 500-step pass of the
     path agree to 1e-5 in float32 (to rounding in float64), and so do the per-step Jacobians that
     the exact gradient is built from -- an independent check of MJX's derivatives."""
-    from pgsd_jax.rollout import replay_jacobians, rollout
+    from pgsd_jax.core.rollout import rollout
 
-    def states(problem, theta):
+    def states(problem, theta, steps, jacobians=False):
         x0 = problem.task.init(problem.params, None)
         zero = jnp.zeros(2, theta.dtype)
-        trace, _ = rollout(problem, theta, x0, jnp.int32(0), zero, jax.random.PRNGKey(0), 500)
-        return trace
+        key = jax.random.PRNGKey(0)
+        out = rollout(problem, theta, x0, jnp.int32(0), zero, key, steps, 0.0, jacobians)
+        return (out[0], out[2]) if jacobians else out[0]
 
-    run = jax.jit(states)
-    mjx_arm, jax_arm = arm.build(arm.Config()), arm.build(arm.Config(backend="jax"))
+    run = jax.jit(states, static_argnums=(2, 3))
+    mjx_arm, jax_arm = arm_problem, arm.build(arm.Config(backend="jax"))
     theta = mjx_arm.theta0 + 0.3 * jax.random.normal(jax.random.PRNGKey(1), mjx_arm.theta0.shape)
-    a, b = run(mjx_arm, theta).s, run(jax_arm, theta).s
+    a, b = run(mjx_arm, theta, 500).s, run(jax_arm, theta, 500).s
     np.testing.assert_allclose(a, b, atol=1e-5, rtol=0)
     assert np.ptp(np.asarray(a[:, 0])) > 0.5, "the pass moves the arm"
 
     with jax.enable_x64(True):
         mjx_arm, jax_arm = arm.build(arm.Config()), arm.build(arm.Config(backend="jax"))
         theta = jnp.asarray(theta, jnp.float64)
-        trace = run(mjx_arm, theta)
-        short = trace._replace(s=trace.s[:6], w=trace.w[:5], eps=trace.eps[:5], t=trace.t[:6])
-        jm = jax.jit(replay_jacobians)(mjx_arm, theta, short)
-        jj = jax.jit(replay_jacobians)(jax_arm, theta, short)
+        # The first window's 5 steps with their per-step Jacobians (forward mode during the
+        # pass, as the exact learner takes them).
+        (tm, jm), (tj, jj) = run(mjx_arm, theta, 5, True), run(jax_arm, theta, 5, True)
+        assert tm.s.shape == (6, 4) and tm.s.dtype == jnp.float64
+        np.testing.assert_allclose(tm.s, tj.s, rtol=1e-12, atol=1e-12)
         for name, x, y in zip(jm._fields, jm, jj, strict=True):
             np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12, err_msg=name)

@@ -1,5 +1,5 @@
-"""The baselines on the MJX arm end to end: `pgsd run` with REINFORCE, finite differences and
-LQR writes the core's result keys, the paper's Fig. 4 and 5 and summary.md."""
+"""The baselines on the MJX arm end to end: `pgsd run` with the exact gradient, REINFORCE, finite
+differences and LQR writes the core's result keys, the paper's Fig. 4 and 5 and summary.md."""
 
 from __future__ import annotations
 
@@ -7,18 +7,17 @@ import json
 
 import numpy as np
 import pytest
+from conftest import ARM_METHODS
 
-from pgsd_jax import cli, files
+from pgsd_jax import files
 
-METHODS = ["pgsd", "reinforce", "reinforce_noreset", "finite_diff", "lqr"]
+METHODS = ARM_METHODS  # pgsd, exact, reinforce, reinforce_noreset, finite_diff, lqr
 
 
 @pytest.mark.slow
-def test_pgsd_run_with_the_baselines_writes_figures_and_summary(tmp_path):
-    out = tmp_path / "run"
+def test_pgsd_run_with_the_baselines_writes_figures_and_summary(arm_cli_run):
+    out, _ = arm_cli_run  # one `pgsd run` with every method (tests/conftest.py)
     seeds, steps = 2, 50
-    args = ["run", "--seeds", str(seeds), "--steps", str(steps), "--methods", ",".join(METHODS)]
-    assert cli.main(args + ["--out", str(out), "--quiet"]) == 0
     results = files.load_npz(out / "results.npz")
     meta = json.loads((out / "meta.json").read_text())
     for m in METHODS:
@@ -36,10 +35,11 @@ def test_pgsd_run_with_the_baselines_writes_figures_and_summary(tmp_path):
         "pgsd": H,
         "reinforce": (1 + K) * H,
         "reinforce_noreset": H,
+        "exact": H,
         "finite_diff": (1 + 2 * 14) * H,
         "lqr": H,
     }
-    assert meta["n_params"] == {"pgsd": 14, "reinforce": 14, "reinforce_noreset": 14,
+    assert meta["n_params"] == {"pgsd": 14, "exact": 14, "reinforce": 14, "reinforce_noreset": 14,
                                 "finite_diff": 14, "lqr": T * 2 * (4 + 1)}  # fmt: skip
     # LQR on the model it linearised: far below the initial PD controller (noise floor).
     assert np.all(results["lqr_eval_cost"] < 0.01 * results["pd_eval_cost"])

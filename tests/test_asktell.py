@@ -10,8 +10,8 @@ import pytest
 
 import envs.linear as linear
 from pgsd_jax import estimators
-from pgsd_jax.asktell import AskTell, learner_noise
-from pgsd_jax.learn import make_learner
+from pgsd_jax.interop.asktell import AskTell, learner_noise
+from pgsd_jax.learning.learn import make_learner
 
 
 def numpy_loop(problem, agent, key, n_updates):

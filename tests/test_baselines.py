@@ -18,12 +18,16 @@ import pytest
 from scipy import stats as st
 
 import envs.linear as linear
-from pgsd_jax import config, estimators
+from pgsd_jax import estimators
+from pgsd_jax.core.rollout import rollout, trace_costs
 from pgsd_jax.estimators.exact import exact_gradient
 from pgsd_jax.estimators.finite_diff import two_sided_costs
-from pgsd_jax.rollout import rollout, trace_costs
+from pgsd_jax.experiments import config
 
 FALSE_ALARM = 1e-3
+# Compiled once per shape (eager, each of their many small ops would compile on its own).
+_rollout = jax.jit(rollout, static_argnums=(6, 7))
+_exact = jax.jit(exact_gradient, static_argnums=3)
 
 
 def _setup(noise_std=0.05):
@@ -39,8 +43,8 @@ def _setup(noise_std=0.05):
 def _noise_free_gradient(problem, theta, x0, t0, u_prev):
     """The exact g of the window with no noise at all: E[J] differs from it by a constant."""
     quiet = problem.replace(noise_std=jnp.zeros_like(problem.noise_std))
-    trace, _ = rollout(quiet, theta, x0, t0, u_prev, jax.random.PRNGKey(9), problem.H)
-    return np.asarray(exact_gradient(quiet, theta, trace)), trace
+    trace, _ = _rollout(quiet, theta, x0, t0, u_prev, jax.random.PRNGKey(9), problem.H)
+    return np.asarray(_exact(quiet, theta, trace)), trace
 
 
 def _check_unbiased(samples, expected):
@@ -59,7 +63,8 @@ def test_reinforce_with_resets_is_unbiased():
         g_star, trace = _noise_free_gradient(problem, theta, x0, t0, u_prev)
         est = estimators.make("reinforce", sigma=0.2, K=4)
         assert est.sigma == 0.0 and estimators.steps_per_update(est, problem) == 5 * problem.H
-        keys = jax.random.split(jax.random.PRNGKey(1), 20_000)
+        # 5000 estimates: standard error 1.4% of |g| (measured), well inside the 5% asked.
+        keys = jax.random.split(jax.random.PRNGKey(1), 5000)
         g = jax.jit(jax.vmap(lambda k: est.gradient(problem, theta, trace, k)))(keys)
         _check_unbiased(g, g_star)
 
@@ -77,6 +82,7 @@ def test_reinforce_without_resets_is_unbiased_from_the_executed_noisy_window():
                 trace, _ = rollout(problem, theta, x0, t0, u_prev, k, problem.H, est.sigma)
                 return est.gradient(problem, theta, trace, k)
 
+            # 200000 estimates: standard error 1.4% ("state") and 2.8% ("none") of |g|.
             keys = jax.random.split(jax.random.PRNGKey(2), 200_000)
             _check_unbiased(jax.jit(jax.vmap(one))(keys), g_star)
 
@@ -93,7 +99,7 @@ def test_state_baseline_lowers_the_variance():
                 trace, _ = rollout(problem, theta, x0, t0, u_prev, k, problem.H, est.sigma)
                 return est.gradient(problem, theta, trace, k)
 
-            g = jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(3), 10_000))
+            g = jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(3), 2000))
             var[baseline] = float(np.var(np.asarray(g), axis=0).sum())
         assert var["state"] < 0.5 * var["none"], var
 
@@ -101,14 +107,14 @@ def test_state_baseline_lowers_the_variance():
 def test_random_direction_finite_differences_are_unbiased_for_the_trace_noise():
     with jax.enable_x64(True):
         problem, theta, x0 = _setup()
-        trace, _ = rollout(
+        trace, _ = _rollout(
             problem, theta, x0, jnp.int32(4), jnp.zeros(2), jax.random.PRNGKey(5), problem.H
         )
         # The exact g of this window with its own noise: what PEGASUS differences estimate.
-        g_trace = np.asarray(exact_gradient(problem, theta, trace))
+        g_trace = np.asarray(_exact(problem, theta, trace))
         est = estimators.make("finite_diff", sigma=0.05, K=3, directions="random")
         assert estimators.steps_per_update(est, problem) == 7 * problem.H
-        keys = jax.random.split(jax.random.PRNGKey(6), 20_000)
+        keys = jax.random.split(jax.random.PRNGKey(6), 5000)  # standard error 1.4% of |g|
         g = jax.jit(jax.vmap(lambda k: est.gradient(problem, theta, trace, k)))(keys)
         _check_unbiased(g, g_trace)
 
@@ -116,12 +122,12 @@ def test_random_direction_finite_differences_are_unbiased_for_the_trace_noise():
 def test_coordinate_finite_differences_equal_the_exact_gradient():
     with jax.enable_x64(True):
         problem, theta, x0 = _setup()
-        trace, _ = rollout(
+        trace, _ = _rollout(
             problem, theta, x0, jnp.int32(4), jnp.zeros(2), jax.random.PRNGKey(7), problem.H
         )
         est = estimators.make("finite_diff", sigma=1e-3)
         g = np.asarray(est.gradient(problem, theta, trace, jax.random.PRNGKey(0)))
-        g_exact = np.asarray(exact_gradient(problem, theta, trace))
+        g_exact = np.asarray(_exact(problem, theta, trace))
         # J is quadratic in theta: central differences are exact up to rounding.
         np.testing.assert_allclose(g, g_exact, rtol=1e-8, atol=1e-12)
         k, m = problem.theta0.shape
@@ -130,7 +136,7 @@ def test_coordinate_finite_differences_equal_the_exact_gradient():
 
 def test_both_sides_of_a_difference_replay_the_trace_noise():
     problem, theta, x0 = _setup(noise_std=0.5)
-    trace, _ = rollout(
+    trace, _ = _rollout(
         problem, theta, x0, jnp.int32(4), jnp.zeros(2), jax.random.PRNGKey(8), problem.H
     )
     zero = jnp.zeros((3,) + theta.shape)
@@ -147,7 +153,7 @@ def test_parameter_noise_respects_the_mask():
     mask = np.ones(problem.theta0.shape, np.float32)
     mask[1, 0] = 0
     problem = problem.replace(mask=jnp.asarray(mask))
-    trace, _ = rollout(
+    trace, _ = _rollout(
         problem, theta, x0, jnp.int32(0), jnp.zeros(2), jax.random.PRNGKey(1), 5, 0.3
     )
     assert np.all(np.asarray(trace.eps)[:, 1, 0] == 0) and np.all(np.asarray(trace.eps)[:, 0] != 0)

@@ -10,8 +10,9 @@ import pytest
 
 pytest.importorskip("brax")  # the [peers] extra (installed by [dev])
 
-from pgsd_jax import brax_env
-from pgsd_jax.rollout import rollout, trace_costs
+from pgsd_jax.core.rollout import rollout, trace_costs
+from pgsd_jax.experiments import tasks
+from pgsd_jax.interop import brax_env
 
 
 def policy_rollout(env, theta, key, steps):
@@ -82,15 +83,17 @@ def test_jit_and_vmap_equal_a_loop(linear_problem):
 
 
 def test_tasks_are_registered_with_brax_by_name():
-    names = brax_env.register_all()
+    names = tasks.register_brax()
     assert {"pgsd-arm", "pgsd-linear"} <= set(names)
     brax_envs, _ = brax_env.brax_modules()
     env = brax_envs.get_environment("pgsd-linear")
     assert env.observation_size == 5 and env.action_size == 2
     with pytest.raises(ValueError, match="observation: expected one of"):
-        brax_env.make_env("linear", observation="pixels")
+        tasks.brax_env("linear", observation="pixels")
     with pytest.raises(ValueError, match="unknown task"):
-        brax_envs.get_environment("pgsd-linear").__class__(task="nope")
+        tasks.brax_env("nope")
+    with pytest.raises(ValueError, match="problem: expected a pgsd_jax.Problem"):
+        brax_env.make_env("linear")
 
 
 @pytest.mark.slow
@@ -104,7 +107,11 @@ def test_reverse_mode_through_the_mjx_arm_matches_forward_mode(arm_problem):
 
     theta = arm_problem.theta0
     v = jax.random.normal(jax.random.PRNGKey(7), theta.shape)
-    g_rev = jax.jit(jax.grad(episode_return))(theta)
-    d_fwd = jax.jit(lambda th: jax.jvp(episode_return, (th,), (v,))[1])(theta)
+
+    @jax.jit  # both modes in one program: one trace and one compile of the MJX episode
+    def both(theta):
+        return jax.grad(episode_return)(theta), jax.jvp(episode_return, (theta,), (v,))[1]
+
+    g_rev, d_fwd = both(theta)
     assert abs(float(d_fwd)) > 0
     np.testing.assert_allclose(jnp.sum(g_rev * v), d_fwd, rtol=1e-3)

@@ -9,7 +9,9 @@ import pytest
 
 import envs.car as car
 from envs.car import track as track_lib
-from pgsd_jax import config, costs, experiment
+from pgsd_jax.core import costs
+from pgsd_jax.core.rollout import trace_costs
+from pgsd_jax.experiments import config, experiment
 
 CFG = car.Config()
 
@@ -144,6 +146,7 @@ def test_the_penalties_gradients_match_finite_differences():
         ref, t = jnp.zeros((H + 1, 6)), jnp.arange(H + 1)
         g_s, g_u = costs.window_grads(cost, cp, s, ref, u, u_prev, t)
 
+        @jax.jit  # one compile for the 96 evaluations below
         def J(s, u):
             return costs.window_cost(cost, cp, s, ref, u, u_prev, t)
 
@@ -191,7 +194,10 @@ def test_bad_input_gives_clear_errors():
         car.Config(cone="cone")
     with pytest.raises(ValueError, match=r"env\.points: expected at least 4 control points"):
         car.Config(points=((0, 0), (1, 0), (1, 1)))
-    with pytest.raises(ValueError, match=r"env\.points: expected shape \(N, 2\)"):
+    with pytest.raises(
+        ValueError,
+        match=r"env\.points: expected a list of \[x, y\] pairs, got \(0, 0, 0\) at index 0",
+    ):
         car.Config(points=((0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)))
     with pytest.raises(ValueError, match=r"env\.iterations: expected >= 2"):
         car.Config(iterations=1)
@@ -211,62 +217,89 @@ def car_problem():
     return car.build(CFG)
 
 
+@pytest.fixture(scope="module")
+def car_pass(car_problem):
+    """6 windows (150 control steps) of the PD controller driving the MJX car with the config's
+    control noise, in forward mode (the per-step Jacobians alongside): one compile of the car
+    for the two tests below. Returns (run(theta) -> (trace, x_end, jac), x0, run(theta0))."""
+    from pgsd_jax.core.rollout import rollout
+
+    problem = car_problem
+    x0 = problem.task.init(problem.params, jax.random.PRNGKey(1))
+    rest = (jnp.zeros((), jnp.int32), jnp.zeros(2), jax.random.PRNGKey(2), 6 * problem.H, 0.0)
+    roll = jax.jit(rollout, static_argnums=(6, 7, 8))
+
+    def run(theta):
+        return roll(problem, theta, x0, *rest, True)
+
+    return run, x0, run(problem.theta0)
+
+
 @pytest.mark.slow
-def test_mjx_car_steps_like_native_mujoco(car_problem):
-    """Same MJCF (the default pyramidal cone): MJX and native MuJoCo agree through 50 control
-    steps of driving on contacts (both with the config's solver settings and substeps; 4e-6 m
-    measured, 2e-5 m after 200 steps, for either cone)."""
+def test_mjx_car_steps_like_native_mujoco(car_pass):
+    """Same MJCF (the default pyramidal cone): native MuJoCo given MJX's executed controls
+    (policy plus noise) ends where MJX did after 150 control steps of driving on contacts (both
+    with the config's solver settings and substeps): 5e-7 m and 2e-6 m/s apart, measured (the
+    bounds leave a factor of 40-50; an open-loop drive measured 4e-6 m after 50 steps, 2e-5 m
+    after 200, for either cone)."""
     import mujoco
 
-    task, params = car_problem.task, car_problem.params
+    _, x0, (trace, x_end, _) = car_pass
     native = car.native_model(CFG)
     data = mujoco.MjData(native)
-    x = params.x0
-    data.qpos[:], data.qvel[:] = np.asarray(x[0]), np.asarray(x[1])
-    step = jax.jit(task.step)
-    rng = np.random.default_rng(0)
-    for k in range(50):
-        u = np.array([0.6, 0.3 * np.sin(0.2 * k)]) + rng.normal(0, 0.02, 2)
+    data.qpos[:], data.qvel[:] = np.asarray(x0[0]), np.asarray(x0[1])
+    for u in np.asarray(trace.u + trace.w, np.float64):
         data.ctrl[:] = [u[0], u[1], u[1]]
         for _ in range(CFG.substeps):
             mujoco.mj_step(native, data)
-        x = step(params, x, jnp.asarray(u, jnp.float32))
-    assert np.linalg.norm(data.qpos[:2] - np.asarray(params.x0[0][:2])) > 1.0, "it drove"
-    np.testing.assert_allclose(np.asarray(x[0][:3]), data.qpos[:3], atol=1e-4)
-    np.testing.assert_allclose(np.asarray(x[1][:2]), data.qvel[:2], atol=2e-2)
+    assert np.linalg.norm(data.qpos[:2] - np.asarray(x0[0][:2])) > 1.0, "it drove"
+    np.testing.assert_allclose(np.asarray(x_end[0][:3]), data.qpos[:3], atol=2e-5)
+    np.testing.assert_allclose(np.asarray(x_end[1][:2]), data.qvel[:2], atol=1e-4)
 
 
 @pytest.mark.slow
-def test_the_exact_gradient_through_the_contacts_is_finite_and_the_cost_derivative(car_problem):
+def test_the_exact_gradient_through_the_contacts_is_finite_and_the_cost_derivative(
+    car_problem, car_pass
+):
     """Forward mode through MJX's contact solver: the per-step Jacobians are finite at every
     step of 6 windows of driving (with the elliptic cone they were NaN from about step 50 at
-    11-14% of steps), and the exact gradient's directional derivative agrees with central
-    differences of the replayed window cost (same noise)."""
-    from pgsd_jax.estimators.exact import exact_gradient
-    from pgsd_jax.rollout import replay_cost, rollout
+    11-14% of steps), and the exact gradient the learner builds from them (per_step mode: the
+    adjoint recursion over the pass's own Jacobians) has the directional derivative of central
+    differences of the first window's cost (same start, same noise)."""
+    from pgsd_jax.core.costs import window_grads
+    from pgsd_jax.core.rollout import StepJacobians
+    from pgsd_jax.estimators.exact import adjoint_control_gradients
+    from pgsd_jax.estimators.pgsd import policy_gradient
 
     problem = car_problem
-    theta = problem.theta0
-    x0 = problem.task.init(problem.params, jax.random.PRNGKey(1))
-    zero = jnp.zeros((), jnp.int32)
-    steps = 6 * problem.H
-    _, _, jac = jax.jit(rollout, static_argnums=(6, 7, 8))(
-        problem, theta, x0, zero, jnp.zeros(2), jax.random.PRNGKey(2), steps, 0.0, True
-    )
+    theta, H = problem.theta0, problem.H
+    run, _, (trace, _, jac) = car_pass
     for name, a in zip(jac._fields, jac, strict=True):
         finite = np.isfinite(np.asarray(a)).reshape(a.shape[0], -1).all(axis=1)
         assert finite.all(), (name, np.flatnonzero(~finite)[:5])
-    trace, _ = jax.jit(rollout, static_argnums=6)(
-        problem, theta, x0, zero, jnp.zeros(2), jax.random.PRNGKey(2), problem.H
+
+    def first(trace):  # the first window of a pass (it depends on its start and noise only)
+        return trace._replace(
+            s=trace.s[: H + 1], ref=trace.ref[: H + 1], phi=trace.phi[:H], u=trace.u[:H],
+            w=trace.w[:H], eps=trace.eps[:H], t=trace.t[: H + 1],
+        )  # fmt: skip
+
+    window = first(trace)
+    jac1 = StepJacobians(A=jac.A[:H], B=jac.B[:H], O=jac.O[: H + 1], K=jac.K[:H])
+    g_s, g_u = window_grads(
+        problem.cost, problem.cost_params, window.s, window.ref, window.u, window.u_prev, window.t
     )
-    g = jax.jit(exact_gradient, static_argnums=3)(problem, theta, trace, "per_step")
+    g = policy_gradient(window.phi, adjoint_control_gradients(jac1, g_s, g_u))
     assert np.all(np.isfinite(g)) and np.abs(g).max() > 0
     d = jnp.asarray(np.random.default_rng(3).normal(size=theta.shape)) * problem.mask
     d = d / jnp.linalg.norm(d)
-    J = jax.jit(replay_cost)
+
+    def J(theta):  # the first window's cost, rerun from the same start with the same noise
+        return float(jnp.sum(trace_costs(problem, first(run(theta)[0]))))
+
     h = 1e-2
-    fd = (J(problem, theta + h * d, trace) - J(problem, theta - h * d, trace)) / (2 * h)
-    ad = problem.H * jnp.sum(g * d)
+    fd = (J(theta + h * d) - J(theta - h * d)) / (2 * h)
+    ad = H * jnp.sum(g * d)
     np.testing.assert_allclose(ad, fd, rtol=0.05)
 
 
@@ -274,53 +307,66 @@ def test_the_exact_gradient_through_the_contacts_is_finite_and_the_cost_derivati
 def test_a_short_pgsd_run_beats_pd_keeps_masked_parameters_zero_and_draws_the_figures(
     tmp_path,
 ):
-    from pgsd_jax import cli, files
+    """PGSD on the car three ways, the same seeds and noise: the MJX learner and native MuJoCo C
+    through the trace API over the first 8 updates, and `pgsd run` with the learner's step on
+    native MuJoCo C (env.backend = "native") for 1000 steps, which beats the PD controller and
+    draws the figures. (`pgsd run` on MJX is the arm's CLI test; whole MJX and native runs are
+    compared by scripts/native_vs_mjx.py configs/car.toml.)"""
+    from pgsd_jax import cli, files, stats
+    from pgsd_jax.experiments.tasks import native_model
+    from pgsd_jax.interop.native import run_native_seeds
 
-    out = tmp_path / "car"
     path = config.repo_root() / "configs" / "car.toml"
+    n_updates = 8
+    cfg = config.load(path, ("seeds=3", f"steps={n_updates * 25}", 'methods=["pgsd"]'))
+    problem = experiment.build_problem(cfg)
+    assert problem.H == 25
+    keys = experiment.seed_keys(cfg)
+    mjx, _ = experiment.learn(problem, cfg.method["pgsd"], keys, cfg.steps)
+    assert not mjx.diverged.any()
+    mask = car.mask_matrix()
+    assert np.all(mjx.theta_hist[..., mask == 0] == 0.0), "masked parameters moved"
+    c_mjx, theta_mjx = np.asarray(mjx.cost, np.float64), mjx.theta
+    moved = np.abs(theta_mjx - np.asarray(problem.theta0)).max()
+    assert moved > 0.01  # 0.035 measured: matching parameters is not trivial
+
+    def same_curves(c_other, theta_other):
+        # float32 MJX against float64 C on contacts, per step over these 200 steps (3 seeds),
+        # measured relative to MJX: median 5e-6 (trace API) and 7e-6 (fused), 99th percentile
+        # 3.2e-5 and 2.1e-5, largest 3.9e-5 and 2.2e-5; theta to 2e-7. The bounds leave a
+        # factor of 15 or more for other CPUs and XLA versions; a median-only bound would let
+        # half the steps disagree.
+        rel = np.abs(c_other - c_mjx) / c_mjx
+        assert np.median(rel) < 1e-4 and np.quantile(rel, 0.99) < 5e-4, np.quantile(
+            rel, [0.5, 0.99, 1.0]
+        )
+        np.testing.assert_allclose(theta_other, theta_mjx, atol=1e-4)
+        assert np.all(stats.inside_ci(c_other, c_mjx, 50))
+        assert np.all(stats.inside_ci(c_mjx, c_other, 50))
+
+    # Native MuJoCo C through the trace API (no model: states, controls and features only).
+    _, optimizer = cfg.method["pgsd"].make()
+    native = run_native_seeds(problem, native_model("car", cfg.env), keys, n_updates, optimizer)
+    assert not native["diverged"].any()
+    same_curves(native["cost"], native["theta"])
+
+    # `pgsd run` on native MuJoCo C (one batched C call per control step inside the jitted
+    # learner), 1000 steps: its first 8 updates are the MJX learner's again.
+    out = tmp_path / "car_native"
     args = ["run", str(path), "--seeds", "3", "--steps", "1000", "--methods", "pgsd"]
-    assert cli.main([*args, "--out", str(out), "--quiet"]) == 0
+    assert cli.main([*args, "--set", "env.backend=native", "--out", str(out), "--quiet"]) == 0
     results = files.load_npz(out / "results.npz")
     assert not results["pgsd_diverged"].any()
-    pd = results["pd_eval_cost"].mean()
-    cost = results["pgsd_cost"]
-    assert cost[:, -250:].mean() < 0.5 * pd, (cost[:, -250:].mean(), pd)
-    mask = car.mask_matrix()
     hist = results["pgsd_theta_hist"]  # (seeds, updates, 13, 2)
+    same_curves(
+        np.asarray(results["pgsd_cost"][:, : cfg.steps], np.float64), hist[:, n_updates - 1]
+    )
+    # The learned controller against the initial PD one on the same lap with the same noise
+    # (the evaluation pass): 0.17-0.18 of its cost per seed after these 1000 steps, measured.
+    pd, learned = results["pd_eval_cost"], results["pgsd_eval_cost"]
+    assert np.all(learned < 0.4 * pd), (learned, pd)
     assert np.all(hist[..., mask == 0] == 0.0), "masked parameters moved"
     assert np.abs(hist[:, -1] - hist[:, 0])[..., mask == 1].max() > 1e-3, "free ones did not"
     assert results["pgsd_xy"].shape == (3, 1000, 2)
     for png in ("fig7.png", "fig8.png", "fig9.png"):
         assert (out / png).stat().st_size > 10_000
-
-    # The same seeds learning on native MuJoCo C through the trace API (no model: states,
-    # controls and features only) give the same curves, step by step and within the CIs.
-    from pgsd_jax import experiment, stats
-    from pgsd_jax.native import run_native_seeds
-
-    cfg = config.load(path, ("seeds=3", "steps=1000"))
-    problem = experiment.build_problem(cfg)
-    _, optimizer = cfg.method["pgsd"].make()
-    native = run_native_seeds(
-        problem, "car", experiment.seed_keys(cfg), 1000 // problem.H, optimizer, cfg.env
-    )
-    assert not native["diverged"].any()
-    c_mjx = np.asarray(cost, np.float64)
-
-    def same_curves(c_other, theta_other):
-        # float32 MJX against float64 C on contacts: per step to a few percent at worst.
-        assert np.median(np.abs(c_other - c_mjx) / c_mjx) < 1e-3
-        np.testing.assert_allclose(theta_other, results["pgsd_theta"], atol=1e-3)
-        assert np.all(stats.inside_ci(c_other, c_mjx, 100))
-        assert np.all(stats.inside_ci(c_mjx, c_other, 100))
-
-    same_curves(native["cost"], native["theta"])
-
-    # And `pgsd run` with the learner's step on native MuJoCo C (env.backend = "native": one
-    # batched C call per control step inside the jitted learner) gives the same curves again.
-    fused_out = tmp_path / "car_native"
-    fused_args = [*args, "--set", "env.backend=native", "--out", str(fused_out), "--quiet"]
-    assert cli.main(fused_args) == 0
-    fused = files.load_npz(fused_out / "results.npz")
-    assert not fused["pgsd_diverged"].any()
-    same_curves(np.asarray(fused["pgsd_cost"], np.float64), fused["pgsd_theta"])

@@ -8,8 +8,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pgsd_jax import cli, compare, config, estimators, experiment, files
+from pgsd_jax import cli, estimators, files
+from pgsd_jax.analysis import compare
 from pgsd_jax.estimators import Estimator
+from pgsd_jax.experiments import compare as compare_run
+from pgsd_jax.experiments import config, experiment
 
 D = (0.3, 2.0)
 S = ((1.0, 0.0), (0.0, -1.0))
@@ -52,7 +55,7 @@ def measured():
     states, run_cost = compare.capture_states(
         problem, est, opt, experiment.seed_keys(cfg), 12, every
     )
-    ests = dict(compare.make_estimators(cfg, ["pgsd", "exact"]), probe=_probe(0.3))
+    ests = dict(compare_run.make_estimators(cfg, ["pgsd", "exact"]), probe=_probe(0.3))
     q = compare.measure(problem, ests, states)
     return cfg, problem, states, run_cost, every, ests, q
 
@@ -96,6 +99,7 @@ def test_theorem1_identity_end_to_end_and_any_estimator_list(measured):
     assert "| middle | pgsd vs D-scaled g~ (Q/D) | 1.000" in text
 
 
+@pytest.mark.slow  # a learning run, then every registered estimator compiled on its windows
 def test_compare_and_suggest_s_commands(tmp_path, capsys):
     path = tmp_path / "lin.toml"
     path.write_text(

@@ -8,22 +8,21 @@ import numpy as np
 import pytest
 
 from pgsd_jax import estimators
+from pgsd_jax.core.rollout import replay_jacobians, rollout, trace_costs
 from pgsd_jax.estimators.exact import (
     closed_loop_jacobians,
     exact_gradient,
     step_jacobians_to_closed_loop,
 )
-from pgsd_jax.rollout import replay_cost, replay_jacobians, rollout
 
 
-def fd_gradient(problem, theta, trace, h=1e-6):
-    """(1/H) dJ/dtheta by central differences of the replayed window (same noise), float64."""
-    J = jax.jit(replay_cost)
+def fd_gradient(J, theta, H, h=1e-6):
+    """(1/H) dJ/dtheta by central differences of J(theta), the window's cost, float64."""
     g = np.zeros(theta.shape)
     for idx in np.ndindex(*theta.shape):
         e = jnp.zeros(theta.shape, theta.dtype).at[idx].set(h)
-        g[idx] = (J(problem, theta + e, trace) - J(problem, theta - e, trace)) / (2 * h)
-    return g / problem.H
+        g[idx] = (J(theta + e) - J(theta - e)) / (2 * h)
+    return g / H
 
 
 def _check(problem, steps_before: int, key: int, modes=("per_step", "replay"), full=True):
@@ -33,33 +32,43 @@ def _check(problem, steps_before: int, key: int, modes=("per_step", "replay"), f
     x0 = problem.task.init(problem.params, None)
     m = problem.task.m
     zero = jnp.zeros(m, theta.dtype)
-    trace, x = rollout(
-        problem, theta, x0, jnp.int32(0), zero, jax.random.PRNGKey(key + 1), steps_before
-    )
-    trace, _ = rollout(
-        problem,
-        theta,
-        x,
-        jnp.int32(steps_before),
-        trace.u[-1],
-        jax.random.PRNGKey(key + 2),
-        problem.H,
-    )
+    # Drive to the window's start (in windows of H when steps_before is a multiple of H: one
+    # compiled rollout for the drive and the window), then the window itself.
+    roll = jax.jit(rollout, static_argnums=6)
+    x, t, u_prev = x0, 0, zero
+    chunk = problem.H if steps_before % problem.H == 0 else steps_before
+    for i in range(steps_before // chunk):
+        drive, x = roll(
+            problem, theta, x, jnp.int32(t), u_prev, jax.random.PRNGKey(key + 10 + i), chunk
+        )
+        t, u_prev = t + chunk, drive.u[-1]
+    trace_key = jax.random.PRNGKey(key + 2)
+    trace, _ = roll(problem, theta, x, jnp.int32(steps_before), u_prev, trace_key, problem.H)
     assert trace.s.dtype == jnp.float64
-    fd = fd_gradient(problem, theta, trace)
+    costs = jax.jit(trace_costs)
+
+    def window_cost(theta):  # the window executed again: same start, same noise
+        tr, _ = roll(problem, theta, x, jnp.int32(steps_before), u_prev, trace_key, problem.H)
+        return float(jnp.sum(costs(problem, tr)))
+
+    np.testing.assert_allclose(window_cost(theta), np.sum(costs(problem, trace)), rtol=1e-12)
+    fd = fd_gradient(window_cost, theta, problem.H)
     assert np.abs(fd).max() > 0
     for mode in modes:
         g = np.asarray(jax.jit(exact_gradient, static_argnums=3)(problem, theta, trace, mode))
-        np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-9 * np.abs(fd).max(), err_msg=mode)
+        # Central differences (h = 1e-6, float64) err in absolute terms, on the scale of the
+        # largest entry: 5e-9 of it measured on an entry of the arm 500 times smaller.
+        np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-8 * np.abs(fd).max(), err_msg=mode)
     if not full:
         return
     # The full closed-loop Jacobians, composed from per-step ones, equal the replayed jacfwd.
-    composed = step_jacobians_to_closed_loop(replay_jacobians(problem, theta, trace))
-    for a, b in zip(composed, closed_loop_jacobians(problem, theta, trace), strict=True):
+    composed = jax.jit(lambda p, th, tr: step_jacobians_to_closed_loop(replay_jacobians(p, th, tr)))
+    replayed = jax.jit(closed_loop_jacobians)(problem, theta, trace)
+    for a, b in zip(composed(problem, theta, trace), replayed, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
     # The learner's fused pass gives the same trace and gradient as rollout + gradient.
     est = estimators.make("exact")
-    trace2, _, g2 = est.window(
+    trace2, _, g2 = jax.jit(est.window, static_argnums=(6, 7))(
         problem,
         theta,
         trace.x0,
@@ -95,4 +104,4 @@ def test_exact_gradient_matches_finite_differences_through_the_mjx_arm():
         problem = problem.replace(
             cost_params={"Q": jnp.array([1.0, 1.0, 0.1, 0.1]), "R": jnp.array([1e-3, 1e-3])}
         )
-        _check(problem, steps_before=37, key=4, modes=("per_step",), full=False)
+        _check(problem, steps_before=35, key=4, modes=("per_step",), full=False)

@@ -11,9 +11,9 @@ import pytest
 
 import envs.linear as linear
 from pgsd_jax import estimators
+from pgsd_jax.core.rollout import rollout
 from pgsd_jax.estimators.exact import exact_gradient
-from pgsd_jax.learn import make_learner
-from pgsd_jax.rollout import rollout
+from pgsd_jax.learning.learn import make_learner
 
 
 @pytest.mark.parametrize("space", ["coordinate", "control"])
@@ -23,10 +23,13 @@ def test_finite_differences_equal_the_exact_gradient_on_the_linear_system(space)
         theta = problem.theta0 + 0.1
         x0 = problem.task.init(problem.params, None)
         zero = jnp.zeros(problem.task.m)
-        trace, _ = rollout(problem, theta, x0, jnp.int32(3), zero, jax.random.PRNGKey(0), problem.H)
-        exact = np.asarray(exact_gradient(problem, theta, trace, "replay"))
+        roll = jax.jit(rollout, static_argnums=6)
+        trace, _ = roll(problem, theta, x0, jnp.int32(3), zero, jax.random.PRNGKey(0), problem.H)
+        exact = np.asarray(
+            jax.jit(exact_gradient, static_argnums=3)(problem, theta, trace, "replay")
+        )
         est = estimators.make("finite_diff", sigma=1e-5, directions=space)
-        fd = np.asarray(est.gradient(problem, theta, trace, None))
+        fd = np.asarray(jax.jit(est.gradient)(problem, theta, trace, None))
         assert np.abs(exact).max() > 1e-3
         np.testing.assert_allclose(fd, exact, rtol=1e-6, atol=1e-9)
 

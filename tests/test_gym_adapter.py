@@ -9,9 +9,9 @@ import pytest
 
 gym = pytest.importorskip("gymnasium")  # the [peers] extra (installed by [dev])
 
-from pgsd_jax.asktell import AskTell  # noqa: E402
-from pgsd_jax.gym_adapter import GymLoop  # noqa: E402
-from pgsd_jax.trace_api import TraceUpdater  # noqa: E402
+from pgsd_jax.interop.asktell import AskTell  # noqa: E402
+from pgsd_jax.interop.gym_adapter import GymLoop  # noqa: E402
+from pgsd_jax.interop.trace_api import TraceUpdater  # noqa: E402
 
 
 def state(obs):

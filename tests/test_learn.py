@@ -7,9 +7,11 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
+from conftest import algorithm1_gradient
 
 from pgsd_jax import estimators
-from pgsd_jax.learn import make_learner
+from pgsd_jax.core.rollout import rollout, trace_costs
+from pgsd_jax.learning.learn import init_state, make_learner, window_keys
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +42,8 @@ def test_vmapped_learner_equals_a_loop_over_seeds(pgsd_run, linear_problem):
 
 
 def test_jit_and_no_jit_agree(linear_problem):
-    learner = make_learner(estimators.make("pgsd"), optax.sgd(0.05), n_updates=6)
+    # Two updates: the second runs from the first's state and theta (eagerly: op by op, slow).
+    learner = make_learner(estimators.make("pgsd"), optax.sgd(0.05), n_updates=2)
     key = jax.random.PRNGKey(3)
     jitted = jax.jit(learner.run)(key, linear_problem)
     with jax.disable_jit():
@@ -58,26 +61,58 @@ def test_learning_lowers_the_cost_on_the_linear_system(pgsd_run, linear_problem)
     assert last < 0.5 * first, (first, last)
 
 
-def test_diverged_seeds_are_flagged_frozen_and_never_nan_in_theta(linear_problem):
+def test_diverged_seeds_are_flagged_at_the_bad_window_and_frozen_before_its_update(linear_problem):
     # A step size far too large makes the closed loop explode within a few updates.
-    learner = make_learner(estimators.make("pgsd"), optax.sgd(200.0), n_updates=30)
-    result = jax.jit(jax.vmap(learner.run, in_axes=(0, None)))(
-        jax.random.split(jax.random.PRNGKey(5), 4), linear_problem
-    )
+    problem, alpha, n_updates = linear_problem, 200.0, 30
+    learner = make_learner(estimators.make("pgsd"), optax.sgd(alpha), n_updates)
+    keys = jax.random.split(jax.random.PRNGKey(5), 4)
+    result = jax.jit(jax.vmap(learner.run, in_axes=(0, None)))(keys, problem)
     assert result.diverged.all()
-    H = linear_problem.H
+    H, limit = problem.H, float(problem.diverge_cost)
+    Q, R = (np.asarray(problem.cost_params[k], np.float64) for k in ("Q", "R"))
+    roll = jax.jit(rollout, static_argnums=6)
     for i in range(4):
-        step = int(result.diverged_step[i])
+        # The run replayed without the learner's update: its key schedule and rollouts, Algorithm
+        # 1 by hand in float64 and plain SGD, window by window until the first bad window (a
+        # one-step cost above diverge_cost or not finite, or a non-finite theta after it).
+        start = init_state(problem, optax.sgd(alpha), keys[i])
+        x, u_prev, key = start.x, start.u_prev, start.key
+        theta = np.asarray(problem.theta0, np.float64)
+        costs = []
+        for j in range(n_updates):
+            key, k_roll, _ = window_keys(key)
+            theta32 = jnp.asarray(theta, jnp.float32)
+            trace, x = roll(problem, theta32, x, jnp.int32(j * H), u_prev, k_roll, H)
+            c = np.asarray(trace_costs(problem, trace), np.float64)
+            g = algorithm1_gradient(
+                problem.S, lambda t: Q, lambda t: R, trace.s, trace.ref, trace.u, trace.phi, trace.t
+            )
+            theta_next = theta - alpha * g
+            costs.append(c)
+            fine = np.all(np.isfinite(c)) and np.all(c <= limit)
+            if not (fine and np.isfinite(theta_next).all()):
+                break
+            theta, u_prev = theta_next, trace.u[-1]
+        else:
+            raise AssertionError(f"seed {i}: no bad window in the replay")
+        bad = j  # the first bad window
+        assert bad > 0, "the first windows ran, then it blew up"
+        assert int(result.diverged_step[i]) == bad * H
         cost = np.asarray(result.cost[i])
-        assert step > 0 and step % H == 0  # the first windows ran, then it blew up
-        assert np.all(np.isfinite(cost[:step])) and np.all(np.isnan(cost[step:]))
-        assert np.all(cost[:step] <= float(linear_problem.diverge_cost))
-        assert np.all(np.isfinite(result.theta[i]))
-        # Frozen: the parameters stop changing at the update that diverged.
+        # The flagged window really had the bad cost; the windows before it were fine and are
+        # the replay's.
+        assert np.any(~np.isfinite(costs[bad]) | (costs[bad] > limit)), costs[bad]
+        np.testing.assert_allclose(cost[: bad * H], np.concatenate(costs[:bad]), rtol=1e-4)
+        assert np.all(cost[: bad * H] <= limit) and np.all(np.isnan(cost[bad * H :]))
+        # Frozen at the theta before the bad update: exactly the learner's own theta after the
+        # last good update, which is the replay's theta (and far from the update it refused).
         hist = np.asarray(result.theta_hist[i])
-        np.testing.assert_array_equal(
-            hist[step // H :], np.broadcast_to(hist[-1], hist[step // H :].shape)
-        )
+        np.testing.assert_array_equal(result.theta[i], hist[bad - 1])
+        np.testing.assert_array_equal(hist[bad:], np.broadcast_to(hist[bad - 1], hist[bad:].shape))
+        scale = np.abs(theta).max()
+        np.testing.assert_allclose(result.theta[i], theta, rtol=1e-4, atol=1e-5 * scale)
+        assert np.all(np.isfinite(result.theta[i]))
+        assert not np.allclose(theta_next, theta, rtol=1e-2), "the refused update would move theta"
 
 
 def test_masked_parameters_stay_exactly_zero(linear_problem):

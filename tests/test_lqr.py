@@ -10,9 +10,10 @@ import pytest
 import scipy.linalg
 
 import envs.linear as linear
-from pgsd_jax import config, controllers, lqr
 from pgsd_jax.estimators import Estimator
-from pgsd_jax.learn import make_learner
+from pgsd_jax.experiments import config
+from pgsd_jax.learning import controllers, lqr
+from pgsd_jax.learning.learn import make_learner
 
 
 def _problem(**env):
@@ -81,7 +82,7 @@ def test_noise_free_linear_plant_tracks_at_the_optimal_cost(R):
         ctrl = controllers.make("lqr")
         gains = ctrl.plan(problem, T)
         x0 = problem.task.init(problem.params, None)
-        cost, s, _ = lqr.run(problem, gains, x0, jnp.int32(0), jnp.zeros((T, 2)))
+        cost, s, _ = jax.jit(lqr.run)(problem, gains, x0, jnp.int32(0), jnp.zeros((T, 2)))
         ref = jax.vmap(problem.task.reference, (None, 0))(problem.params, jnp.arange(T + 1))
         best = _optimal_cost(problem, np.asarray(x0), ref, T)
         np.testing.assert_allclose(float(jnp.sum(cost)), best, rtol=1e-9, atol=1e-18)
@@ -101,7 +102,9 @@ def test_a_controller_sees_exactly_the_learners_noise():
     K = jnp.broadcast_to(problem.theta0[:n].T, (T, problem.task.m, n))
     pd = lqr.Plan(K, jnp.zeros((T, problem.task.m)))
     ctrl = controllers.make("lqr")
-    cost, s = jax.vmap(lambda k: controllers.execute(problem, ctrl, pd, k, n_updates))(keys)
+    cost, s = jax.jit(jax.vmap(lambda k: controllers.execute(problem, ctrl, pd, k, n_updates)))(
+        keys
+    )
     np.testing.assert_allclose(cost, learned.cost, rtol=1e-5, atol=1e-8)
     np.testing.assert_allclose(s, learned.s, rtol=1e-5, atol=1e-7)
 

@@ -5,26 +5,26 @@ from __future__ import annotations
 
 import jax
 import numpy as np
-import optax
 import pytest
 
-from pgsd_jax import estimators, stats
-from pgsd_jax.learn import make_learner
-from pgsd_jax.native import native_model, native_rollout, native_step, run_native_seeds
+from pgsd_jax import stats
+from pgsd_jax.experiments import experiment
+from pgsd_jax.experiments.tasks import native_model
+from pgsd_jax.interop.native import native_rollout, native_step, run_native_seeds
 
 
 @pytest.mark.slow
-def test_native_arm_learns_like_the_mjx_arm(arm_problem):
-    seeds, n_updates, alpha = 4, 60, 10.0  # 300 steps: the first 60 updates of configs/arm.toml
-    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
-    learner = make_learner(estimators.make("pgsd"), optax.sgd(alpha), n_updates)
-    mjx = jax.jit(jax.vmap(learner.run, in_axes=(0, None)))(keys, arm_problem)
-    native = run_native_seeds(arm_problem, "arm", keys, n_updates, optax.sgd(alpha))
+def test_native_arm_learns_like_the_mjx_arm(arm_pgsd):
+    # 4 seeds, 300 steps: the first 60 updates of configs/arm.toml (shared with tests/test_arm.py)
+    cfg, problem, mjx = arm_pgsd
+    keys, n_updates = experiment.seed_keys(cfg), cfg.steps // problem.H
+    _, optimizer = cfg.method["pgsd"].make()
+    native = run_native_seeds(problem, native_model("arm"), keys, n_updates, optimizer)
     assert not np.any(mjx.diverged) and not np.any(native["diverged"])
     c_mjx, c_nat = np.asarray(mjx.cost, np.float64), native["cost"]
     # Same noise and physics that agree to ~1e-6: each seed's curve matches step by step.
     np.testing.assert_allclose(c_nat, c_mjx, rtol=5e-3, atol=1e-8)
-    moved = np.abs(np.asarray(mjx.theta) - np.asarray(arm_problem.theta0)).max()
+    moved = np.abs(np.asarray(mjx.theta) - np.asarray(problem.theta0)).max()
     assert moved > 0.05  # learning happened, so matching parameters is not trivial
     np.testing.assert_allclose(native["theta"], mjx.theta, atol=2e-3 * moved)
     # And the curves lie within each other's 95% CIs in every 50-step bin.
@@ -34,8 +34,8 @@ def test_native_arm_learns_like_the_mjx_arm(arm_problem):
     # same updates as the trace-API loop, so the same curves.
     import envs.arm as arm
 
-    backend = arm.build(arm.Config(backend="native"))
-    fused = jax.jit(jax.vmap(learner.run, in_axes=(0, None)))(keys, backend)
+    backend = experiment.build_problem(cfg, arm.build(arm.Config(backend="native")))
+    fused, _ = experiment.learn(backend, cfg.method["pgsd"], keys, cfg.steps)
     c_fused = np.asarray(fused.cost, np.float64)
     np.testing.assert_allclose(c_fused, c_mjx, rtol=5e-3, atol=1e-8)
     np.testing.assert_allclose(fused.theta, mjx.theta, atol=2e-3 * moved)
@@ -78,7 +78,7 @@ def test_native_step_is_mj_step_batched_and_records_the_states():
 
 
 def test_model_based_methods_are_refused_on_the_native_backend():
-    from pgsd_jax import config
+    from pgsd_jax.experiments import config
 
     path = config.repo_root() / "configs" / "arm.toml"
     with pytest.raises(ValueError, match=r"\['exact'\] differentiate the simulator"):

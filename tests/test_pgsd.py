@@ -7,25 +7,20 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
-from conftest import random_trace
+from conftest import algorithm1_gradient, random_trace
 
 import envs.linear as linear
-from pgsd_jax import costs, estimators
+from pgsd_jax import estimators
+from pgsd_jax.core import costs
+from pgsd_jax.core.rollout import rollout
 from pgsd_jax.estimators.exact import closed_loop_jacobians, exact_gradient
 from pgsd_jax.estimators.pgsd import pgsd_gradient
-from pgsd_jax.rollout import rollout
 
-
-def algorithm1_numpy(theta, S, Q, R, s, s_star, u, phi, alpha):
-    """Algorithm 1 of the paper, written out with loops (independent of the library)."""
-    H = u.shape[0]
-    grad_u = np.zeros_like(u)
-    for t in range(H):
-        for tp in range(t + 1, H + 1):
-            grad_u[t] += S.T @ Q @ (s[tp] - s_star[tp])
-        grad_u[t] += R @ u[t]
-    step = sum(np.outer(phi[t], grad_u[t]) for t in range(H))
-    return theta - alpha / H * step
+# Compiled once per shape (eager, each of their many small ops would compile on its own).
+pgsd_gradient = jax.jit(pgsd_gradient, static_argnums=1)
+closed_loop_jacobians = jax.jit(closed_loop_jacobians)
+exact_gradient = jax.jit(exact_gradient, static_argnums=3)
+rollout = jax.jit(rollout, static_argnums=6)
 
 
 @pytest.mark.parametrize("H,n,m,k", [(1, 1, 1, 3), (5, 4, 2, 7), (25, 6, 2, 16)])
@@ -43,17 +38,11 @@ def test_pgsd_update_matches_a_hand_computation_of_algorithm_1(H, n, m, k):
     updates, _ = optax.sgd(alpha).update(g, optax.sgd(alpha).init(theta), theta)
     theta_new = np.asarray(optax.apply_updates(theta, updates))
 
-    expected = algorithm1_numpy(
-        np.asarray(theta, np.float64),
-        np.asarray(S, np.float64),
-        np.diag(np.asarray(Q, np.float64)),
-        np.diag(np.asarray(R, np.float64)),
-        np.asarray(trace.s, np.float64),
-        np.asarray(trace.ref, np.float64),
-        np.asarray(trace.u, np.float64),
-        np.asarray(trace.phi, np.float64),
-        alpha,
+    Q64, R64 = np.asarray(Q, np.float64), np.asarray(R, np.float64)
+    g_hand = algorithm1_gradient(
+        S, lambda t: Q64, lambda t: R64, trace.s, trace.ref, trace.u, trace.phi, trace.t
     )
+    expected = np.asarray(theta, np.float64) - alpha * g_hand
     np.testing.assert_allclose(theta_new, expected, rtol=2e-5, atol=2e-5)
     assert not np.allclose(theta_new, np.asarray(theta)), "the update must move theta"
 
@@ -107,7 +96,7 @@ def test_on_jacobians_D_S_pgsd_is_the_exact_gradient_of_a_rescaled_cost():
 
     Q, R = problem.cost_params["Q"], problem.cost_params["R"]
     with_q = lambda q: problem.replace(cost_params={"Q": q, "R": R})  # noqa: E731
-    pgsd = estimators.make("pgsd").gradient
+    pgsd = jax.jit(estimators.make("pgsd").gradient)
     np.testing.assert_allclose(
         exact_gradient(problem, theta, trace),
         pgsd(with_q(jnp.asarray(D, Q.dtype) * Q), theta, trace, None),

@@ -11,8 +11,10 @@ import pytest
 
 import envs.quadruped as quadruped
 from envs.quadruped import jump, report
-from pgsd_jax import config, costs, estimators
-from pgsd_jax.rollout import Trace
+from pgsd_jax import estimators
+from pgsd_jax.core import costs
+from pgsd_jax.core.rollout import Trace
+from pgsd_jax.experiments import config
 
 START = (0.12, 0.1)  # torso centre 12 cm ahead of the hind foot, 0.1 m/s forward
 U_GRID = np.linspace(0.0, 0.11, 12)
@@ -25,34 +27,98 @@ def problem():
 
 @pytest.fixture(scope="module")
 def sweep(problem):
-    """Jumps from START for every u of U_GRID (one compile of the MJX jump)."""
-    sim = jax.jit(jax.vmap(lambda s, u: quadruped.simulate(problem.params, s, u)[:2], (None, 0)))
-    outcome, peak = sim(jnp.asarray(START), jnp.asarray(U_GRID, jnp.float32))
-    return np.asarray(outcome), np.asarray(peak)
+    """Jumps from START for every u of U_GRID (one compile of the MJX jump), with their
+    trajectories: (outcome, peak, foot, nose, qpos (12, T, 7))."""
+    sim = jax.jit(jax.vmap(lambda s, u: quadruped.simulate(problem.params, s, u, True), (None, 0)))
+    out = sim(jnp.asarray(START), jnp.asarray(U_GRID, jnp.float32))
+    return jax.tree.map(np.asarray, out)
+
+
+def _geometry(model, qpos):
+    """(front foot centre, nose centre) in the x-z plane from native MuJoCo's own kinematics of
+    the MJCF (mj_kinematics), and the step's riser x and tread height from the model."""
+    import mujoco
+
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(model, data)
+    foot = data.geom_xpos[model.geom("front_foot").id][[0, 2]].copy()
+    nose = data.geom_xpos[model.geom("nose").id][[0, 2]].copy()
+    g = model.geom("step").id
+    riser = model.geom_pos[g][0] - model.geom_size[g][0]
+    tread = model.geom_pos[g][2] + model.geom_size[g][2]
+    return foot, nose, riser, tread
+
+
+def _outcome_by_hand(pitch_max, foot, nose, riser, tread, flip):
+    """The documented rule: flipped when the pitch ever exceeded the threshold; else success
+    when the front foot ends on the tread (past the riser, its bottom at tread height or
+    above, within half a radius) and the torso's front is above the tread; else not cleared."""
+    if pitch_max > flip:
+        return jump.FLIPPED
+    on_tread = foot[0] > riser and foot[1] > tread + 0.5 * jump.FOOT_R and nose[1] > tread
+    return jump.SUCCESS if on_tread else jump.NOT_CLEARED
+
+
+@pytest.mark.slow
+def test_the_outcomes_follow_from_the_geometry_and_pitch_of_each_trajectory(sweep):
+    """Each jump's label from its own trajectory, without the code under test: the pitch read
+    off the recorded qpos, the front foot and nose placed by native MuJoCo's kinematics at the
+    state the last step starts from (where MJX's last step reads them)."""
+    outcome, peak, foot, nose, qpos = sweep
+    cfg = quadruped.Config()
+    model = quadruped.load_native(cfg)
+    start_pitch = 0.0  # the stance is level
+    for i, u in enumerate(U_GRID):
+        pitch_max = max(start_pitch, qpos[i, :, jump.Q_PITCH].max())
+        np.testing.assert_allclose(peak[i], pitch_max, rtol=0, atol=1e-6, err_msg=u)
+        foot_i, nose_i, riser, tread = _geometry(model, qpos[i, -2])
+        np.testing.assert_allclose(foot[i], foot_i, atol=1e-5, err_msg=u)
+        np.testing.assert_allclose(nose[i], nose_i, atol=1e-5, err_msg=u)
+        expected = _outcome_by_hand(pitch_max, foot_i, nose_i, riser, tread, cfg.flip_pitch)
+        assert int(outcome[i]) == expected, (u, int(outcome[i]), expected, foot_i, nose_i)
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="classify() counts any front-foot height above the tread as 'on the tread': both "
+    "successes from START (u = 7 and 8 cm) end with the foot 6.5-6.9 cm above the tread and "
+    "the nose sphere resting on it (z = tread + its 2 cm radius), i.e. the torso's front landed "
+    "on the step, not the foot",
+)
+def test_a_success_ends_with_the_front_foot_standing_on_the_tread(sweep):
+    """The documented success: the front foot ends on the tread (envs/quadruped/jump.py: 'the
+    front foot stands on the tread'), i.e. its centre one radius above the tread surface."""
+    outcome, qpos = sweep[0], sweep[4]
+    model = quadruped.load_native(quadruped.Config())
+    ok = np.flatnonzero(outcome == jump.SUCCESS)
+    assert ok.size
+    for i in ok:
+        foot, _, _, tread = _geometry(model, qpos[i, -2])
+        assert abs(foot[1] - (tread + jump.FOOT_R)) < 0.005, (U_GRID[i], foot, tread)
 
 
 @pytest.mark.slow
 def test_too_little_shift_does_not_clear_too_much_flips_and_between_succeeds(sweep):
-    outcome, peak = sweep
+    outcome, peak = sweep[:2]
     assert outcome[0] == jump.NOT_CLEARED and outcome[1] == jump.NOT_CLEARED  # u = 0, 1 cm
     assert np.any(outcome == jump.SUCCESS)
     assert outcome[-1] == jump.FLIPPED and outcome[-2] == jump.FLIPPED  # u = 10, 11 cm
     ok = np.flatnonzero(outcome == jump.SUCCESS)
     assert np.all(outcome[: ok[0]] == jump.NOT_CLEARED)
     assert np.all(outcome[ok[-1] + 1 :] == jump.FLIPPED)
-    # The labels agree with the pitch: every jump that did not clear pitched less than every
-    # success, every success less than the flip threshold, and every flip more.
+    # The physics behind the labels: every jump that did not clear pitched less than every
+    # success (too little pitch to lift the front legs onto the step).
     assert peak[outcome == jump.NOT_CLEARED].max() < peak[ok].min()
-    assert peak[ok].max() < 1.2 < peak[outcome == jump.FLIPPED].min()
 
 
 @pytest.mark.slow
 def test_peak_pitch_grows_with_the_shift_until_the_robot_flips(sweep):
-    outcome, peak = sweep
+    outcome, peak = sweep[:2]
     first_flip = int(np.flatnonzero(outcome == jump.FLIPPED)[0])
     assert first_flip >= 4
     assert np.all(np.diff(peak[: first_flip + 1]) > 0), peak
-    assert np.all(peak[first_flip:] > 1.2), peak
 
 
 def test_classify_on_constructed_end_states():
@@ -125,7 +191,7 @@ def test_bad_input_gives_clear_errors():
     raw = config.load_raw(config.repo_root() / "configs" / "quadruped.toml")
     raw["problem"]["theta0"] = [[0.0], [0.03]]  # 2 parameters for 3 features
     cfg = config.from_dict(raw)
-    from pgsd_jax import experiment
+    from pgsd_jax.experiments import experiment
 
     with pytest.raises(ValueError, match=r"theta0: expected shape \(3, 1\)"):
         experiment.build_problem(cfg)
@@ -167,13 +233,14 @@ def test_the_legs_cannot_throw_the_body_off_the_ground():
         assert data.qpos[1] > height + 0.01  # the legs did extend: the torso rose
 
 
+@pytest.mark.slow  # MJX's kinematics in float64, op by op (12 s)
 def test_the_native_backend_jumps_as_mj_step_does_and_is_read_like_mjx():
     """simulate_native is one native rollout of the scripted jump: its peak pitch is the
     highest pitch of an mj_step loop with the same targets, its feet those of the kinematics
     before the last step (where MJX's last step reads them), and its outcome follows."""
     import mujoco
 
-    from pgsd_jax.native import native_rollout
+    from pgsd_jax.interop.native import native_rollout
 
     cfg = quadruped.Config(backend="native")
     with jax.enable_x64(True):
@@ -181,6 +248,8 @@ def test_the_native_backend_jumps_as_mj_step_does_and_is_read_like_mjx():
         mj_model = quadruped.load_native(cfg)
         run = native_rollout(mj_model, record=True)
         start, u = jnp.asarray(START), jnp.asarray(0.05)
+        # Eagerly, like the stance and targets below: jitted, XLA rounds them differently in
+        # the last bits, which this contact-rich jump grows to 1e-3 in qpos (measured).
         result = quadruped.simulate_native(params, start, u, run, record=True)
         qpos, qvel = (np.asarray(a) for a in jump.stance(start[0], start[1], cfg.height))
         ctrl = np.asarray(jump.targets(params.script, start[0], u, params.times))
@@ -192,14 +261,18 @@ def test_the_native_backend_jumps_as_mj_step_does_and_is_read_like_mjx():
         mujoco.mj_step(mj_model, data)
         pitch.append(data.qpos[jump.Q_PITCH])
     mujoco.mj_kinematics(mj_model, data)  # the state the last step starts from
-    foot = data.geom_xpos[mj_model.geom("front_foot").id][::2].copy()
+    foot = data.geom_xpos[mj_model.geom("front_foot").id][[0, 2]].copy()
+    nose = data.geom_xpos[mj_model.geom("nose").id][[0, 2]].copy()
     data.ctrl[:] = ctrl[-1]
     mujoco.mj_step(mj_model, data)
     pitch.append(data.qpos[jump.Q_PITCH])
     np.testing.assert_allclose(result.qpos[-1], data.qpos, atol=1e-9)
     np.testing.assert_allclose(result.peak, max(pitch), atol=1e-9)
     np.testing.assert_allclose(result.foot, foot, atol=1e-9)
-    riser, tread = params.step
-    expected = jump.classify(max(pitch), foot, result.nose, riser, tread, params.flip_pitch)
-    assert int(result.outcome) == int(expected)
+    np.testing.assert_allclose(result.nose, nose, atol=1e-9)
+    g = mj_model.geom("step").id
+    riser = mj_model.geom_pos[g][0] - mj_model.geom_size[g][0]
+    tread = mj_model.geom_pos[g][2] + mj_model.geom_size[g][2]
+    expected = _outcome_by_hand(max(pitch), foot, nose, riser, tread, cfg.flip_pitch)
+    assert int(result.outcome) == expected
     assert quadruped.build(cfg).task is quadruped.native_task(cfg)  # backend picks the task

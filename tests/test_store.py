@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pgsd_jax import sweep
-from pgsd_jax import sweep_report as report
-from pgsd_jax.store import Store
+from pgsd_jax.experiments import sweep
+from pgsd_jax.experiments import sweep_report as report
+from pgsd_jax.experiments.store import Store
 
 ROOT = Path(__file__).resolve().parent.parent
 SWEEP = {
@@ -33,7 +33,9 @@ def _env(cache=None):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     if cache:  # a persistent compilation cache shared by the subprocesses of one test
         env.update(
-            JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0"
+            PGSD_CACHE_DIR=str(cache),  # the pgsd command's cache (else ~/.cache/pgsd-jax)
+            JAX_COMPILATION_CACHE_DIR=str(cache),
+            JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
         )
     return env
 
@@ -162,13 +164,38 @@ def test_a_changed_config_is_a_new_cell_never_mixed_with_old_results(reference, 
     assert len(report.entries(store)) == 2
 
 
-def _wait_for_done(root: Path, count: int, proc, timeout=240):
+# `pgsd sweep` in a subprocess whose second cell never finishes: the real command (its SIGTERM
+# handler, its store), with the cell's learning replaced by a wait, so that a signal always
+# arrives while that cell runs, never between cells or after the last.
+GATED = """
+import sys, time
+from pgsd_jax.cli import main
+from pgsd_jax.experiments import experiment
+learn, calls = experiment.method_arrays, []
+def gated(*args, **kwargs):
+    calls.append(1)
+    if len(calls) == 2:
+        time.sleep(600)  # until the test's signal
+    return learn(*args, **kwargs)
+experiment.method_arrays = gated
+sys.exit(main(sys.argv[1:], configure=True))  # as the console command
+"""
+
+
+def _wait_for(root: Path, proc, ready, timeout=240):
+    """Poll the store's index until ``ready(records)``; False if proc exits or time runs out."""
     deadline = time.time() + timeout
     while time.time() < deadline and proc.poll() is None:
-        if sum(_done_counts(root).values()) >= count:
+        if ready(Store(root).records()):
             return True
         time.sleep(0.05)
-    return sum(_done_counts(root).values()) >= count
+    return False
+
+
+def _running_after(records, pid, done: int) -> bool:
+    """pid has logged `done` cells done and then a cell running."""
+    mine = [r for r in records if r.get("pid") == pid]
+    return sum(r["status"] == "done" for r in mine) == done and mine[-1]["status"] == "running"
 
 
 @pytest.mark.slow
@@ -182,29 +209,33 @@ def test_a_sweep_killed_by_sigkill_then_sigterm_resumes_to_identical_results(ref
     )
     assert [c.hash for c in sweep.load(path).cells] == [c.hash for c in sw.cells]
     root = tmp_path / "store"
-    cmd = [sys.executable, "-m", "pgsd_jax.cli", "sweep", str(path), "--out", str(root)]
+    cmd = [sys.executable, "-c", GATED, "sweep", str(path), "--out", str(root)]
     env = _env(tmp_path / "jax_cache")
-    proc = subprocess.Popen(cmd, env=env, stderr=subprocess.DEVNULL)
-    assert _wait_for_done(root, 1, proc), "the first run finished no cell"
+    # SIGKILL while the second cell runs: the first is done, the second left 'running'.
+    proc = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True)
+    ready = _wait_for(root, proc, lambda recs: _running_after(recs, proc.pid, 1))
+    assert ready, proc.stderr.read()[-3000:] if proc.poll() is not None else "timed out"
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    done_after_kill = sum(_done_counts(root).values())
-    assert 1 <= done_after_kill < 6
+    killed = [r for r in Store(root).records() if r.get("pid") == proc.pid]
+    assert [r["status"] for r in killed] == ["running", "done", "running"]
+    assert killed[-1]["hash"] == sw.cells[1].hash
     # Every cell file under its final name is complete and readable.
-    for p in (root / "cells").glob("*.npz"):
-        Store(root).load(p.stem)
-    proc = subprocess.Popen(cmd, env=env, stderr=subprocess.DEVNULL)
-    assert _wait_for_done(root, done_after_kill + 1, proc), "the second run finished no cell"
+    assert [p.stem for p in (root / "cells").glob("*.npz")] == [sw.cells[0].hash]
+    Store(root).load(sw.cells[0].hash)
+    # The rerun resumes with cells 2..6; SIGTERM while its second (cell 3) runs: the handler
+    # logs that cell interrupted and the command exits with 130.
+    proc = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True)
+    ready = _wait_for(root, proc, lambda recs: _running_after(recs, proc.pid, 1))
+    assert ready, proc.stderr.read()[-3000:] if proc.poll() is not None else "timed out"
     proc.send_signal(signal.SIGTERM)
-    assert proc.wait(timeout=120) in (130, 0)
-    # The terminated run closed every cell it opened: done or interrupted, never left running.
-    second = [r for r in Store(root).records() if r.get("pid") == proc.pid]
-    for rec in second:
-        if rec["status"] == "running":
-            ends = [r["status"] for r in second if r["hash"] == rec["hash"]][1:]
-            assert ends in (["done"], ["interrupted"]), (rec["name"], ends)
+    assert proc.wait(timeout=120) == 130
+    assert "pgsd: interrupted; rerun the same command to resume" in proc.stderr.read()
+    second = [(r["status"], r["hash"]) for r in Store(root).records() if r.get("pid") == proc.pid]
+    h = [c.hash for c in sw.cells]
+    assert second == [("running", h[1]), ("done", h[1]), ("running", h[2]), ("interrupted", h[2])]
     last = sweep.run(sweep.load(path), root)
-    assert last.skipped + len(last.ran) == 6 and not last.failed
+    assert last.skipped == 2 and len(last.ran) == 4 and not last.failed
     assert _done_counts(root) == {c.hash: 1 for c in sw.cells}
     _assert_same(_cell_arrays(root, sw.cells), _cell_arrays(ref_root, sw.cells))
     assert not list((root / "cells").glob(".*.tmp"))
@@ -262,24 +293,26 @@ def test_the_table_and_plot_commands(reference, tmp_path, capsys):
 def test_progress_modes_draw_chunks_only_on_the_bar():
     import io
 
+    from pgsd_jax.cli.sweep import Bar
+
     cells = sweep.from_dict(SWEEP).cells[:2]
     stream = io.StringIO()
-    bar = sweep.Bar(2, "bar", stream)
-    chunk = bar.begin(1, cells[1])
+    bar = Bar(0, "bar", stream)
+    chunk = bar.begin(1, 2, cells[1])
     chunk(20)
     bar.end("done", 1.5)
     text = stream.getvalue()
     assert "cell 2/2 method=pgsd noise_std=0.1: 20/40 steps" in text
     assert text.count("\r") == 3 and text.endswith("done in 1.5 s\n")
     lines = io.StringIO()
-    bar = sweep.Bar(2, "lines", lines)
-    assert bar.begin(0, cells[0]) is None  # no per-chunk callback: one line per cell
+    bar = Bar(0, "lines", lines)
+    assert bar.begin(0, 2, cells[0]) is None  # no per-chunk callback: one line per cell
     bar.end("done", 2.0, diverged=1)
     assert lines.getvalue() == (
         f"cell 1/2 method=pgsd noise_std=0.05 [{cells[0].hash}]: done in 2.0 s, 1 seeds diverged\n"
     )
     quiet = io.StringIO()
-    bar = sweep.Bar(2, "off", quiet)
-    bar.begin(0, cells[0])
+    bar = Bar(0, "off", quiet)
+    bar.begin(0, 2, cells[0])
     bar.end("done", 1.0)
     assert quiet.getvalue() == ""

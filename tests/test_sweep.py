@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from pgsd_jax import sweep
-from pgsd_jax.store import config_hash
+from pgsd_jax.experiments import sweep
+from pgsd_jax.experiments.store import config_hash
 
 ROOT = Path(__file__).resolve().parent.parent
 BASE = {
@@ -82,7 +82,7 @@ def test_hashes_are_stable_across_loads_processes_and_axis_order():
     here = [c.hash for c in sweep.load(path).cells]
     assert here == [c.hash for c in sweep.load(path).cells]
     code = (
-        "import json; from pgsd_jax import sweep; "
+        "import json; from pgsd_jax.experiments import sweep; "
         f"print(json.dumps([c.hash for c in sweep.load({str(path)!r}).cells]))"
     )
     env = {**os.environ, "PYTHONHASHSEED": "12345", "PYTHONPATH": str(ROOT)}
@@ -131,7 +131,7 @@ def test_a_changed_field_is_a_new_hash_and_integral_floats_are_not():
             r"cells 'method=pgsd method.exact.alpha=0.1' and 'method=pgsd method.exact.alpha=0.2'"
             r" have the same resolved config",
         ),
-        ({"axes": {"method": ["pgsd", "magic"]}}, r"cell 'method=magic': method: unknown estim"),
+        ({"axes": {"method": ["pgsd", "magic"]}}, r"cell 'method=magic': methods: unknown estim"),
         ({"axes": {"seeds": [0]}}, r"cell 'method=pgsd seeds=0': seeds: expected a positive"),
         ({"axes": {"H": [5]}, "labels": {"H": ["a", "b"]}}, r"labels\.H: expected one label per"),
         ({"axes": {"H": [5]}, "labels": {"S": ["a"]}}, r"labels\.S: no axis 'S' to label"),

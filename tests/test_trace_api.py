@@ -1,5 +1,5 @@
-"""The trace API: the same gradient and update as the core PGSD and learner; clear errors on bad
-windows; a NaN never reaches theta."""
+"""The trace API: the gradient of a hand loop of Algorithm 1 and the jitted learner's update;
+clear errors on bad windows; a NaN never reaches theta."""
 
 from __future__ import annotations
 
@@ -8,13 +8,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
+from conftest import algorithm1_gradient
 
-from pgsd_jax import costs
+from pgsd_jax.core import costs
+from pgsd_jax.core.rollout import rollout
 from pgsd_jax.estimators import pgsd as pgsd_est
-from pgsd_jax.estimators.pgsd import pgsd_gradient
-from pgsd_jax.learn import init_state, update
-from pgsd_jax.rollout import rollout
-from pgsd_jax.trace_api import TraceUpdater
+from pgsd_jax.interop.trace_api import TraceUpdater
+from pgsd_jax.learning.learn import init_state, update
 
 
 def _updater(problem, alpha=0.05, **kw):
@@ -38,14 +38,19 @@ def linear_trace(linear_problem):
     return theta, trace
 
 
-def test_gradient_equals_core_pgsd_on_the_same_window(linear_problem, linear_trace):
+def test_gradient_and_update_equal_a_hand_loop_of_algorithm_1(linear_problem, linear_trace):
     theta, trace = linear_trace
     upd = _updater(linear_problem)
     out = upd.update(theta, upd.init(theta), *_window(trace), t0=37, u_prev=trace.u_prev)
-    core = pgsd_gradient(linear_problem.S, linear_problem.cost, linear_problem.cost_params, trace)
-    np.testing.assert_allclose(out.g, core, rtol=1e-6, atol=1e-9)
-    assert float(jnp.abs(core).max()) > 1e-3  # a real, nonzero gradient
-    np.testing.assert_allclose(out.theta, theta - 0.05 * core, rtol=1e-6, atol=1e-9)
+    cp = linear_problem.cost_params
+    Q, R = np.asarray(cp["Q"]), np.asarray(cp["R"])
+    hand = algorithm1_gradient(
+        linear_problem.S, lambda t: Q, lambda t: R, trace.s, trace.ref, trace.u, trace.phi,
+        t=37 + np.arange(6),
+    )  # fmt: skip
+    assert np.abs(hand).max() > 1e-3  # a real, nonzero gradient
+    np.testing.assert_allclose(out.g, hand, rtol=1e-5, atol=1e-6 * np.abs(hand).max())
+    np.testing.assert_allclose(out.theta, theta - 0.05 * hand, rtol=1e-6, atol=1e-8)
 
 
 def test_update_equals_one_step_of_the_jitted_learner(linear_problem):
@@ -72,15 +77,20 @@ def test_update_equals_one_step_of_the_jitted_learner(linear_problem):
 def test_time_varying_weights_are_read_at_t0():
     # Q alternates between two rows: the step index matters, so t0 must be used.
     Q = np.array([[1.0, 0.0], [0.0, 3.0]])
-    upd = TraceUpdater(np.eye(2), optax.sgd(1.0), Q=Q, R=[0.1, 0.1])
+    R = np.array([0.1, 0.1])
+    upd = TraceUpdater(np.eye(2), optax.sgd(1.0), Q=Q, R=R)
     rng = np.random.default_rng(0)
     s, u, phi = rng.normal(size=(4, 2)), rng.normal(size=(3, 2)), rng.normal(size=(3, 3))
     theta = np.zeros((3, 2))
+    for t0 in (0, 1, 6):
+        g = upd.update(theta, upd.init(theta), s, u, phi, t0=t0).g
+        hand = algorithm1_gradient(
+            np.eye(2), lambda t: Q[t % 2], lambda t: R, s, np.zeros_like(s), u, phi,
+            t=t0 + np.arange(4),
+        )  # fmt: skip
+        np.testing.assert_allclose(g, hand, rtol=1e-5, atol=1e-6, err_msg=f"t0={t0}")
     g0 = upd.update(theta, upd.init(theta), s, u, phi, t0=0).g
     g1 = upd.update(theta, upd.init(theta), s, u, phi, t0=1).g
-    trace = upd.window(theta, s, u, phi, t0=1)
-    core = pgsd_gradient(upd.S, upd.cost, upd.cost_params, trace)
-    np.testing.assert_allclose(g1, core, rtol=1e-6)
     assert not np.allclose(g0, g1)
 
 

@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import jax
 import numpy as np
+import pytest
 
-from pgsd_jax import cli, config, experiment, tune
+from pgsd_jax import cli
+from pgsd_jax.experiments import config, experiment, tune
 
 CONFIG = """\
 # a linear test experiment
@@ -27,6 +29,7 @@ alpha = 2.0
 """
 
 
+@pytest.mark.slow  # learning runs over a grid of step sizes
 def test_grid_scores_equal_separate_runs_and_diverged_cells_are_out(tmp_path):
     path = tmp_path / "lin.toml"
     path.write_text(CONFIG)
@@ -58,6 +61,7 @@ def test_stable_step_sizes_stay_a_grid_point_below_the_first_divergence():
     assert tune.pick({0.0: (1.0, np.inf, 2)}) is None
 
 
+@pytest.mark.slow  # learning runs over a grid of step sizes
 def test_an_edge_optimum_extends_the_grid_and_the_choice_is_written(tmp_path, capsys):
     path = tmp_path / "lin.toml"
     path.write_text(CONFIG)
