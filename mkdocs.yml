@@ -20,6 +20,7 @@ nav:
       - "Arm baselines (Fig. 4, 5)": tasks/baselines.md
       - RC car: tasks/car.md
       - Quadruped jump: tasks/quadruped.md
+      - Any MuJoCo model: tasks/mjcf.md
   - Signed vs exact gradients: signed-vs-exact.md
   - Interop: interop.md
   - Performance: performance.md

@@ -20,6 +20,7 @@ _BUILT_IN = {
     "arm": "envs.arm",
     "car": "envs.car",
     "linear": "envs.linear",
+    "mjcf": "envs.mjcf",
     "quadruped": "envs.quadruped",
 }
 _added: dict[str, ModuleType | str] = {}

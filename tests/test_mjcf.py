@@ -1,0 +1,213 @@
+"""The generic MJCF task: structural S, bad models, the arm through the generic path, and the
+exact gradient against float64 central differences."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+import envs.arm as arm
+import envs.mjcf as mjcf
+from pgsd_jax import make_estimator, make_learner
+from pgsd_jax.core.rollout import replay_cost, rollout
+from pgsd_jax.estimators.exact import exact_gradient
+from pgsd_jax.experiments import config as experiment_config
+
+THREE = """<mujoco>
+  <option timestep="0.01" integrator="Euler"><flag contact="disable"/></option>
+  <worldbody>
+    <body name="a"><joint name="j0" type="hinge" axis="0 1 0"/>
+      <geom type="capsule" fromto="0 0 0 0 0 -0.3" size="0.02" mass="1"/>
+      <body name="b" pos="0 0 -0.3"><joint name="j1" type="hinge" axis="0 1 0"/>
+        <geom type="capsule" fromto="0 0 0 0 0 -0.3" size="0.02" mass="0.5"/>
+        <body name="c" pos="0 0 -0.3"><joint name="j2" type="slide" axis="0 0 1"/>
+          <geom type="sphere" size="0.03" mass="0.2"/><site name="tip"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor name="m2" joint="j2" gear="3"/>
+    <motor name="m0" joint="j0" gear="-2"/>
+    <position name="p1" joint="j1" kp="5"/>
+  </actuator>
+</mujoco>"""
+
+
+def _write(tmp_path, text, name="model.xml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return str(path)
+
+
+def test_structural_S_reads_gear_and_gain_signs(tmp_path):
+    mj_model = mjcf.load_mujoco(_write(tmp_path, THREE))
+    st = mjcf.structure(mj_model)
+    assert st.names == ("j0", "j1", "j2")
+    # actuators m2 -> j2 (gear +3), m0 -> j0 (gear -2), p1 -> j1 (gain kp = +5)
+    expected = np.array(
+        [[0, -1, 0], [0, 0, 1], [1, 0, 0], [0, -1, 0], [0, 0, 1], [1, 0, 0]], np.float32
+    )
+    np.testing.assert_array_equal(mjcf.structural_S(st), expected)
+    np.testing.assert_array_equal(st.G, [3.0, -2.0, 5.0])
+
+
+def test_pd_start_follows_the_inertia_rule(tmp_path):
+    cfg = mjcf.Config(
+        xml=_write(
+            tmp_path,
+            THREE.replace('<position name="p1" joint="j1" kp="5"/>', '<motor joint="j1"/>'),
+        )
+    )
+    sp = mjcf.spec(cfg)
+    qpos = sp.qpos0.copy()
+    qpos[sp.st.qadr] = sp.ref_q[0]
+    M = mjcf.model.joint_inertia(sp.mj_model, qpos, sp.st)
+    w = 2 * np.pi * cfg.pd_frequency
+    # column m0 (gear -2) drives j0 (row 0): -Kp a_q / G
+    np.testing.assert_allclose(sp.theta0[0, 1], -M[0] * w**2 * sp.scale[0, 0] / -2.0, rtol=1e-6)
+    np.testing.assert_allclose(sp.theta0[3, 1], -2 * M[0] * w * sp.scale[1, 0] / -2.0, rtol=1e-6)
+    lo, hi = sp.mj_model.jnt_range[sp.st.joints].T
+    assert np.isfinite(mjcf.pd_start_cost(sp, cfg))
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        (
+            "<mujoco><worldbody><body><joint/><geom size='.1'/></body></worldbody></mujoco>",
+            "no actuators",
+        ),
+        (
+            """<mujoco><worldbody><body><joint name='h'/><geom size='.1'/><site name='s'/></body>
+            </worldbody><actuator><general site='s' gear='0 0 1 0 0 0'/></actuator></mujoco>""",
+            "transmits through a site",
+        ),
+        (
+            """<mujoco><worldbody><body><freejoint name='f'/><geom size='.1'/></body></worldbody>
+            <actuator><motor name='push' joint='f'/></actuator></mujoco>""",
+            "actuator 'push' drives joint 'f', a free joint",
+        ),
+        (
+            """<mujoco><worldbody><body><joint name='h'/><geom size='.1'/>
+            <body pos='0 0 -1'><joint name='g'/><geom size='.1'/></body></body></worldbody>
+            <tendon><fixed name='t'><joint joint='h' coef='1'/><joint joint='g' coef='1'/>
+            </fixed></tendon><actuator><motor name='tm' tendon='t'/></actuator></mujoco>""",
+            "actuator 'tm' transmits through a tendon",
+        ),
+        ("<mujoco><worldbody><body></mujoco>", "MuJoCo cannot load"),
+        (THREE, "actuator 'p1' is a servo"),
+    ],
+)
+def test_bad_models_are_value_errors_naming_the_element(tmp_path, text, match):
+    with pytest.raises(ValueError, match=match):
+        mjcf.build(mjcf.Config(xml=_write(tmp_path, text)))
+
+
+def test_bad_paths_and_joints(tmp_path):
+    with pytest.raises(ValueError, match="env.xml: no such file .*nowhere.xml"):
+        mjcf.Config(xml=str(tmp_path / "nowhere.xml"))
+    with pytest.raises(ValueError, match="no installed package 'no_such_pkg_xyz'"):
+        mjcf.Config(xml="no_such_pkg_xyz:model.xml")
+    path = _write(tmp_path, THREE.replace('<motor name="m2" joint="j2" gear="3"/>', ""))
+    with pytest.raises(ValueError, match="joint 'j2' has no actuator"):
+        mjcf.build(mjcf.Config(xml=path, joints=("j0", "j1", "j2")))
+    with pytest.raises(ValueError, match="actuator 'm2' drives joint 'j2', which is not tracked"):
+        mjcf.build(mjcf.Config(xml=_write(tmp_path, THREE), joints=("j0", "j1")))
+    with pytest.raises(ValueError, match="no joint named 'elbow'"):
+        mjcf.build(mjcf.Config(xml=path, joints=("elbow",)))
+
+
+def test_shipped_configs_load():
+    for name in ("mjcf_reacher", "mjcf_pusher", "mjcf_arm"):
+        cfg = experiment_config.load(experiment_config.repo_root() / "configs" / f"{name}.toml")
+        assert cfg.task == "mjcf"
+        sp = mjcf.spec(cfg.env)  # NumPy only: structure, reference, S, theta0
+        assert sp.S.shape == (2 * len(sp.st.joints), sp.mj_model.nu)
+        lo, hi = sp.mj_model.jnt_range[sp.st.joints].T
+        limited = sp.mj_model.jnt_limited[sp.st.joints].astype(bool)
+        inside = (sp.ref_q >= lo) & (sp.ref_q <= hi)
+        assert inside[:, limited].all()
+
+
+def _arm_through_mjcf(tmp_path, **changes):
+    acfg = arm.Config()
+    P = acfg.period
+    q = arm.inverse_kinematics(arm.hand_path(acfg, np.arange(P) / P)).T  # (P, 2) float64
+    np.save(tmp_path / "arm_q.npy", q)
+    cfg = mjcf.Config(
+        xml="envs:arm/arm.xml",
+        reference=str(tmp_path / "arm_q.npy"),
+        feature_scale=acfg.feature_scale,
+        constant_feature=False,
+        pd_gains=(acfg.kp, acfg.kd),
+        noise_std=acfg.noise_std,
+        normalize_cost=False,
+        s_scale="sign",
+        diverge_cost=10.0,
+        **changes,
+    )
+    return arm.build(acfg), mjcf.build(cfg)
+
+
+@pytest.mark.slow
+def test_the_arm_through_the_generic_path_equals_the_arm_task(tmp_path):
+    a, g = _arm_through_mjcf(tmp_path)
+    for field in ("S", "theta0", "mask", "noise_std", "diverge_cost"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(g, field), err_msg=field)
+    for key in ("Q", "R"):
+        np.testing.assert_array_equal(a.cost_params[key], g.cost_params[key])
+    assert (a.task.n, a.task.m, a.task.k, a.H) == (g.task.n, g.task.m, g.task.k, g.H)
+
+    def window(problem):
+        x0 = problem.task.init(problem.params, None)
+        zero = jnp.zeros(problem.task.m)
+        trace, _ = rollout(
+            problem, problem.theta0, x0, jnp.int32(0), zero, jax.random.PRNGKey(3), 300
+        )
+        return trace
+
+    ta, tg = (jax.jit(window)(p) for p in (a, g))
+    for field in ("s", "ref", "phi", "u"):
+        np.testing.assert_allclose(
+            getattr(ta, field), getattr(tg, field), rtol=1e-5, atol=1e-6, err_msg=field
+        )
+    # PGSD learning: 40 updates of H = 5 from the same key, the arm's tuned step size.
+    learner = make_learner(make_estimator("pgsd"), optax.sgd(11.8921), n_updates=40)
+    ra, rg = (jax.jit(learner.run)(jax.random.PRNGKey(0), p) for p in (a, g))
+    np.testing.assert_allclose(ra.cost, rg.cost, rtol=1e-4, atol=1e-9)
+    np.testing.assert_allclose(ra.theta, rg.theta, rtol=1e-4, atol=1e-5)
+    assert not np.allclose(ra.theta, a.theta0)  # the update moved theta
+
+
+def _fd_gradient(problem, theta, trace, h=1e-6):
+    J = jax.jit(replay_cost)
+    g = np.zeros(theta.shape)
+    for idx in np.ndindex(*theta.shape):
+        e = jnp.zeros(theta.shape, theta.dtype).at[idx].set(h)
+        g[idx] = (J(problem, theta + e, trace) - J(problem, theta - e, trace)) / (2 * h)
+    return g / problem.H
+
+
+@pytest.mark.slow
+def test_exact_gradient_matches_float64_central_differences(tmp_path):
+    path = _write(
+        tmp_path,
+        THREE.replace('<position name="p1" joint="j1" kp="5"/>', '<motor name="m1" joint="j1"/>'),
+    )
+    with jax.enable_x64(True):
+        problem = mjcf.build(mjcf.Config(xml=path, H=3))
+        assert problem.params.model.body_mass.dtype == jnp.float64
+        theta = problem.theta0 * 1.3
+        x0 = problem.task.init(problem.params, None)
+        zero = jnp.zeros(problem.task.m, theta.dtype)
+        _, x = rollout(problem, theta, x0, jnp.int32(0), zero, jax.random.PRNGKey(1), 17)
+        trace, _ = rollout(problem, theta, x, jnp.int32(17), zero, jax.random.PRNGKey(2), problem.H)
+        assert trace.s.dtype == jnp.float64
+        fd = _fd_gradient(problem, theta, trace)
+        assert np.abs(fd).max() > 0
+        g = np.asarray(jax.jit(exact_gradient, static_argnums=3)(problem, theta, trace, "per_step"))
+        np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-9 * np.abs(fd).max())
