@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from pgsd_jax import stats
 
@@ -38,3 +39,58 @@ def test_mean_ci_by_hand_and_nan_seeds_left_out():
 def test_binned_means():
     x = np.arange(10.0).reshape(1, 10)
     np.testing.assert_allclose(stats.binned(x, 3), [[1.0, 4.0, 7.0]])
+
+
+def _seed(bin_means, width):
+    """A seed's per-step costs whose ``width``-step bins have exactly ``bin_means``."""
+    return np.repeat(np.asarray(bin_means, np.float64), width)
+
+
+def test_time_to_target_is_the_step_after_the_last_bin_not_below():
+    w, target = 10, 1.0
+    cost = np.stack(
+        [
+            _seed([5, 3, 2, 0.5, 0.4, 0.3], w),  # below from bin 3 on: step 30
+            _seed([5, 4, 3, 2, 1.5, 1.2], w),  # never below
+            _seed([5, 0.5, 0.5, 0.5, 2.0, 0.5], w),  # below at bin 1, back above at bin 4: 50
+            _seed([0.5] * 6, w),  # below from the start: 0
+            _seed([5, 1.0, 0.5, 0.5, 0.5, 0.5], w),  # a bin exactly at the target is not below
+            _seed([5, 3, 0.5, 0.5, 0.5, 0.2], w),  # below from bin 2: step 20
+        ]
+    )
+    cost[3, 7] = 4.0  # one costly step inside a cheap bin: the bin mean (0.85) stays below
+    diverged = _seed([5, 3, 0.5, 0.5, 0.5, 0.5], w)
+    diverged[42:] = np.nan  # a seed that diverged in bin 4: NaN bins are never below
+    cost = np.vstack([cost, diverged])
+    steps = stats.time_to_target(cost, target, w)
+    np.testing.assert_array_equal(steps, [30, np.nan, 50, 0, 20, 20, np.nan])
+
+
+def test_time_to_target_drops_a_trailing_partial_bin_and_checks_its_input():
+    # 25 steps in bins of 10: the last 5 (above the target) are not a bin.
+    cost = np.concatenate([np.full(10, 3.0), np.full(10, 0.1), np.full(5, 9.0)])[None]
+    np.testing.assert_array_equal(stats.time_to_target(cost, 1.0, 10), [10.0])
+    with pytest.raises(ValueError, match="cost: expected shape"):
+        stats.time_to_target(np.ones(30), 1.0, 10)
+    with pytest.raises(ValueError, match="cost: expected shape"):
+        stats.time_to_target(np.ones((2, 5)), 1.0, 10)
+    with pytest.raises(ValueError, match="bin: expected a positive integer"):
+        stats.time_to_target(np.ones((2, 30)), 1.0, 0)
+    with pytest.raises(ValueError, match="target: expected a finite number"):
+        stats.time_to_target(np.ones((2, 30)), np.nan, 10)
+
+
+def test_area_under_curve_is_the_mean_cost_over_the_run():
+    cost = np.array([[1.0, 2.0, 3.0, 6.0], [0.5, 0.5, 0.5, 0.5], [1.0, np.nan, 1.0, 1.0]])
+    np.testing.assert_allclose(stats.area_under_curve(cost), [3.0, 0.5, np.nan])
+    with pytest.raises(ValueError, match="cost: expected shape"):
+        stats.area_under_curve(np.ones((3, 0)))
+
+
+def test_common_target_is_factor_times_the_best_finite_mean():
+    assert stats.common_target({"a": 0.4, "b": 0.1, "c": np.nan}) == pytest.approx(0.2)
+    assert stats.common_target({"a": 0.4, "b": 0.1}, factor=3) == pytest.approx(0.3)
+    with pytest.raises(ValueError, match="final_means: expected at least one method"):
+        stats.common_target({"a": np.nan})
+    with pytest.raises(ValueError, match="factor: expected a positive number"):
+        stats.common_target({"a": 1.0}, factor=0)

@@ -4,12 +4,18 @@
                 without resets, finite differences): the paper's Fig. 4
     fig5.png    PGSD vs the exact gradient vs LQR: the paper's Fig. 5
     summary.md  per method: parameters, mean cost over the last pass with its 95% CI, steps to
-                stay below half the initial cost (per seed, mean with 95% CI), simulator steps per
-                update, wall time, time per update after compiling, diverged seeds
+                the common target and the mean cost over the run (per seed, mean with 95% CI
+                over the seeds that did not diverge; seeds that never reach the target counted
+                as n/a), simulator steps per update, wall time, time per update after compiling,
+                diverged seeds
 
-"Initial cost" is the initial PD controller's mean one-step cost over one evaluation pass
-(pd_eval_cost); a seed has reached half of it after the last 20-step bin whose mean cost is
-above half. Each figure is drawn when at least two of its methods are in the run.
+The common target of a run is TARGET_FACTOR (2) times the lowest mean final cost (mean one-step
+cost over the last pass) among its learning methods (controllers such as lqr do not learn: they
+are timed, but they do not set the target, which they would put out of every learner's reach on
+a short run); a seed's steps to target is the step after which
+every 20-step bin's mean cost stays below it (pgsd_jax.stats.time_to_target). The mean cost over
+the run is the area under the seed's learning curve divided by its length. Each figure is drawn
+when at least two of its methods are in the run.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from pgsd_jax.plotting import curves as plot
 FIG4 = ("pgsd", "reinforce", "reinforce_noreset", "finite_diff")
 FIG5 = ("pgsd", "exact", "lqr")
 BIN = 20
+TARGET_FACTOR = 2.0
 
 
 def _figure(out: Path, results, methods, name: str, title: str):
@@ -64,20 +71,6 @@ def figures(out: str | Path, seeds: int) -> list[Path]:
     return [p for p in made if p is not None]
 
 
-def steps_to_half(cost, initial: float, bin: int = BIN):
-    """Per seed, the step after which the cost stays at most initial / 2: the end of the last
-    bin whose mean cost is above it (0 if none); NaN if the last bin is above (never) or the seed
-    diverged. cost: (seeds, T) -> (seeds,). (Staying below, not first touching: the arm starts
-    on its path, so even the initial controller's first bins are cheap.)"""
-    per_bin = stats.binned(np.asarray(cost, np.float64), bin)
-    with np.errstate(invalid="ignore"):
-        above = ~(per_bin <= initial / 2)  # NaN (diverged) counts as above
-    n = per_bin.shape[1]
-    last_above = np.where(above.any(axis=1), n - 1 - np.argmax(above[:, ::-1], axis=1), -1)
-    out = ((last_above + 1) * bin).astype(np.float64)
-    return np.where(above[:, -1], np.nan, out)
-
-
 def _ci(x, fmt="{:.3e}"):
     mean, lo, hi = stats.mean_ci(np.asarray(x, np.float64))
     if not np.isfinite(mean):
@@ -87,24 +80,63 @@ def _ci(x, fmt="{:.3e}"):
     return f"{fmt.format(mean)} ({fmt.format(lo)}..{fmt.format(hi)})"
 
 
+def _masked_cost(results: dict, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(cost (seeds, T) with diverged seeds NaN, diverged (seeds,) bool) of method ``name``."""
+    cost = np.array(results[f"{name}_cost"], np.float64)
+    diverged = np.asarray(results[f"{name}_diverged"], bool)
+    cost[diverged] = np.nan
+    return cost, diverged
+
+
+def run_target(results: dict, methods, last: int, factor: float = TARGET_FACTOR) -> float:
+    """The run's common target: ``factor`` times the lowest mean final cost (over the last
+    ``last`` steps, seeds that did not diverge) among ``methods``."""
+    finals = {}
+    for name in methods:
+        cost, _ = _masked_cost(results, name)
+        finals[name] = stats.mean_ci(cost[:, -last:].mean(axis=1))[0]
+    if not np.isfinite(list(finals.values())).any():
+        return float("nan")  # every seed of every method diverged: no target to time
+    return stats.common_target(finals, factor)
+
+
+def speed_text(cost, diverged, target: float, bin: int = BIN) -> str:
+    """'mean (lo..hi)' of the steps to ``target`` over the seeds that reach it, and how many
+    of the seeds that did not diverge never do: '460 (440..480)', '520 (480..560); n/a 2 of 18',
+    'n/a: 18 of 18'. cost: (seeds, T) with diverged seeds NaN; diverged: (seeds,) bool."""
+    if not np.isfinite(target):
+        return "n/a (no target)"
+    steps = stats.time_to_target(cost, target, min(bin, cost.shape[1]))  # short run: one bin
+    reached = steps[~np.isnan(steps)]
+    never = int(np.sum(np.isnan(steps) & ~np.asarray(diverged, bool)))
+    live = int(np.sum(~np.asarray(diverged, bool)))
+    if not reached.size:
+        return f"n/a: {never} of {live}"
+    return _ci(reached, "{:.0f}") + (f"; n/a {never} of {live}" if never else "")
+
+
+def target_methods(meta: dict) -> list[str]:
+    """The methods that set a run's target: its learners (controllers such as lqr, planned once
+    from the model, do not learn and are timed but do not set it), or every method if none
+    learns."""
+    methods = meta["config"]["methods"]
+    return [m for m in methods if not _is_controller(meta, m)] or list(methods)
+
+
 def summary_table(results: dict, meta: dict, last: int) -> list[str]:
     """The summary's markdown table, one row per method in the run's order."""
     methods = meta["config"]["methods"]
-    initial = float(np.mean(results["pd_eval_cost"]))
+    target = run_target(results, target_methods(meta), last)
     head = (
-        f"| method | parameters | mean cost, last {last} steps (95% CI) | steps to half the "
-        "initial cost (95% CI) | simulator steps per update | wall time (s) | time per update "
-        "after compiling (ms, all seeds) | diverged seeds |"
+        f"| method | parameters | mean cost, last {last} steps (95% CI) | steps to target "
+        f"{target:.3e} (95% CI; n/a: never below) | mean cost over the run (95% CI) | "
+        "simulator steps per update | wall time (s) | time per update after compiling (ms, all "
+        "seeds) | diverged seeds |"
     )
-    lines = [head, "|" + "---|" * 8]
+    lines = [head, "|" + "---|" * 9]
     for name in methods:
-        cost = np.array(results[f"{name}_cost"], np.float64)
-        diverged = np.asarray(results[f"{name}_diverged"], bool)
-        cost[diverged] = np.nan
+        cost, diverged = _masked_cost(results, name)
         final = cost[:, -last:].mean(axis=1)
-        half = steps_to_half(cost, initial)
-        never = int(np.sum(np.isnan(half) & ~diverged))
-        half_text = _ci(half[~np.isnan(half)], "{:.0f}") + (f"; {never} never" if never else "")
         per_update = meta.get("update_time_ms", {}).get(name)
         steps = meta.get("steps_per_update", {}).get(name)
         if _is_controller(meta, name):
@@ -114,7 +146,8 @@ def summary_table(results: dict, meta: dict, last: int) -> list[str]:
             steps_text = "n/a" if steps is None else f"{steps:g}"
         lines.append(
             f"| {name} | {meta.get('n_params', {}).get(name, 'n/a')} | {_ci(final)} | "
-            f"{half_text} | {steps_text} | {meta['wall_time_s'][name]:.1f} | "
+            f"{speed_text(cost, diverged, target)} | {_ci(stats.area_under_curve(cost))} | "
+            f"{steps_text} | {meta['wall_time_s'][name]:.1f} | "
             f"{per_update_text} | {int(diverged.sum())} of {len(diverged)} |"
         )
     return lines
@@ -138,9 +171,15 @@ def write_summary(out: str | Path, last: int) -> Path:
         "",
         "Mean cost over the last pass: per seed, the mean one-step cost over the last "
         f"{last} steps, then mean and Student-t 95% CI over the seeds that did not diverge. "
-        "Steps to half the initial cost: per seed, the step after which every 20-step bin's mean "
-        "cost stays at most half the PD controller's (the arm starts on its path, so first "
-        "bins are cheap for any controller). Simulator steps per update: (1 + replays) H, "
+        f"Steps to target: the target is {TARGET_FACTOR:g} x the lowest mean final cost among "
+        "the learning methods of this run (a controller such as lqr, which does not learn, is "
+        "timed but does not set it); per seed, the step after which every "
+        f"{BIN}-step bin's mean cost stays below it (a seed that dips below and comes back above "
+        "is timed from after its last excursion), then mean and Student-t 95% CI over the seeds "
+        "that reach it; n/a: seeds (not diverged) whose last bin is not below it. Mean cost over "
+        "the run: per seed, the mean one-step cost over all steps (the area under its learning "
+        "curve divided by its length), mean and CI over the seeds that did not diverge. "
+        "Simulator steps per update: (1 + replays) H, "
         "resets, replays and finite-difference perturbations included (forward-mode tangents of "
         "the exact gradient are not steps). Wall time: the method's whole run over all seeds, "
         "compiling included; time per update: the chunks after the first, all seeds at once. "
