@@ -1,5 +1,6 @@
 """`pgsd tune`: one compiled learner over a grid of step sizes equals separate runs; the choice
-is the lowest mean cost with no diverged seed, bracketed, and written back into the config."""
+is the lowest mean cost at least the stated margin below the edge of stability (checked against
+the closed-form limit of a linear system), bracketed, and written back into the config."""
 
 from __future__ import annotations
 
@@ -38,27 +39,95 @@ def test_grid_scores_equal_separate_runs_and_diverged_cells_are_out(tmp_path):
     res = tune.tune(cfg, "pgsd", {}, seeds=2, factors=[-2, -1, 7, 8], extend=0, seed=5)
     rows = {alpha: (score, bad) for alpha, _, score, bad, _ in res["rows"]}
     assert rows[128.0][1] > 0 and rows[256.0][1] > 0 and not np.isfinite(rows[128.0][0])
-    assert len(rows) == 8  # 4 step sizes, then 4 more in quarter octaves around the best
+    # 4 step sizes, 4 filling the gap -1..7 (1.6 octaves apart), 4 refined: 12 cells.
+    assert len(rows) == 12 and res["cost"]["cells"] == 12 and res["cost"]["calls"] == 3
+    assert res["cost"]["sim_steps"] == 12 * 2 * 100  # cells x seeds x steps
+    for e in (0.6, 2.2, 3.8, 5.4):
+        assert np.isclose(list(rows), 2.0**e, rtol=1e-9).any()
     keys = jax.random.split(jax.random.PRNGKey(5), 2)
     problem = experiment.build_problem(cfg)
     for alpha in (0.25, 0.5, res["alpha"]):
         method = config.MethodConfig("pgsd", alpha=alpha)
         result, _ = experiment.learn(problem, method, keys, cfg.steps)
         np.testing.assert_allclose(rows[alpha][0], result.cost.mean(), rtol=1e-5)
-    # Refined around 0.5 (the best below the first divergence, 128); stable: below 128, less
-    # the largest of those.
-    for a in (0.5 * 2**0.375, 0.5 * 2**-0.375):  # 4 step sizes: offsets of 1/8 and 3/8 octave
-        assert np.isclose(list(rows), a, rtol=1e-9).any()
-    stable = sorted(a for a in rows if a < 128.0)[:-1]
+    # The edge: the largest step size stable below the first diverged one; the choice is at
+    # most half of it (margin 1 octave) and the lowest score there.
+    ((_, edge, first_bad),) = res["edges"]
+    assert rows[edge][1] == 0 and rows[first_bad][1] > 0
+    assert not any(edge < a < first_bad for a in rows)
+    stable = [a for a in rows if a <= edge / 2 * (1 + 1e-9)]
     assert res["alpha"] == min(stable, key=lambda a: rows[a][0])
 
 
-def test_stable_step_sizes_stay_a_grid_point_below_the_first_divergence():
+def test_choice_rules_keep_their_stated_margin_below_the_first_divergence():
     tried = {0.0: (1.0, 0.5, 0), 1.0: (2.0, 0.3, 0), 2.0: (4.0, 0.2, 1), 3.0: (8.0, 0.1, 0)}
-    assert tune.pick(tried) == 0.0  # 2.0 diverged, 1.0 is next to it, 3.0 is above it
+    assert tune.pick(tried, "next") == 0.0  # 2.0 diverged, 1.0 is next to it, 3.0 above it
+    assert tune.pick(tried, "none") == 1.0
+    assert tune.pick(tried, "octaves", 1.0) == 0.0  # edge 1.0: at most 2^-1 of it
+    tried[0.5] = (2**0.5, 0.4, 0)
+    assert tune.pick(tried, "octaves", 0.5) == 0.5 and tune.pick(tried, "octaves", 1.0) == 0.0
+    assert tune.pick(tried, "octaves", 2.0) is None  # nothing 2 octaves below the edge
+    assert tune.cap(tried, "octaves", 1.0) == 0.0 and tune.cap(tried, "next") == 0.5
     tried[2.0] = (4.0, 0.2, 0)
-    assert tune.pick(tried) == 3.0  # nothing diverged: the lowest score wins
+    assert tune.pick(tried) == 3.0  # nothing diverged: no edge, the lowest score wins
     assert tune.pick({0.0: (1.0, np.inf, 2)}) is None
+
+
+# s_{t+1} = B u_t (A = 0), open-loop features that are constant (period 1: phi = (0, 1, 1)),
+# no noise: every window's states are B v with v = theta^T phi, and PGSD's update is
+#   v <- v - alpha (phi^T phi) [c S^T Q (B v - s*) + R v],  c = (H + 1) / 2,
+# a linear recurrence, stable iff |1 - alpha mu| < 1 for every eigenvalue mu of
+# M = (phi^T phi) (c S^T Q B + R): alpha < 2 Re(mu) / |mu|^2.
+LIMIT_CONFIG = """\
+task = "linear"
+seeds = 2
+steps = 400
+methods = ["pgsd"]
+
+[env]
+A = [[0.0, 0.0], [0.0, 0.0]]
+B = [[0.1, -0.02], [0.03, -0.1]]
+features = "time"
+period = 1
+noise_std = 0.0
+
+[problem]
+theta0 = [[0.0, 0.0], [0.5, -0.3], [0.5, 0.2]]
+diverge_cost = 100.0
+
+[method.pgsd]
+alpha = 1.0
+"""
+
+
+def pgsd_stability_limit(B, S, Q, R, H: int, phi) -> float:
+    """The closed form above, in NumPy."""
+    B, S = np.asarray(B), np.asarray(S)
+    M = float(np.dot(phi, phi)) * ((H + 1) / 2 * S.T @ np.diag(Q) @ B + np.diag(R))
+    mu = np.linalg.eigvals(M)
+    return float(np.min(2 * mu.real / np.abs(mu) ** 2))
+
+
+@pytest.mark.slow  # a tuning run on the linear system
+def test_tuned_step_is_the_stated_margin_below_the_closed_form_stability_limit(tmp_path):
+    path = tmp_path / "limit.toml"
+    path.write_text(LIMIT_CONFIG)
+    cfg = config.load(path)
+    problem = experiment.build_problem(cfg)
+    S = np.asarray(problem.S)
+    np.testing.assert_array_equal(S, [[1, 0], [0, -1]])  # the linear task's S: B's signs
+    limit = pgsd_stability_limit(cfg.env.B, S, [1, 1], [0.01, 0.01], problem.H, [0, 1, 1])
+    assert 2.5 < limit < 2.7  # about 2.61: the grid 2^j brackets it between 2 and 4
+    res = tune.tune(cfg, "pgsd", {}, seeds=2, factors=range(-3, 4), extend=2, seed=0)
+    ((_, edge, first_bad),) = res["edges"]
+    # the tuner's divergences agree with the closed form, to the edge's 1/8 octave
+    assert edge < limit < first_bad and first_bad / edge < 2**0.126
+    # the choice: at most 2^-1 of the limit, and within the refinement's reach of it
+    assert res["rule"] == "octaves" and res["margin"] == 1.0
+    assert limit / 2 * 2**-0.25 < res["alpha"] <= limit / 2
+    # the older rule ("next") would allow steps up to a grid point (here 1/8 octave) below it
+    tried = {np.log2(a): (a, sc, bad) for a, _, sc, bad, _ in res["rows"]}
+    assert 0.85 * limit < 2.0 ** tune.cap(tried, "next") < limit
 
 
 @pytest.mark.slow  # learning runs over a grid of step sizes
@@ -90,3 +159,14 @@ def test_tune_rejects_bad_input(tmp_path, capsys):
     assert "--grid: expected NAME=V1,V2" in capsys.readouterr().err
     assert cli.main(["tune", str(path), "--method", "pgsd", "--grid", "sigma=0.1"]) == 2
     assert "unknown option(s) ['sigma']" in capsys.readouterr().err
+    assert cli.main(["tune", str(path), "--method", "pgsd", "--factors", "0"]) == 2
+    assert "--factors: expected at least 2 distinct exponents" in capsys.readouterr().err
+    assert cli.main(["tune", str(path), "--method", "pgsd", "--seeds", "0"]) == 2
+    assert "--seeds: expected a positive number of tuning seeds, got 0" in capsys.readouterr().err
+    assert cli.main(["tune", str(path), "--method", "pgsd", "--margin", "-1"]) == 2
+    assert "margin: expected a number of octaves >= 0, got -1.0" in capsys.readouterr().err
+    cfg = config.load(path)
+    with pytest.raises(ValueError, match=r"^factors: expected at least 2 distinct"):
+        tune.tune(cfg, "pgsd", {}, seeds=2, factors=[1, 1], extend=0, seed=0)
+    with pytest.raises(ValueError, match=r"^seeds: expected a positive number"):
+        tune.tune(cfg, "pgsd", {}, seeds=0, factors=[0, 1], extend=0, seed=0)

@@ -241,19 +241,22 @@ def suggest_windows(problem, keys, n_windows: int, steps: int):
 def window_jacobians(problem, states, perturb: float | None = None):
     """ds_du (seeds, C, H, H, n, m) of the windows ``states`` (leading axes (seeds, C)) and a
     line saying how they were taken: exact forward-mode Jacobians, or, with ``perturb`` = h,
-    central differences of replays with each control perturbed by +-h (no model needed)."""
+    central differences of replays with each control perturbed by +-h (no model needed; h ()
+    or per control (m,))."""
     if perturb is None:
         return measure(problem, {}, states)["ds_du"], "exact forward-mode Jacobians"
-    if not perturb > 0:
-        raise ValueError(f"--perturb: expected a positive step, got {perturb}")
+    h = np.asarray(perturb, np.float64)
+    if h.ndim > 1 or not np.all(h > 0):
+        raise ValueError(f"--perturb: expected a positive step, () or (m,), got {perturb}")
 
     def jac(state):
         _, k_roll, _ = jax.random.split(state.key, 3)
         trace, _ = rollout(problem, state.theta, state.x, state.t, state.u_prev, k_roll, problem.H)
-        return analysis.perturbation_jacobians(problem, state.theta, trace, perturb)
+        return analysis.perturbation_jacobians(problem, state.theta, trace, h)
 
     ds_du = np.asarray(jax.jit(jax.vmap(jax.vmap(jac)))(states))
-    return ds_du, f"central differences of replays, controls perturbed by +-{perturb}"
+    shown = f"{float(h):g}" if h.ndim == 0 else str([float(f"{x:.3g}") for x in h])
+    return ds_du, f"central differences of replays, controls perturbed by +-{shown}"
 
 
 def compare(

@@ -2,7 +2,10 @@
 :mod:`pgsd_jax.experiments.tune`.
 
     pgsd tune [CONFIG] --method M [--grid NAME=V1,V2] [--seeds 5] [--steps T] [--factors -3..3]
-              [--extend 2] [--seed S] [--set K=V] [--write]
+              [--extend 2] [--rule octaves] [--margin 1] [--seed S] [--set K=V] [--write]
+
+Prints every cell, the choice and the tuning cost (cells x seeds x steps simulator steps, wall
+time).
 """
 
 from __future__ import annotations
@@ -37,6 +40,16 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--extend", type=int, default=2, help="extensions of an edge optimum (default 2)"
     )
+    p.add_argument(
+        "--rule",
+        choices=tune.RULES,
+        default="octaves",
+        help="choice rule: 'octaves' (at most 2^-margin times the largest stable step; "
+        "default), 'next' (one grid point below the first divergence), 'none'",
+    )
+    p.add_argument(
+        "--margin", type=float, default=1.0, help="the 'octaves' rule's margin (default 1)"
+    )
     p.add_argument("--seed", type=int, help="root seed of the tuning seeds (default seed + 1000)")
     p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key"
@@ -47,22 +60,41 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     args.methods = args.method
+    seeds, args.seeds = args.seeds, None  # tuning seeds, not the config's evaluation seeds
     path, cfg = resolve_config(args)
+    args.seeds = seeds
     name = args.method
     if config.is_controller(name):
         raise ValueError(f"--method: {name} is a controller; it has no step size to tune")
     if args.seeds < 1:
-        raise ValueError(f"--seeds: expected a positive integer, got {args.seeds}")
+        raise ValueError(f"--seeds: expected a positive number of tuning seeds, got {args.seeds}")
     try:
         factors = [int(f) for f in args.factors.split(",")]
     except ValueError:
         raise ValueError(
             f"--factors: expected integers like -2,-1,0,1,2, got {args.factors!r}"
         ) from None
+    if len(set(factors)) < 2:
+        raise ValueError(
+            f"--factors: expected at least 2 distinct exponents (a grid of one step size cannot "
+            f"bracket anything), got {args.factors!r}"
+        )
+    tune.check_rule(args.rule, args.margin)
     grid = tune.parse_grid(args.grid)
     estimators.make(name, **(cfg.method[name].options | {k: v[0] for k, v in grid.items()}))
     seed = cfg.seed + tune.TUNE_SEED_OFFSET if args.seed is None else args.seed
-    res = tune.tune(cfg, name, grid, args.seeds, factors, args.extend, seed, progress_fn=err)
+    res = tune.tune(
+        cfg,
+        name,
+        grid,
+        args.seeds,
+        factors,
+        args.extend,
+        seed,
+        progress_fn=err,
+        rule=args.rule,
+        margin=args.margin,
+    )
     print(f"{'alpha':>12} {'options':<28} {'mean cost':>11} diverged")
     for alpha, options, score, bad, best in res["rows"]:
         shown = tune.format_options({k: options[k] for k in grid})
@@ -70,20 +102,38 @@ def run(args) -> int:
         print(f"{alpha:12.5g} {shown:<28} {score:11.4e} {bad}/{args.seeds}{mark}")
     chosen = {"alpha": res["alpha"]} | {k: res["options"][k] for k in grid}
     print(f"chosen for {name}: {tune.format_options(chosen)} (mean cost {res['score']:.4e})")
+    for options, stable, bad in res["edges"]:
+        shown = tune.format_options({k: options[k] for k in grid}) or "alpha"
+        if bad is None:
+            print(f"edge ({shown}): no tuning seed diverged at any step size tried")
+        else:
+            up_to = "no step size" if stable is None else f"{stable:.5g}"
+            print(f"edge ({shown}): stable up to {up_to}, a seed diverged at {bad:.5g}")
+    print(f"rule: {tune.describe_rule(res['rule'], res['margin'])}")
+    c = res["cost"]
+    print(
+        f"tuning cost: {c['cells']} cells x {c['seeds']} seeds x {c['steps']} steps = "
+        f"{c['sim_steps']:.4g} simulator steps, {c['wall_s']:.1f} s wall ({c['calls']} compiled "
+        "calls, compiles included)"
+    )
     if args.write:
         command = f"pgsd tune {path} --method {name}" + "".join(f" --grid {g}" for g in args.grid)
         if args.seeds != 5:
             command += f" --seeds {args.seeds}"
+        if args.rule != "octaves" or args.margin != 1.0:
+            command += f" --rule {args.rule}" + (
+                f" --margin {args.margin:g}" if args.rule == "octaves" else ""
+            )
         grid_text = "; ".join(f"{k} in {{{', '.join(map(str, v))}}}" for k, v in grid.items())
         text = (
             f"`{command}` chose these: the lowest mean cost over {cfg.steps} steps, averaged "
-            f"over {args.seeds} tuning seeds (root seed {seed}), among stable settings (below "
-            f"the smallest step size where a seed diverged, less the largest of those); "
-            f"step sizes "
+            f"over {args.seeds} tuning seeds (root seed {seed}), among stable settings "
+            f"({tune.describe_rule(args.rule, args.margin)}); step sizes "
             f"{cfg.method[name].alpha:g} * 2^j, j = {min(factors)}..{max(factors)}, extended "
-            f"at an edge, then refined in quarter octaves"
+            f"at an edge, the edge of stability located, then refined in quarter octaves"
             + (f"; {grid_text}" if grid_text else "")
-            + f". Mean cost of the choice: {res['score']:.3e}."
+            + f". Mean cost of the choice: {res['score']:.3e}. Tuning cost: "
+            f"{res['cost']['sim_steps']:.3g} simulator steps, {res['cost']['wall_s']:.0f} s."
         )
         comment = textwrap.wrap(text, 100 - len(tune.COMMENT))
         tune.write_method_table(path, name, chosen, comment)

@@ -8,13 +8,21 @@ cause any divergence issues". Here that is a grid search:
     cells    every (alpha, options), each run on --seeds tuning seeds for the config's steps
     score    the mean one-step cost over the whole run (the area under the learning curve: low
              when the cost falls fast and stays low), averaged over seeds
-    stable   below the smallest step size at which a tuning seed diverged, and not the largest
-             of those (a margin: the final run has more seeds than the tuning)
     bracket  if the best alpha below the first divergence is the largest or smallest tried (or
              even the smallest diverged), the grid extends by as many factors of 2 on that side
              (at most --extend times)
-    refine   then the same number of step sizes in quarter octaves (2^(1/4)) around that best
+    edge     the gap between the largest step size stable on every tuning seed and the first
+             diverged one is filled with as many step sizes, evenly in octaves (1/8 octave
+             apart for 7): the edge of stability, located
+    stable   the choice rule (--rule, --margin; :func:`pick`). Default "octaves" with margin 1:
+             at most 2^-1 times the edge, so the chosen step keeps a stated factor from the
+             largest step every tuning seed survived (the final run has more seeds than the
+             tuning). "next" (the older rule): one grid point below the first divergence
+    refine   the same number of step sizes in quarter octaves around the best stable one,
+             shifted down so that none exceeds the rule's cap
     choice   the lowest score among stable cells (after refining), over all option settings
+    cost     cells x seeds x steps simulator steps and the wall time, returned and printed: a
+             method that needs a bigger search is more expensive to use
 
 Tuning seeds come from root seed ``cfg.seed + 1000`` (``--seed``), not the experiment's, so the
 final run is not scored on the seeds it was tuned on. All alphas of one option setting share one
@@ -90,31 +98,123 @@ def parse_grid(items) -> dict[str, list]:
     return grid
 
 
-def pick(tried: dict, margin: bool = True) -> float | None:
-    """The exponent with the lowest score among stable ones, or None. tried: exponent ->
-    (alpha, score, diverged seeds). Stable: below the smallest step size at which any tuning
-    seed diverged and, with ``margin``, not the largest of those (against seeds the tuning did
-    not see); all are stable when none diverged."""
+RULES = ("octaves", "next", "none")
+"""Choice rules: which tried step sizes count as stable (see :func:`pick`)."""
+
+
+def check_rule(rule: str, margin: float) -> None:
+    """ValueError naming the field for an unknown rule or a negative margin."""
+    if rule not in RULES:
+        raise ValueError(f"rule: expected one of {list(RULES)}, got {rule!r}")
+    if not (np.isfinite(margin) and margin >= 0):
+        raise ValueError(f"margin: expected a number of octaves >= 0, got {margin}")
+
+
+def _edge(tried: dict) -> tuple[float | None, float | None]:
+    """(largest exponent below the first diverged one, first diverged exponent); None where
+    there is none. tried: exponent -> (alpha, score, diverged seeds)."""
     exps = sorted(tried)
     bad = [j for j in exps if tried[j][2] > 0]
-    ok = exps if not bad else [j for j in exps if j < bad[0]][: -1 if margin else None]
+    if not bad:
+        return (exps[-1] if exps else None), None
+    below = [j for j in exps if j < bad[0]]
+    return (below[-1] if below else None), bad[0]
+
+
+def describe_rule(rule: str, margin: float) -> str:
+    """The rule in words, for printing and for the config comment."""
+    if rule == "octaves":
+        return (
+            f"at most 2^-{margin:g} times the largest step size stable on every tuning seed "
+            "below the first one where a seed diverged"
+        )
+    if rule == "next":
+        return "below the smallest step size where a seed diverged, less the largest of those"
+    return "below the smallest step size where a seed diverged"
+
+
+def cap(tried: dict, rule: str = "octaves", margin: float = 1.0) -> float:
+    """The largest exponent the rule allows (inf when no tuning seed diverged anywhere)."""
+    stable, first_bad = _edge(tried)
+    if first_bad is None:
+        return np.inf
+    if stable is None:
+        return -np.inf
+    if rule == "octaves":
+        return stable - margin
+    if rule == "next":
+        below = [j for j in sorted(tried) if j < first_bad]
+        return below[-2] if len(below) > 1 else -np.inf
+    return stable
+
+
+def pick(tried: dict, rule: str = "octaves", margin: float = 1.0) -> float | None:
+    """The exponent with the lowest score among those the rule counts as stable, or None.
+
+    tried: exponent -> (alpha, score, diverged seeds). Let e_d be the smallest exponent at which
+    any tuning seed diverged and e_s the largest tried below it (the edge). Stable is
+
+        "octaves"  j <= e_s - margin: at most 2^-margin times the largest step size that was
+                   stable on every tuning seed (the default, margin 1: half of it)
+        "next"     j < e_s: below e_d, less the largest of those (one grid point of margin;
+                   the rule before the margin was explicit)
+        "none"     j <= e_s: anything below the first divergence
+
+    and every exponent when no seed diverged (then there is no edge to keep a margin from)."""
+    check_rule(rule, margin)
+    limit = cap(tried, rule, margin)
+    ok = [j for j in sorted(tried) if j <= limit + 1e-9]
     return min(ok, key=lambda j: tried[j][1]) if ok else None
 
 
-def tune(cfg, name: str, grid: dict, seeds: int, factors, extend: int, seed: int, progress_fn=None):
-    """Run the grid for method ``name`` of ``cfg`` (module docstring). Returns a dict with the
-    choice ("alpha", "options", "score") and "rows": (alpha, options, score, diverged, chosen
-    candidate) per cell. grid: option name -> values; factors: exponents j of alpha0 * 2^j.
-    ``progress_fn(line)``, if given, gets a line of text after each option setting."""
+def tune(
+    cfg,
+    name: str,
+    grid: dict,
+    seeds: int,
+    factors,
+    extend: int,
+    seed: int,
+    progress_fn=None,
+    rule: str = "octaves",
+    margin: float = 1.0,
+):
+    """Run the grid for method ``name`` of ``cfg`` (module docstring). grid: option name ->
+    values; factors: exponents j of alpha0 * 2^j (at least two); ``rule``, ``margin``: the
+    choice rule (:func:`pick`). ``progress_fn(line)``, if given, gets a line of text after each
+    option setting.
+
+    Returns a dict: the choice ("alpha", "options", "score"), "rows": (alpha, options, score,
+    diverged, chosen) per cell, "edges": (options, largest stable alpha below the first
+    divergence or None, first diverged alpha or None) per option setting, "rule", "margin",
+    "grid", and "cost": {"cells", "seeds", "steps", "sim_steps" = cells * seeds * steps (the
+    learner's executed simulator steps; an estimator that simulates extra windows per update,
+    such as REINFORCE's K episodes or finite differences' replays, costs that many times
+    more), "wall_s" (compiles included), "calls" (compiled calls)}."""
+    check_rule(rule, margin)
+    if isinstance(seeds, bool) or not isinstance(seeds, int | np.integer) or seeds < 1:
+        raise ValueError(f"seeds: expected a positive number of tuning seeds, got {seeds!r}")
+    factors = sorted({float(f) for f in factors})
+    if len(factors) < 2:
+        raise ValueError(
+            f"factors: expected at least 2 distinct exponents (a grid of one step size "
+            f"cannot bracket anything), got {factors}"
+        )
+    if name not in cfg.method:
+        raise ValueError(f"--method: no [method.{name}] section in the config")
     method = cfg.method[name]
+    if method.alpha is None:
+        raise ValueError(f"method.{name}.alpha: expected a step size to centre the grid on")
     problem = experiment.build_problem(cfg)
     n_updates = cfg.steps // problem.H
+    if n_updates < 1:
+        raise ValueError(f"steps: expected at least H = {problem.H} steps, got {cfg.steps}")
     keys = jax.random.split(jax.random.PRNGKey(seed), seeds)
-    factors = sorted(float(f) for f in factors)
     width = len(factors)
-    fine = [(i - (width - 1) / 2) / 4 for i in range(width)]  # quarter octaves, same block size
-    rows, best_rows = [], []
+    fine = np.asarray([(i - (width - 1) / 2) / 4 for i in range(width)])  # quarter octaves
+    rows, best_rows, edges = [], [], []
     names = list(grid)
+    begin, cells, calls = time.perf_counter(), 0, 0
     for combo in itertools.product(*(grid[k] for k in names)):
         options = dict(method.options) | dict(zip(names, combo, strict=True))
         start = time.perf_counter()
@@ -122,26 +222,44 @@ def tune(cfg, name: str, grid: dict, seeds: int, factors, extend: int, seed: int
         tried: dict[float, tuple] = {}
 
         def evaluate(exps, run=run, tried=tried):
+            nonlocal cells, calls
+            exps = [float(e) for e in exps]
             alphas = method.alpha * 2.0 ** np.asarray(exps, np.float64)
             score, n_bad = scores(*jax.device_get(run(jnp.asarray(alphas), keys)))
+            cells, calls = cells + len(exps), calls + 1
             for e, a, sc, bad in zip(exps, alphas, score, n_bad, strict=True):
                 tried.setdefault(e, (float(a), float(sc), int(bad)))
 
         evaluate(factors)
         for _ in range(extend):  # bracket the optimum
-            best, exps = pick(tried, margin=False), sorted(tried)
+            best, exps = pick(tried, "none"), sorted(tried)
             if best is not None and best == exps[-1]:
                 evaluate([exps[-1] + i for i in range(1, width + 1)])
             elif best is None or best == exps[0]:  # best at the bottom, or all diverged
                 evaluate([exps[0] - i for i in range(width, 0, -1)])
             else:
                 break
-        best = pick(tried, margin=False)
-        if best is not None:  # refine around it in quarter octaves, then keep the margin
-            evaluate([best + f for f in fine])
-            best = pick(tried)
+        stable, first_bad = _edge(tried)
+        if stable is not None and first_bad is not None and first_bad - stable > 0.13:
+            # locate the edge: `width` step sizes evenly inside the gap (one compiled shape)
+            evaluate(stable + (first_bad - stable) * np.arange(1, width + 1) / (width + 1))
+        best = pick(tried, rule, margin)
+        if best is not None:  # refine around it in quarter octaves, not above the rule's cap
+            block = best + fine
+            if rule != "next":
+                block = block - max(0.0, block[-1] - cap(tried, rule, margin))
+            evaluate(block)
+            best = pick(tried, rule, margin)
         for j in sorted(tried):
             rows.append(tried[j][:1] + (options,) + tried[j][1:] + (j == best,))
+        stable, first_bad = _edge(tried)
+        edges.append(
+            (
+                options,
+                tried[stable][0] if stable is not None and first_bad is not None else None,
+                tried[first_bad][0] if first_bad is not None else None,
+            )
+        )
         if best is not None:
             best_rows.append((tried[best][0], options, tried[best][1]))
         if progress_fn is not None:
@@ -149,12 +267,30 @@ def tune(cfg, name: str, grid: dict, seeds: int, factors, extend: int, seed: int
                 f"[{name}] {format_options(dict(zip(names, combo, strict=True))) or 'alpha only'}: "
                 f"{len(tried)} step sizes x {seeds} seeds in {time.perf_counter() - start:.1f} s"
             )
+    cost = {
+        "cells": cells,
+        "seeds": seeds,
+        "steps": n_updates * problem.H,
+        "sim_steps": cells * seeds * n_updates * problem.H,
+        "wall_s": time.perf_counter() - begin,
+        "calls": calls,
+    }
     if not best_rows:
         raise ValueError(
             f"tune: every setting of {name} diverged on some seed; widen the grid (--factors)"
         )
     alpha, options, score = min(best_rows, key=lambda r: r[2])
-    return {"alpha": alpha, "options": options, "score": score, "rows": rows, "grid": grid}
+    return {
+        "alpha": alpha,
+        "options": options,
+        "score": score,
+        "rows": rows,
+        "edges": edges,
+        "grid": grid,
+        "rule": rule,
+        "margin": margin,
+        "cost": cost,
+    }
 
 
 def format_options(options: dict) -> str:
