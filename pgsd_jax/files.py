@@ -5,10 +5,16 @@ over the final name with ``os.replace`` (atomic on POSIX). Note ``np.savez("x.tm
 write ``x.tmp.npz``, so arrays are written through an open file handle instead.
 
 ``append_line`` adds one line to a log (JSON lines) in a single O_APPEND write.
+
+Paths written in config files (:func:`package_file`, :func:`anchored`): ``PKG:REL`` names REL
+inside the folder of the installed package PKG (``gymnasium:envs/mujoco/assets/reacher.xml``),
+so a config can point at a package's data without a copy; any other relative path is relative
+to the folder of the file that names it.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import io
 import json
 import os
@@ -83,3 +89,30 @@ def _plain(o):
 def load_npz(path: str | Path) -> dict[str, np.ndarray]:
     with np.load(path) as z:
         return {k: z[k] for k in z.files}
+
+
+def _package_head(path: str) -> str | None:
+    head, sep, _ = path.partition(":")
+    # "C:" (one letter) stays a drive letter; "pkg.sub:" is a package
+    return head if sep and len(head) > 1 and head.replace(".", "_").isidentifier() else None
+
+
+def package_file(path: str, field: str = "path") -> Path | None:
+    """The file named by ``PKG:REL`` (REL inside the installed package PKG's folder), or None
+    when ``path`` is a plain path. ValueError naming ``field`` when PKG is not installed."""
+    head = _package_head(path)
+    if head is None:
+        return None
+    spec = importlib.util.find_spec(head)
+    if spec is None or not spec.submodule_search_locations:
+        raise ValueError(f"{field}: {path!r}: no installed package {head!r}")
+    return Path(list(spec.submodule_search_locations)[0]) / path.partition(":")[2]
+
+
+def anchored(path, folder: str | Path):
+    """``path`` as read from a file in ``folder``: a relative plain path joined to ``folder``;
+    ``PKG:REL``, absolute paths, empty strings and non-strings unchanged (their checks come
+    later, with the field's name)."""
+    if not isinstance(path, str) or not path or _package_head(path) is not None:
+        return path
+    return path if Path(path).is_absolute() else str(Path(folder) / path)

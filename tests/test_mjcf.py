@@ -15,6 +15,7 @@ from pgsd_jax import make_estimator, make_learner
 from pgsd_jax.core.rollout import replay_cost, rollout
 from pgsd_jax.estimators.exact import exact_gradient
 from pgsd_jax.experiments import config as experiment_config
+from pgsd_jax.experiments import sweep
 
 THREE = """<mujoco>
   <option timestep="0.01" integrator="Euler"><flag contact="disable"/></option>
@@ -121,6 +122,66 @@ def test_bad_paths_and_joints(tmp_path):
         mjcf.build(mjcf.Config(xml=path, joints=("elbow",)))
 
 
+def test_bad_references_and_an_mjx_unsupported_model(tmp_path):
+    path = _write(tmp_path, THREE.replace('<position name="p1" joint="j1" kp="5"/>', ""))
+    ref = tmp_path / "q.npy"
+    np.save(ref, np.zeros((10, 3)))  # three columns for the two tracked joints j0, j2
+    with pytest.raises(ValueError, match=r"env.reference: expected a table .*nj=2.*\(10, 3\)"):
+        mjcf.spec(mjcf.Config(xml=path, reference=str(ref)))
+    limited = path.replace("model.xml", "limited.xml")
+    text = THREE.replace('type="slide" axis="0 0 1"', 'type="slide" axis="0 0 1" range="-0.1 0.1"')
+    _write(tmp_path, text.replace('<position name="p1" joint="j1" kp="5"/>', ""), "limited.xml")
+    q = np.zeros((10, 2))
+    q[7, 1] = 0.25  # j2 (slide, range +-0.1) at 0.25 m in row 7
+    np.save(ref, q)
+    with pytest.raises(ValueError, match=r"row 7 puts joint 'j2' at 0.25, outside its range"):
+        mjcf.spec(mjcf.Config(xml=limited, reference=str(ref)))
+    # the PGS solver is MuJoCo C's only: MJX refuses it when the model is put on the device
+    pgs = _write(tmp_path, open(path).read().replace("integrator=", 'solver="PGS" integrator='))
+    with pytest.raises(ValueError, match=r"MJX does not support .*mjSOL_PGS.*backend = 'native'"):
+        mjcf.build(mjcf.Config(xml=pgs))
+
+
+def test_a_pd_start_that_does_not_track_is_an_error_with_its_gains(tmp_path):
+    path = _write(tmp_path, THREE.replace('<position name="p1" joint="j1" kp="5"/>', ""))
+    # negative damping is refused by the config; a 1000 Hz PD start on a 100 Hz model explodes
+    with pytest.raises(ValueError, match=r"env.pd_frequency: the PD start does not track"):
+        mjcf.build(mjcf.Config(xml=path, pd_frequency=1000.0))
+
+
+def test_relative_paths_in_a_config_are_relative_to_its_folder(tmp_path, monkeypatch):
+    folder = tmp_path / "robot"
+    folder.mkdir()
+    _write(folder, THREE.replace('<position name="p1" joint="j1" kp="5"/>', ""))
+    np.save(folder / "q.npy", np.zeros((8, 2)))
+    (folder / "exp.toml").write_text(
+        'task = "mjcf"\nmethods = ["pgsd"]\n[env]\nxml = "model.xml"\nreference = "q.npy"\n'
+        "[method.pgsd]\nalpha = 0.01\n"
+    )
+    monkeypatch.chdir(tmp_path)  # neither file is in the working directory
+    cfg = experiment_config.load("robot/exp.toml")
+    assert cfg.env.xml == str(folder.resolve() / "model.xml")
+    assert cfg.env.reference == str(folder.resolve() / "q.npy")
+    # --set values are command-line paths: relative to the working directory
+    with pytest.raises(ValueError, match="env.xml: no such file 'model.xml'"):
+        experiment_config.load("robot/exp.toml", ("env.xml=model.xml",))
+    # PKG:REL paths stay as they are
+    cfg = experiment_config.load("robot/exp.toml", ('env.xml="envs:arm/arm.xml"',))
+    assert cfg.env.xml == "envs:arm/arm.xml"
+    # A sweep: its base config's paths relative to that config, axis paths to the sweep's folder
+    (folder / "other").mkdir()
+    _write(folder / "other", THREE.replace('<position name="p1" joint="j1" kp="5"/>', ""))
+    (tmp_path / "sweep.toml").write_text(
+        'base = "robot/exp.toml"\n[axes]\nmethod = ["pgsd"]\n'
+        '"env.xml" = ["robot/model.xml", "robot/other/model.xml"]\n'
+    )
+    monkeypatch.chdir(folder)
+    cells = sweep.load(tmp_path / "sweep.toml").cells
+    got = sorted(c.config.env.xml for c in cells)
+    assert got == [str(folder.resolve() / "model.xml"), str(folder.resolve() / "other/model.xml")]
+    assert all(c.config.env.reference == str(folder.resolve() / "q.npy") for c in cells)
+
+
 def test_shipped_configs_load():
     for name in ("mjcf_reacher", "mjcf_pusher", "mjcf_arm"):
         cfg = experiment_config.load(experiment_config.repo_root() / "configs" / f"{name}.toml")
@@ -181,6 +242,12 @@ def test_the_arm_through_the_generic_path_equals_the_arm_task(tmp_path):
     np.testing.assert_allclose(ra.cost, rg.cost, rtol=1e-4, atol=1e-9)
     np.testing.assert_allclose(ra.theta, rg.theta, rtol=1e-4, atol=1e-5)
     assert not np.allclose(ra.theta, a.theta0)  # the update moved theta
+    # The generic task on native MuJoCo C (env.backend = "native"): same updates, physics that
+    # agree with MJX to ~1e-6, so the same curve (as tests/test_native.py for the arm task).
+    native = _arm_through_mjcf(tmp_path, backend="native")[1]
+    rn = jax.jit(learner.run)(jax.random.PRNGKey(0), native)
+    np.testing.assert_allclose(rn.cost, ra.cost, rtol=5e-3, atol=1e-8)
+    np.testing.assert_allclose(rn.theta, ra.theta, atol=2e-3 * np.abs(ra.theta - a.theta0).max())
 
 
 def _fd_gradient(problem, theta, trace, h=1e-6):

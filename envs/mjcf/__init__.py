@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -50,8 +50,11 @@ __all__ = ["Config", "build", "load_native", "make_task", "structural_S", "struc
 class Config:
     """The [env] table of an ``task = "mjcf"`` config."""
 
+    PATH_FIELDS: ClassVar[tuple[str, ...]] = ("xml", "reference")
+    """Fields naming files: in a config file, relative paths are relative to its folder."""
+
     xml: str = "envs:arm/arm.xml"
-    """The MJCF: a path (relative ones against the current working directory) or PKG:REL, REL
+    """The MJCF: a path (in a config file, relative to the file's folder) or PKG:REL, REL
     inside the installed package PKG (``gymnasium:envs/mujoco/assets/reacher.xml``)."""
     joints: tuple[str, ...] = ()
     """Tracked joints by name; empty: every hinge/slide joint an actuator drives."""
@@ -206,6 +209,16 @@ def _reference(mj_model, st, qpos0, cfg: Config) -> tuple[np.ndarray, np.ndarray
                 f"env.reference: expected a table (P >= 4, nj={nj} joints {list(st.names)}), "
                 f"got shape {q.shape}"
             )
+        for i in np.flatnonzero(limited):
+            out = np.flatnonzero((q[:, i] < lo[i]) | (q[:, i] > hi[i]))
+            if out.size:
+                r = int(out[0])
+                raise ValueError(
+                    f"env.reference: row {r} puts joint {st.names[i]!r} at {q[r, i]:.4g}, "
+                    f"outside its range [{lo[i]:.4g}, {hi[i]:.4g}] ({out.size} rows outside)"
+                )
+        if not np.isfinite(q).all():
+            raise ValueError(f"env.reference: {str(file)!r} holds non-finite values")
         return q, np.maximum(np.abs(q - q.mean(0)).max(0), 1e-6)
     if cfg.amplitude and len(cfg.amplitude) != nj:
         raise ValueError(
@@ -399,7 +412,14 @@ def build(cfg: Config) -> Problem:
         S = S * np.float32(np.sqrt(2 * c0)) * p_gain[None, :].astype(np.float32)
     if cfg.backend == "mjx":
         m = _mjx.mjx()
-        model = m.put_model(mj_model)
+        try:
+            model = m.put_model(mj_model)
+        except NotImplementedError as err:
+            raise ValueError(
+                f"env.xml: MJX does not support a feature of {cfg.xml}: {err or type(err).__name__}"
+                "; env.backend = 'native' runs it (MuJoCo C) for the model-free methods "
+                "(pgsd, reinforce, finite_diff)"
+            ) from None
         data0 = m.make_data(model)
         step = _step_mjx
     else:

@@ -11,12 +11,13 @@ actuator drives them. Plain NumPy and MuJoCo C; nothing here compiles.
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 from typing import NamedTuple
 
 import mujoco
 import numpy as np
+
+from pgsd_jax.files import package_file
 
 _JOINT = (int(mujoco.mjtTrn.mjTRN_JOINT), int(mujoco.mjtTrn.mjTRN_JOINTINPARENT))
 _TRN_NAMES = {int(v): k[6:].lower() for k, v in mujoco.mjtTrn.__members__.items()}  # mjTRN_
@@ -27,17 +28,12 @@ _TRACKABLE = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)
 def resolve(path: str, field: str = "env.xml") -> Path:
     """The file named by ``path``: ``PKG:REL`` is REL inside the installed package PKG's folder
     (``gymnasium:envs/mujoco/assets/reacher.xml``, ``envs:arm/arm.xml``); anything else is a
-    path, relative ones against the current working directory. ValueError if it is no file."""
+    path (a config file's relative paths are joined to its folder when it is read,
+    :func:`pgsd_jax.files.anchored`; others are relative to the working directory). ValueError
+    if it is no file."""
     if not isinstance(path, str) or not path:
         raise ValueError(f"{field}: expected the path of an MJCF file, got {path!r}")
-    head, sep, rest = path.partition(":")
-    if sep and len(head) > 1 and head.replace(".", "_").isidentifier():
-        spec = importlib.util.find_spec(head)
-        if spec is None or not spec.submodule_search_locations:
-            raise ValueError(f"{field}: {path!r}: no installed package {head!r}")
-        file = Path(list(spec.submodule_search_locations)[0]) / rest
-    else:
-        file = Path(path)
+    file = package_file(path, field) or Path(path)
     if not file.is_file():
         raise ValueError(f"{field}: no such file {str(file)!r} (from {path!r})")
     return file

@@ -37,7 +37,7 @@ def resolve_config(args):
     """(path, ExperimentConfig): args.config (or the default) with --set, --seeds, --steps and
     --methods applied, validated."""
     path = Path(args.config) if args.config else config.default_config_path()
-    raw = config.load_raw(path)
+    raw = config.anchor_paths(config.load_raw(path), path.resolve().parent)
     for item in args.set:
         config.set_override(raw, item)
     if getattr(args, "seeds", None) is not None:

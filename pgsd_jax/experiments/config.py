@@ -30,7 +30,7 @@ from typing import Any
 import optax
 
 import envs
-from pgsd_jax import estimators
+from pgsd_jax import estimators, files
 from pgsd_jax._checks import check_fields, check_finite, check_positive, check_type
 from pgsd_jax.learning import controllers
 
@@ -339,9 +339,26 @@ def _toml_where(err: tomllib.TOMLDecodeError, text: bytes) -> str:
     return f": {message}"
 
 
+def anchor_paths(raw: dict, folder: str | Path, keys=None) -> dict:
+    """``raw`` with the task's file fields (its ``Config.PATH_FIELDS``, e.g. the MJCF task's
+    ``xml`` and ``reference``; only those in ``keys`` if given) joined to ``folder`` where they
+    are relative plain paths (:func:`pgsd_jax.files.anchored`), so a config names files next to
+    itself. An unknown task is left for :func:`from_dict` to report."""
+    task = raw.get("task", ExperimentConfig.task)
+    env = raw.get("env")
+    if not isinstance(task, str) or task not in envs.names() or not isinstance(env, dict):
+        return raw
+    fields = set(getattr(envs.load(task).Config, "PATH_FIELDS", ()))
+    fields &= set(fields if keys is None else keys)
+    anchored = {k: files.anchored(v, folder) for k, v in env.items() if k in fields}
+    return {**raw, "env": {**env, **anchored}}
+
+
 def load(path: str | Path, overrides: tuple[str, ...] = ()) -> ExperimentConfig:
-    """Load and validate a TOML experiment config, applying ``--set`` style overrides."""
-    raw = load_raw(path)
+    """Load and validate a TOML experiment config, applying ``--set`` style overrides. The
+    task's file fields in the config are relative to its folder (:func:`anchor_paths`); those
+    given with ``--set`` are relative to the working directory, as on any command line."""
+    raw = anchor_paths(load_raw(path), Path(path).resolve().parent)
     for item in overrides:
         set_override(raw, item)
     return from_dict(raw)

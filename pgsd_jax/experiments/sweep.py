@@ -174,9 +174,12 @@ def from_dict(raw: dict, base_dir: str | Path = ".", overrides: tuple[str, ...] 
     if unknown:
         raise ValueError(f"sweep: unknown key(s) {unknown}; expected some of {list(SECTIONS)}")
     base = raw.get("base", {})
-    if isinstance(base, str):
-        base = config.load_raw(Path(base_dir) / base)
-    elif not isinstance(base, dict):
+    if isinstance(base, str):  # file fields relative to the base config's folder
+        file = Path(base_dir) / base
+        base = config.anchor_paths(config.load_raw(file), file.resolve().parent)
+    elif isinstance(base, dict):  # ... or to the sweep file's, for an inline [base]
+        base = config.anchor_paths(base, Path(base_dir).resolve())
+    else:
         raise ValueError(f"base: expected a config path or a [base] table, got {base!r}")
     base = copy.deepcopy(base)
     for key, value in _flatten_set(raw.get("set", {})).items():
@@ -200,6 +203,13 @@ def from_dict(raw: dict, base_dir: str | Path = ".", overrides: tuple[str, ...] 
         for axis in grid:
             if axis != "method":
                 target(axis, "m")
+        for axis, values in grid.items():  # file fields as axes: relative to the sweep's folder
+            if axis.startswith("env."):
+                key, folder = axis[4:], Path(base_dir).resolve()
+                one = [
+                    config.anchor_paths({**base, "env": {key: v}}, folder, [key]) for v in values
+                ]
+                grid[axis] = [raw_one["env"][key] for raw_one in one]
     labels = _flatten(raw.get("labels", {}), "labels")
     for axis, names in labels.items():
         sizes = {len(g[axis]) for g in grids if axis in g}
