@@ -1,10 +1,25 @@
-"""Loading MJCF models into MJX quietly (shared by the MJX tasks)."""
+"""Loading MJCF models into MJX quietly (shared by the MJX tasks), and the XLA flag deep
+kinematic trees need.
+
+XLA:CPU's fusion emitters (jax 0.10.2) fuse MJX's forward kinematics, a chain of quaternion
+products down the body tree, into kernels that recompute the chain, exponentially in its depth.
+Measured here (2 cores; ``python scripts/bench.py --only mjcf_chain``: a hinge chain's MJX step
+vmapped over 20 seeds, default flags -> ``--xla_cpu_use_fusion_emitters=false``):
+
+    depth  2: 1.74 -> 1.43 ms    4: 0.97 -> 0.67    6: 23.6 -> 0.91    8: 4046 -> 1.87
+    depth 10: 5058 -> 0.81 ms;   gymnasium's Pusher (depth 10), one step: 60 -> 2.2 ms
+
+The flag has a price on shallow models: the quadruped's PGSD learner (depth 3) ran at 96 -> 26
+env steps/s. So it is asked for by depth (:func:`xla_flags`), and only before JAX starts (the
+``pgsd`` command reads the config first, :mod:`pgsd_jax.experiments.runtime`).
+"""
 
 from __future__ import annotations
 
 import contextlib
 import functools
 import io
+import os
 from pathlib import Path
 
 import mujoco
@@ -27,3 +42,29 @@ def load(xml_path: str | Path):
     m = mjx()
     model = m.put_model(mj_model)
     return mj_model, model, m.make_data(model)
+
+
+NO_FUSION_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
+DEEP_TREE = 6
+"""Kinematic trees this many bodies deep (or deeper) get :data:`NO_FUSION_EMITTERS`."""
+
+
+def tree_depth(mj_model) -> int:
+    """The largest number of bodies from the world to a leaf (a body on the world: 1)."""
+    depth = [0] * mj_model.nbody
+    for b in range(1, mj_model.nbody):  # parents come before children in MuJoCo's order
+        depth[b] = depth[mj_model.body_parentid[b]] + 1
+    return max(depth)
+
+
+def xla_flags(mj_model) -> tuple[str, ...]:
+    """The XLA flags MJX needs on this model: :data:`NO_FUSION_EMITTERS` for a tree at least
+    :data:`DEEP_TREE` deep (module docstring), else none."""
+    return (NO_FUSION_EMITTERS,) if tree_depth(mj_model) >= DEEP_TREE else ()
+
+
+def missing_flags(flags) -> list[str]:
+    """Those of ``flags`` whose name ``XLA_FLAGS`` does not mention (what JAX started without,
+    if it has started)."""
+    given = os.environ.get("XLA_FLAGS", "")
+    return [f for f in flags if f.split("=")[0] not in given]

@@ -3,6 +3,8 @@ exact gradient against float64 central differences."""
 
 from __future__ import annotations
 
+import warnings
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -11,11 +13,12 @@ import pytest
 
 import envs.arm as arm
 import envs.mjcf as mjcf
-from pgsd_jax import make_estimator, make_learner
+from envs import _mjx
+from pgsd_jax import cli, make_estimator, make_learner
 from pgsd_jax.core.rollout import replay_cost, rollout
 from pgsd_jax.estimators.exact import exact_gradient
 from pgsd_jax.experiments import config as experiment_config
-from pgsd_jax.experiments import sweep
+from pgsd_jax.experiments import runtime, sweep
 
 THREE = """<mujoco>
   <option timestep="0.01" integrator="Euler"><flag contact="disable"/></option>
@@ -180,6 +183,51 @@ def test_relative_paths_in_a_config_are_relative_to_its_folder(tmp_path, monkeyp
     got = sorted(c.config.env.xml for c in cells)
     assert got == [str(folder.resolve() / "model.xml"), str(folder.resolve() / "other/model.xml")]
     assert all(c.config.env.reference == str(folder.resolve() / "q.npy") for c in cells)
+
+
+def _chain(n: int) -> str:
+    bodies = "".join(
+        f"<body pos='0 0 -0.2'><joint name='j{i}' axis='0 1 0'/>"
+        "<geom type='capsule' fromto='0 0 0 0 0 -0.2' size='0.02' mass='0.1'/>"
+        for i in range(n)
+    )
+    motors = "".join(f"<motor joint='j{i}'/>" for i in range(n))
+    return (
+        "<mujoco><option><flag contact='disable'/></option><worldbody>"
+        f"{bodies}{'</body>' * n}</worldbody><actuator>{motors}</actuator></mujoco>"
+    )
+
+
+def test_deep_trees_ask_for_the_xla_flag_and_the_command_sets_it(tmp_path, monkeypatch):
+    shallow, deep = _write(tmp_path, THREE), _write(tmp_path, _chain(7), "chain.xml")
+    assert _mjx.tree_depth(mjcf.load_native(mjcf.Config(xml=shallow))) == 3
+    assert _mjx.tree_depth(mjcf.load_native(mjcf.Config(xml=deep))) == 7
+    flag = "--xla_cpu_use_fusion_emitters=false"
+    assert mjcf.xla_flags(mjcf.Config(xml=shallow)) == ()
+    assert mjcf.xla_flags(mjcf.Config(xml=deep)) == (flag,)
+    assert mjcf.xla_flags(mjcf.Config(xml=deep, backend="native")) == ()
+    # the pgsd command reads it from the config before JAX starts
+    (tmp_path / "deep.toml").write_text(
+        'task = "mjcf"\nmethods = ["pgsd"]\n[env]\nxml = "chain.xml"\n[method.pgsd]\nalpha = 1\n'
+    )
+    args = cli.build_parser().parse_args(["run", str(tmp_path / "deep.toml")])
+    assert cli.task_xla_flags(args) == (flag,)
+    args = cli.build_parser().parse_args(
+        ["run", str(experiment_config.repo_root() / "configs/arm.toml")]
+    )
+    assert cli.task_xla_flags(args) == ()
+    # ... and adds it to XLA_FLAGS unless the user named it
+    assert runtime.merged_flags("--a=1", (flag,)) == f"--a=1 {flag}"
+    mine = "--xla_cpu_use_fusion_emitters=true"
+    assert runtime.merged_flags(mine, (flag, flag)) == mine
+    # building the problem without the flag warns (JAX may have started already)
+    monkeypatch.setenv("XLA_FLAGS", "")
+    with pytest.warns(UserWarning, match="7 bodies deep.*fusion_emitters=false"):
+        mjcf.build(mjcf.Config(xml=deep))
+    monkeypatch.setenv("XLA_FLAGS", flag)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        mjcf.build(mjcf.Config(xml=deep))
 
 
 def test_shipped_configs_load():

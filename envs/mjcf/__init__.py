@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import warnings
 from typing import ClassVar, NamedTuple
 
 import jax
@@ -43,7 +44,15 @@ from pgsd_jax.core.problem import Problem, Task, make_problem
 from pgsd_jax.interop.native import native_step
 
 BACKENDS = ("mjx", "native")
-__all__ = ["Config", "build", "load_native", "make_task", "structural_S", "structure"]
+__all__ = [
+    "Config",
+    "build",
+    "load_native",
+    "make_task",
+    "structural_S",
+    "structure",
+    "xla_flags",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -356,6 +365,13 @@ def _native_step(cfg: Config):
     return native_step(load_native(cfg))
 
 
+def xla_flags(cfg: Config) -> tuple[str, ...]:
+    """XLA flags this model's MJX step needs, to be set before JAX starts (``pgsd`` does):
+    ``--xla_cpu_use_fusion_emitters=false`` for a kinematic tree 6 or more bodies deep
+    (:mod:`envs._mjx`: 60 -> 2.2 ms per step on the Pusher). None on ``backend = "native"``."""
+    return _mjx.xla_flags(load_native(cfg)) if cfg.backend == "mjx" else ()
+
+
 def make_task(st: mjcf_model.Structure, k: int, constant: bool, step_fn) -> Task:
     """The Task over x = (qpos, qvel) of the whole model; s = the tracked joints' (q, dq).
     ``step_fn(params, x, u) -> x``: the physics."""
@@ -411,6 +427,14 @@ def build(cfg: Config) -> Problem:
         p_gain = np.abs(sp.theta0[:nj]).max(0)  # (nu,) each actuator's proportional gain
         S = S * np.float32(np.sqrt(2 * c0)) * p_gain[None, :].astype(np.float32)
     if cfg.backend == "mjx":
+        missing = _mjx.missing_flags(_mjx.xla_flags(mj_model))
+        if missing:
+            warnings.warn(
+                f"{cfg.xml}: a kinematic tree {_mjx.tree_depth(mj_model)} bodies deep; XLA:CPU "
+                f"runs its MJX step tens to thousands of times slower without {missing[0]} "
+                "(envs._mjx). Set it in XLA_FLAGS before JAX starts (the pgsd command does).",
+                stacklevel=2,
+            )
         m = _mjx.mjx()
         try:
             model = m.put_model(mj_model)

@@ -23,7 +23,9 @@ import sys
 import matplotlib
 
 from pgsd_jax.cli import compare, plot, run, suggest_s, sweep, table, tune
-from pgsd_jax.experiments import runtime
+from pgsd_jax.cli.common import resolve_config
+from pgsd_jax.experiments import runtime, tasks
+from pgsd_jax.experiments import sweep as sweep_lib
 
 COMMANDS = (run, tune, compare, suggest_s, sweep, table, plot)
 
@@ -39,6 +41,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def task_xla_flags(args) -> tuple[str, ...]:
+    """The XLA flags the command's tasks ask for (:func:`pgsd_jax.experiments.tasks.xla_flags`),
+    read from its config or sweep before JAX starts. Reads files and MuJoCo models only; a
+    config that does not load asks for none (the command itself then reports the error)."""
+    try:
+        if hasattr(args, "config"):
+            _, cfg = resolve_config(args)
+            return tasks.xla_flags(cfg.task, cfg.env)
+        if hasattr(args, "sweep"):
+            cells = sweep_lib.load(args.sweep, tuple(args.set)).cells
+            flags = (tasks.xla_flags(c.config.task, c.config.env) for c in cells)
+            return tuple(dict.fromkeys(f for fs in flags for f in fs))
+    except ValueError:
+        pass
+    return ()
+
+
 def main(argv=None, configure: bool = False) -> int:
     """Parse ``argv`` and run its command. ``configure`` (the console command) first sets the
     process-wide JAX settings of :mod:`pgsd_jax.experiments.runtime`: one host device per core
@@ -48,7 +67,7 @@ def main(argv=None, configure: bool = False) -> int:
         matplotlib.use("Agg")  # figures go to files; a user's MPLBACKEND is honoured
     try:
         if configure:
-            runtime.setup(getattr(args, "devices", None))
+            runtime.setup(getattr(args, "devices", None), xla_flags=task_xla_flags(args))
         return args.handler(args)
     except ValueError as error:
         print(f"pgsd: error: {error}", file=sys.stderr)

@@ -13,6 +13,10 @@ never call it: importing pgsd_jax changes no global setting.
   learner, 1000 seeds, one device: 569 -> 339 ns per env step; the PGSD estimate alone 165 -> 26.
   (The tests set it too, first against a wedge of XLA CPU in vmapped forward mode through the
   car's contacts; with it set that run still looked wedged once, so the car keeps seed_batch.)
+* Flags the tasks ask for (``xla_flags``, from :func:`pgsd_jax.experiments.tasks.xla_flags`):
+  the MJCF task on a kinematic tree 6 or more bodies deep asks for
+  ``--xla_cpu_use_fusion_emitters=false`` (:mod:`envs._mjx`); a flag ``XLA_FLAGS`` already
+  names is left as the user set it.
 * Compilation cache: JAX's persistent cache in ``$PGSD_CACHE_DIR``, by default
   ``$XDG_CACHE_HOME/pgsd-jax/jax`` (``~/.cache/pgsd-jax/jax``). ``PGSD_CACHE_DIR=off`` turns it
   off. A second run of the same config loads its compiled functions instead of compiling.
@@ -79,14 +83,21 @@ def check_devices(devices) -> None:
         raise ValueError(f"--devices: expected at most {limit} ({what}), got {devices}")
 
 
-def setup(devices: int | None = None, cache: bool = True) -> None:
-    """Set the host device count (default: :func:`cores`) and, with ``cache``, the compilation
+def merged_flags(flags: str, wanted) -> str:
+    """``flags`` (an ``XLA_FLAGS`` value) with each of ``wanted`` (``--name=value``) appended
+    unless ``flags`` already names it: a user's own setting wins."""
+    add = [f for f in dict.fromkeys(wanted) if f.split("=")[0] not in flags]
+    return " ".join([flags, *add]).strip()
+
+
+def setup(devices: int | None = None, cache: bool = True, xla_flags=()) -> None:
+    """Set the host device count (default: :func:`cores`), the XLA flags (single-threaded Eigen
+    and ``xla_flags``, each unless ``XLA_FLAGS`` names it) and, with ``cache``, the compilation
     cache (benchmarks that time compilation turn it off). ValueError on a ``devices`` the host
     cannot give (:func:`check_devices`), before any setting changes."""
     check_devices(devices)
     flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_multi_thread_eigen" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} {SINGLE_THREADED_EIGEN}".strip()
+    os.environ["XLA_FLAGS"] = merged_flags(flags, (SINGLE_THREADED_EIGEN, *xla_flags))
     if "xla_force_host_platform_device_count" not in flags:
         jax.config.update("jax_num_cpu_devices", devices or cores())
     path = cache_dir() if cache else None

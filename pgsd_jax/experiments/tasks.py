@@ -27,6 +27,13 @@ def native_model(task: str, env=None):
     return mj_model, bridge
 
 
+def xla_flags(task: str, env) -> tuple[str, ...]:
+    """XLA flags the task asks for on this [env] (its module's optional ``xla_flags(env)``;
+    e.g. the MJCF task on a deep kinematic tree), to be set before JAX starts."""
+    hook = getattr(envs.load(task), "xla_flags", None)
+    return tuple(hook(env)) if hook is not None else ()
+
+
 def default_problem(task: str):
     """The Problem of ``task`` under its default config."""
     module = envs.load(task)
