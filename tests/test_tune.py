@@ -39,8 +39,9 @@ def test_grid_scores_equal_separate_runs_and_diverged_cells_are_out(tmp_path):
     res = tune.tune(cfg, "pgsd", {}, seeds=2, factors=[-2, -1, 7, 8], extend=0, seed=5)
     rows = {alpha: (score, bad) for alpha, _, score, bad, _ in res["rows"]}
     assert rows[128.0][1] > 0 and rows[256.0][1] > 0 and not np.isfinite(rows[128.0][0])
-    # 4 step sizes, 4 filling the gap -1..7 (1.6 octaves apart), 4 refined: 12 cells.
-    assert len(rows) == 12 and res["cost"]["cells"] == 12 and res["cost"]["calls"] == 3
+    # 4 step sizes, 4 filling the gap -1..7 (1.6 octaves apart), 4 refined below the cap, one
+    # of which (0.25) was tried already: 12 cells, 11 step sizes.
+    assert len(rows) == 11 and res["cost"]["cells"] == 12 and res["cost"]["calls"] == 3
     assert res["cost"]["sim_steps"] == 12 * 2 * 100  # cells x seeds x steps
     for e in (0.6, 2.2, 3.8, 5.4):
         assert np.isclose(list(rows), 2.0**e, rtol=1e-9).any()
@@ -50,6 +51,15 @@ def test_grid_scores_equal_separate_runs_and_diverged_cells_are_out(tmp_path):
         method = config.MethodConfig("pgsd", alpha=alpha)
         result, _ = experiment.learn(problem, method, keys, cfg.steps)
         np.testing.assert_allclose(rows[alpha][0], result.cost.mean(), rtol=1e-5)
+    # 2^0.6 does not diverge, but a seed ends worse off than without learning (alpha = 0, the
+    # same noise): unstable too, from separate runs.
+    wobbly = next(a for a in rows if np.isclose(a, 2.0**0.6))
+    runs = [
+        experiment.learn(problem, config.MethodConfig("pgsd", alpha=a), keys, cfg.steps)[0]
+        for a in (wobbly, 0.0)
+    ]
+    assert not np.any(runs[0].diverged) and rows[wobbly][1] > 0
+    assert np.any(np.mean(runs[0].cost, 1) > np.mean(runs[1].cost, 1))
     # The edge: the largest step size stable below the first diverged one; the choice is at
     # most half of it (margin 1 octave) and the lowest score there.
     ((_, edge, first_bad),) = res["edges"]

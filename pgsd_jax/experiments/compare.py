@@ -1,10 +1,10 @@
-"""``pgsd compare`` and ``pgsd suggest-s`` from a config: build the problem, run the analysis of
-:mod:`pgsd_jax.analysis.compare`, write ``compare.npz`` / ``compare.md``.
+"""``pgsd compare`` from a config: build the problem, run the analysis of
+:mod:`pgsd_jax.analysis.compare`, write ``compare.npz`` / ``compare.md``. (``pgsd suggest-s``
+is :mod:`pgsd_jax.experiments.suggest_s`.)
 """
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -62,38 +62,3 @@ def write_report(arrays: dict, out: str | Path, header: str = "") -> str:
     files.write_atomic(Path(out) / "compare.md", text.encode())
     return text
 
-
-def suggest(
-    cfg: ExperimentConfig,
-    windows: int,
-    steps: int | None = None,
-    perturb: float | None = None,
-    threshold: float = 0.7,
-) -> dict:
-    """A sign matrix S from Jacobians along the initial policy's run (no learning): ``windows``
-    windows per seed spread over ``steps`` steps (default one evaluation pass), exact
-    forward-mode Jacobians or, with ``perturb``, central differences of replays.
-
-    Returns {"suggestion": theorem1.Suggestion, "how": str, "current": per-row agreement of the
-    config's S (seeds * windows, n), "rows": weighed state rows, "shape": ds_du's shape,
-    "warnings": [str], "problem": the Problem}."""
-    if not isinstance(windows, int) or windows < 1:
-        raise ValueError(f"--windows: expected a positive integer, got {windows}")
-    problem = experiment.build_problem(cfg)
-    steps = steps or experiment.eval_steps(cfg)
-    states = compare_lib.suggest_windows(problem, experiment.seed_keys(cfg), windows, steps)
-    ds_du, how = compare_lib.window_jacobians(problem, states, perturb)
-    rows = theorem1.cost_rows(problem)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        suggestion = theorem1.suggest_s(ds_du, rows, threshold=threshold)
-    current = theorem1.sign_agreement(ds_du, problem.S).agree.reshape(-1, problem.task.n)
-    return {
-        "suggestion": suggestion,
-        "how": how,
-        "current": current,
-        "rows": rows,
-        "shape": ds_du.shape,
-        "warnings": [str(w.message) for w in caught],
-        "problem": problem,
-    }

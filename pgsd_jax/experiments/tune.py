@@ -8,6 +8,9 @@ cause any divergence issues". Here that is a grid search:
     cells    every (alpha, options), each run on --seeds tuning seeds for the config's steps
     score    the mean one-step cost over the whole run (the area under the learning curve: low
              when the cost falls fast and stays low), averaged over seeds
+    unstable a cell where a tuning seed diverged or ended with a mean cost above its own
+             without learning (alpha = 0, same noise; run beside every call): "diverged" below
+             means either
     bracket  if the best alpha below the first divergence is the largest or smallest tried (or
              even the smallest diverged), the grid extends by as many factors of 2 on that side
              (at most --extend times)
@@ -72,10 +75,19 @@ def grid_learner(problem, method, options: dict, n_updates: int):
     return jax.jit(lambda alphas, keys: batched(alphas, keys, problem))
 
 
-def scores(cost, diverged):
-    """(score (A,), diverged seeds (A,)): mean cost over run and seeds; inf where any diverged."""
+def scores(cost, diverged, reference=None):
+    """(score (A,), unstable seeds (A,)): mean cost over run and seeds; inf where any seed is
+    unstable: diverged, or (given ``reference`` (S, T), the same seeds' costs without learning,
+    alpha = 0) a mean cost above that seed's without learning: a step size that leaves a seed
+    worse off than not learning at all is as unusable as one that diverges (on the MJCF Reacher
+    the cost grew 100x at twice the best step without crossing diverge_cost)."""
     cost = np.asarray(cost, np.float64)
-    n_bad = np.asarray(diverged).sum(axis=1)
+    bad = np.asarray(diverged, bool)
+    if reference is not None:
+        with np.errstate(invalid="ignore"):
+            worse = cost.mean(axis=2) > np.asarray(reference, np.float64).mean(axis=1)
+        bad = bad | worse
+    n_bad = bad.sum(axis=1)
     with np.errstate(invalid="ignore"):
         score = np.where(n_bad > 0, np.inf, cost.mean(axis=(1, 2)))
     return score, n_bad
@@ -225,7 +237,9 @@ def tune(
             nonlocal cells, calls
             exps = [float(e) for e in exps]
             alphas = method.alpha * 2.0 ** np.asarray(exps, np.float64)
-            score, n_bad = scores(*jax.device_get(run(jnp.asarray(alphas), keys)))
+            # alpha = 0 leads every call (one compiled shape): the seeds' costs without learning
+            cost, bad = jax.device_get(run(jnp.asarray(np.r_[0.0, alphas]), keys))
+            score, n_bad = scores(cost[1:], bad[1:], cost[0])
             cells, calls = cells + len(exps), calls + 1
             for e, a, sc, bad in zip(exps, alphas, score, n_bad, strict=True):
                 tried.setdefault(e, (float(a), float(sc), int(bad)))
