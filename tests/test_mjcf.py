@@ -148,7 +148,11 @@ def test_bad_references_and_an_mjx_unsupported_model(tmp_path):
 def test_a_pd_start_that_does_not_track_is_an_error_with_its_gains(tmp_path):
     path = _write(tmp_path, THREE.replace('<position name="p1" joint="j1" kp="5"/>', ""))
     # negative damping is refused by the config; a 1000 Hz PD start on a 100 Hz model explodes
-    with pytest.raises(ValueError, match=r"env.pd_frequency: the PD start does not track"):
+    with pytest.raises(
+        ValueError,
+        match=r"env.pd_frequency: the PD start does not track.*"
+        r"joint-space gains: j0 Kp [0-9.e+]+ Kd [0-9.e+]+, j2 Kp",
+    ):
         mjcf.build(mjcf.Config(xml=path, pd_frequency=1000.0))
 
 

@@ -256,16 +256,27 @@ def _reference(mj_model, st, qpos0, cfg: Config) -> tuple[np.ndarray, np.ndarray
     return mjcf_model.sine_reference(centre, amp, phase, cfg.period, cfg.harmonic), amp
 
 
+def pd_gains(mj_model, st, qpos, cfg: Config) -> tuple[np.ndarray, np.ndarray]:
+    """(Kp, Kd), each (nj,), joint-space gains of the PD start at ``qpos`` (module docstring)."""
+    nj = len(st.joints)
+    if cfg.pd_gains:
+        return np.full(nj, float(cfg.pd_gains[0])), np.full(nj, float(cfg.pd_gains[1]))
+    M = mjcf_model.joint_inertia(mj_model, qpos, st)
+    w = 2 * np.pi * cfg.pd_frequency
+    return M * w**2, 2 * cfg.pd_damping * M * w
+
+
+def _start(qpos0, st, ref_q) -> np.ndarray:
+    """The full qpos at the reference's start: qpos0 with the tracked joints at q*(0)."""
+    start = np.array(qpos0, np.float64)
+    start[st.qadr] = ref_q[0]
+    return start
+
+
 def _pd_theta(mj_model, st, qpos, scale, cfg: Config, k: int) -> np.ndarray:
     """theta0 (k, nu) of the PD start (module docstring), in feature units."""
     nj, nu = len(st.joints), len(st.G)
-    if cfg.pd_gains:
-        kp = np.full(nj, float(cfg.pd_gains[0]))
-        kd = np.full(nj, float(cfg.pd_gains[1]))
-    else:
-        M = mjcf_model.joint_inertia(mj_model, qpos, st)
-        w = 2 * np.pi * cfg.pd_frequency
-        kp, kd = M * w**2, 2 * cfg.pd_damping * M * w
+    kp, kd = pd_gains(mj_model, st, qpos, cfg)
     count = np.bincount(st.act_joint, minlength=nj)
     theta = np.zeros((k, nu), np.float32)
     for a in range(nu):
@@ -315,10 +326,15 @@ def pd_start_cost(spec: Spec, cfg: Config, steps: int | None = None) -> float:
     mean = total / steps
     span = float((spec.ref_q.max(0) - spec.ref_q.min(0)).max())
     if not np.isfinite(mean) or not worst <= span:
+        kp, kd = pd_gains(m, st, _start(spec.qpos0, st, spec.ref_q), cfg)
+        gains = ", ".join(
+            f"{n} Kp {p:.3g} Kd {d:.3g}" for n, p, d in zip(st.names, kp, kd, strict=True)
+        )
         raise ValueError(
             f"env.pd_frequency: the PD start does not track on {cfg.xml}: its largest "
             f"deviation over {steps} steps is {worst:.3g}, more than the reference's largest "
-            f"swing {span:.3g}; change env.pd_frequency / env.pd_damping or set env.pd_gains"
+            f"swing {span:.3g} (joint-space gains: {gains}); change env.pd_frequency / "
+            "env.pd_damping or set env.pd_gains"
         )
     return mean
 
@@ -354,9 +370,7 @@ def spec(cfg: Config) -> Spec:
             ]
         )
     k = 3 * nj + 1 + int(cfg.constant_feature)
-    start = qpos0.copy()
-    start[st.qadr] = ref_q[0]
-    theta0 = _pd_theta(mj_model, st, start, scale, cfg, k)
+    theta0 = _pd_theta(mj_model, st, _start(qpos0, st, ref_q), scale, cfg, k)
     return Spec(mj_model, st, qpos0, ref_q, ref_v, ref_a, np.array(scale), structural_S(st), theta0)
 
 
