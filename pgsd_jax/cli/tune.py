@@ -95,7 +95,9 @@ def run(args) -> int:
         rule=args.rule,
         margin=args.margin,
     )
-    print(f"{'alpha':>12} {'options':<28} {'mean cost':>11} diverged")
+    print(
+        f"{'alpha':>12} {'options':<28} {'mean cost':>11} unstable (diverged or worse than alpha 0)"
+    )
     for alpha, options, score, bad, best in res["rows"]:
         shown = tune.format_options({k: options[k] for k in grid})
         mark = "  <- best of these options" if best else ""
@@ -105,10 +107,10 @@ def run(args) -> int:
     for options, stable, bad in res["edges"]:
         shown = tune.format_options({k: options[k] for k in grid}) or "alpha"
         if bad is None:
-            print(f"edge ({shown}): no tuning seed diverged at any step size tried")
+            print(f"edge ({shown}): no tuning seed was unstable at any step size tried")
         else:
             up_to = "no step size" if stable is None else f"{stable:.5g}"
-            print(f"edge ({shown}): stable up to {up_to}, a seed diverged at {bad:.5g}")
+            print(f"edge ({shown}): stable up to {up_to}, a seed unstable at {bad:.5g}")
     print(f"rule: {tune.describe_rule(res['rule'], res['margin'])}")
     c = res["cost"]
     print(

@@ -138,7 +138,7 @@ def describe_rule(rule: str, margin: float) -> str:
     if rule == "octaves":
         return (
             f"at most 2^-{margin:g} times the largest step size stable on every tuning seed "
-            "below the first one where a seed diverged"
+            "below the first one where a seed was unstable (diverged or worse than alpha 0)"
         )
     if rule == "next":
         return "below the smallest step size where a seed diverged, less the largest of those"
