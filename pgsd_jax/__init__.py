@@ -3,7 +3,7 @@
 The library in layers, each importing only from those before it (``lint-imports`` checks it):
 
     _checks, stats, files, plotting/   field checks, Student-t CIs, atomic files, figures
-    core/          costs, the linear policy, Task and Problem, the lax.scan rollout and Trace
+    core/          costs, policies (linear, MLPs, flax), Task and Problem, the rollout and Trace
     estimators/    pgsd.py (Algorithm 1: start here), exact, reinforce, finite_diff; register()
     learning/      the online learner (one jitted scan, vmapped over seeds), LQR, controllers
     analysis/      Theorem 1, same-trace comparisons, suggest-S, robustness to S
@@ -20,6 +20,7 @@ from importlib import metadata as _metadata
 
 from pgsd_jax.core import costs
 from pgsd_jax.core.costs import Cost
+from pgsd_jax.core.policy import Policy
 from pgsd_jax.core.problem import Problem, Task, make_problem
 from pgsd_jax.core.rollout import Trace, replay, rollout
 from pgsd_jax.estimators import Estimator
@@ -40,6 +41,7 @@ __all__ = [
     "AskTell",
     "Cost",
     "Estimator",
+    "Policy",
     "Problem",
     "Task",
     "Trace",

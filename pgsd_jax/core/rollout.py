@@ -1,9 +1,11 @@
 """Running a policy: H steps from a state as one ``lax.scan``, recorded as a :class:`Trace`.
 
 At every step t (starting at t0):
-    s_t = observe(x_t, t),  phi_t = phi(s_t, t),  u_t = (theta + eps_t)^T phi_t + delta_t,
+    s_t = observe(x_t, t),  phi_t = phi(s_t, t),  u_t = apply(theta + eps_t, phi_t) + delta_t,
     x_{t+1} = step(x_t, u_t + w_t),
-with control noise w_t ~ N(0, diag(noise_std^2)) and parameter noise eps_t ~ N(0, sigma^2)
+with the problem's policy (``apply(theta, phi) = theta^T phi`` for the linear one; theta any
+pytree), control noise w_t ~ N(0, diag(noise_std^2)) and parameter noise eps_t ~ N(0, sigma^2)
+on every leaf of theta
 (only REINFORCE-style estimators execute a noisy policy; sigma = 0 otherwise). ``delta`` is an
 additive control perturbation, zero when executing. With ``jacobians=True`` the same pass also
 returns each step's Jacobians in forward mode (:class:`StepJacobians`), from which the exact
@@ -23,8 +25,7 @@ import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
 from pgsd_jax.core.costs import step_costs, window_cost
-from pgsd_jax.core.policy import linear_policy
-from pgsd_jax.core.problem import Problem
+from pgsd_jax.core.problem import Problem, policy_of
 
 Array = jax.Array
 
@@ -34,7 +35,8 @@ class Trace(NamedTuple):
 
     s: (H+1, n) states s_0..s_H        ref: (H+1, n) references s*_0..s*_H
     phi: (H, k) features phi(s_t, t)    u: (H, m) controls u_0..u_{H-1} (before noise)
-    w: (H, m) control noise             eps: (H, k, m) parameter noise (zeros if sigma = 0)
+    w: (H, m) control noise             eps: (H, k, m) parameter noise (zeros if sigma = 0);
+                                        for a pytree theta, theta's structure, leaves (H, ...)
     t: (H+1,) int step indices          u_prev: (m,) the control applied just before s_0
     x0: simulator state at s_0 (pytree), for replays
     """
@@ -51,18 +53,32 @@ class Trace(NamedTuple):
 
 
 def sample_noise(problem: Problem, key: Array, steps: int, sigma: float = 0.0):
-    """(w, eps): control noise (steps, m) and parameter noise (steps, k, m) for one window.
+    """(w, eps): control noise (steps, m) and parameter noise for one window: (steps, k, m)
+    for the linear policy, else theta's structure with leaves (steps, ...) (one key per leaf,
+    split from the parameter-noise key when there are several).
 
     eps is zero on parameters the mask forces to zero (noise there would break the structure).
     """
     k_w, k_eps = jax.random.split(key)
     task = problem.task
     w = problem.noise_std * jax.random.normal(k_w, (steps, task.m))
+    if problem.policy is None:
+        if sigma > 0:
+            eps = sigma * jax.random.normal(k_eps, (steps, task.k, task.m)) * problem.mask
+        else:
+            eps = jnp.zeros((steps, task.k, task.m))
+        return w, eps
+    leaves, treedef = jax.tree.flatten(problem.theta0)
     if sigma > 0:
-        eps = sigma * jax.random.normal(k_eps, (steps, task.k, task.m)) * problem.mask
+        keys = [k_eps] if len(leaves) == 1 else list(jax.random.split(k_eps, len(leaves)))
+        masks = jax.tree.leaves(problem.mask)
+        eps = [
+            sigma * jax.random.normal(kl, (steps, *jnp.shape(a))) * mk
+            for kl, a, mk in zip(keys, leaves, masks, strict=True)
+        ]
     else:
-        eps = jnp.zeros((steps, task.k, task.m))
-    return w, eps
+        eps = [jnp.zeros((steps, *jnp.shape(a))) for a in leaves]
+    return w, jax.tree.unflatten(treedef, eps)
 
 
 class StepJacobians(NamedTuple):
@@ -96,20 +112,22 @@ def _run(problem: Problem, theta, x0, t0, w, eps, delta, jacobians: bool = False
     Returns (x_end, s (H+1, n), phi (H, k), u (H, m), StepJacobians or None).
     """
     task, params = problem.task, problem.params
+    apply = policy_of(problem).apply
     x0_flat, unravel = ravel_pytree(x0)
 
     def body(x_t, inputs):
         t, w_t, eps_t, delta_t = inputs
         s_t = task.observe(params, x_t, t)
         phi_t = task.features(params, s_t, t)
-        u_t = linear_policy(theta + eps_t, phi_t) + delta_t
+        theta_t = jax.tree.map(jnp.add, theta, eps_t)  # theta + eps_t
+        u_t = apply(theta_t, phi_t) + delta_t
         if not jacobians:
             return task.step(params, x_t, u_t + w_t), (s_t, phi_t, u_t, None)
         xf = ravel_pytree(x_t)[0]
         step = lambda xf, u: ravel_pytree(task.step(params, unravel(xf), u + w_t))[0]  # noqa: E731
         x_next, Fx, Fu = _value_and_jacobians(step, xf, u_t)
         obs = lambda xf: task.observe(params, unravel(xf), t)  # noqa: E731
-        pol = lambda xf: linear_policy(theta + eps_t, task.features(params, obs(xf), t))  # noqa: E731
+        pol = lambda xf: apply(theta_t, task.features(params, obs(xf), t))  # noqa: E731
         K = jax.jacfwd(pol)(xf)
         jac = (Fx + Fu @ K, Fu, jax.jacfwd(obs)(xf), K)
         return unravel(x_next), (s_t, phi_t, u_t, jac)
@@ -140,7 +158,8 @@ def rollout(
     """Execute ``steps`` steps from x0 at step t0. Returns (trace, x_end), or
     (trace, x_end, StepJacobians) with ``jacobians=True`` (forward mode during the same pass).
 
-    theta: (k, m); t0: () int; u_prev: (m,); key: PRNG key for this window's noise.
+    theta: (k, m), or the policy's pytree; t0: () int; u_prev: (m,); key: PRNG key for this
+    window's noise.
     """
     w, eps = sample_noise(problem, key, steps, sigma)
     x_end, s, phi, u, jac = _run(problem, theta, x0, t0, w, eps, jnp.zeros_like(w), jacobians)

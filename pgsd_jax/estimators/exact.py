@@ -6,7 +6,9 @@ The same formula as PGSD with the real closed-loop Jacobians in place of S:
 
 where d/d u_t perturbs the control at step t and lets the policy respond at later steps
 (theta fixed), so the second sum holds the control cost's own closed-loop terms (R_t u_t alone
-when tau = t). Then g = 1/H sum_t phi_t grad_u_t^T, which equals (1/H) dJ/dtheta exactly.
+when tau = t). Then g = 1/H sum_t phi_t grad_u_t^T, which equals (1/H) dJ/dtheta exactly; for any
+other policy g = 1/H sum_t (d u_t/d theta)^T grad_u_t (one vjp, :func:`.pgsd.policy_gradient`),
+and the closed loop's feedback K_j = d u_j/d x_j is the policy's Jacobian in its input.
 
 Derivatives come from forward mode (reverse mode fails through MJX's constraint solver), in
 one of two ways, picked by ``mode``:
@@ -106,13 +108,14 @@ def resolve_mode(problem, x0, mode: str) -> str:
 
 
 def exact_gradient(problem, theta, trace, mode: str = "auto") -> Array:
-    """(1/H) dJ/dtheta of a trace's window, through the simulator. Returns (k, m)."""
+    """(1/H) dJ/dtheta of a trace's window, through the simulator. Returns (k, m), or theta's
+    pytree structure for a non-linear policy."""
     g_s, g_u = _grads(problem, trace)
     if resolve_mode(problem, trace.x0, mode) == "per_step":
         grad_u = adjoint_control_gradients(replay_jacobians(problem, theta, trace), g_s, g_u)
     else:
         grad_u = exact_control_gradients(*closed_loop_jacobians(problem, theta, trace), g_s, g_u)
-    return policy_gradient(trace.phi, grad_u)
+    return policy_gradient(trace.phi, grad_u, problem.policy, theta)
 
 
 def exact(mode: str = "auto") -> Estimator:
@@ -130,6 +133,6 @@ def exact(mode: str = "auto") -> Estimator:
             return trace, x_end, gradient(problem, theta, trace, key)
         trace, x_end, jac = rollout(problem, theta, x0, t0, u_prev, key, steps, sigma, True)
         grad_u = adjoint_control_gradients(jac, *_grads(problem, trace))
-        return trace, x_end, policy_gradient(trace.phi, grad_u)
+        return trace, x_end, policy_gradient(trace.phi, grad_u, problem.policy, theta)
 
     return Estimator("exact", gradient, replays=0.0, window=window)

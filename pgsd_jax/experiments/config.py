@@ -9,6 +9,8 @@ A config file (see ``configs/arm.toml``)::
 
     [env]                         # the task's own Config (envs.<task>.Config); defaults if absent
     [problem]                     # overrides of the task's defaults: H, S, Q, R, theta0, mask, ...
+    [policy]                      # optional: kind = "linear" (default) | "residual_mlp" | "mlp",
+    hidden = [32, 32]             # hidden widths and activation of the network kinds
     [method.pgsd]                 # per method: alpha (step size), optimizer, estimator options
     alpha = 0.1
     [method.lqr]                  # a controller (pgsd_jax.learning.controllers): no alpha
@@ -32,9 +34,11 @@ import optax
 import envs
 from pgsd_jax import estimators, files
 from pgsd_jax._checks import check_fields, check_finite, check_positive, check_type
+from pgsd_jax.core import policy as policy_lib
 from pgsd_jax.learning import controllers
 
 OPTIMIZERS = ("sgd", "adam")
+POLICY_KINDS = ("linear", "residual_mlp", "mlp")
 
 
 def is_controller(name: str) -> bool:
@@ -108,6 +112,47 @@ class ProblemConfig:
     """A one-step cost above this marks a seed diverged."""
 
 
+@dataclass(frozen=True)
+class PolicyConfig:
+    """The [policy] table: which policy learns (:mod:`pgsd_jax.core.policy`)."""
+
+    kind: str = "linear"
+    """'linear' (u = theta^T phi, the paper's), 'residual_mlp' (theta_lin^T phi + MLP(phi), the
+    MLP's last layer zero at the start, so it starts at the task's theta0) or 'mlp' (MLP(phi)
+    alone, from a random start)."""
+    hidden: tuple[int, ...] = (32, 32)
+    """Hidden layer widths of the network kinds."""
+    activation: str = "tanh"
+    """Activation of the hidden layers: one of tanh, relu, elu, gelu, softplus, sigmoid."""
+    seed: int = 0
+    """PRNG seed of the network's initial weights (shared by every learning seed)."""
+
+    def make(self, k: int, m: int) -> policy_lib.Policy:
+        """The Policy for k features and m controls."""
+        if self.kind == "linear":
+            return policy_lib.linear(k, m)
+        build = policy_lib.residual_mlp if self.kind == "residual_mlp" else policy_lib.mlp
+        return build(k, m, tuple(self.hidden), self.activation)
+
+
+def validate_policy(p: PolicyConfig) -> None:
+    """ValueError naming the field unless the [policy] table is consistent."""
+    if p.kind not in POLICY_KINDS:
+        raise ValueError(f"policy.kind: expected one of {POLICY_KINDS}, got {p.kind!r}")
+    if not p.hidden or any(
+        isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in p.hidden
+    ):
+        raise ValueError(
+            f"policy.hidden: expected a non-empty list of layer widths >= 1, got {list(p.hidden)}"
+        )
+    if p.activation not in policy_lib.ACTIVATIONS:
+        raise ValueError(
+            f"policy.activation: expected one of {policy_lib.ACTIVATIONS}, got {p.activation!r}"
+        )
+    if isinstance(p.seed, bool) or not isinstance(p.seed, int) or p.seed < 0:
+        raise ValueError(f"policy.seed: expected an integer >= 0, got {p.seed!r}")
+
+
 MODEL_BASED = ("exact", "lqr")  # methods that need the simulator's Jacobians
 
 
@@ -132,6 +177,8 @@ class ExperimentConfig:
     """Overrides of the task's problem defaults."""
     method: dict[str, MethodConfig] = field(default_factory=dict)
     """Per-method settings, by name."""
+    policy: PolicyConfig = PolicyConfig()
+    """The policy that learns; linear by default."""
 
     @property
     def native(self) -> bool:
@@ -142,6 +189,10 @@ class ExperimentConfig:
         """Plain data (for meta.json and hashing)."""
         out = dataclasses.asdict(self)
         out["methods"] = list(self.methods)
+        if self.policy == PolicyConfig():
+            # The default policy is left out, so configs (and store hashes) of linear runs are
+            # those from before policies were configurable.
+            del out["policy"]
         return out
 
 
@@ -184,6 +235,7 @@ def from_dict(raw: dict) -> ExperimentConfig:
     module = envs.load(task)
     raw["env"] = _from_fields(module.Config, raw.get("env", {}), f"[env] (task {task!r})", "env")
     raw["problem"] = _from_fields(ProblemConfig, raw.get("problem", {}), "[problem]", "problem")
+    raw["policy"] = _from_fields(PolicyConfig, raw.get("policy", {}), "[policy]", "policy")
     sections = raw.get("method", {})
     if not isinstance(sections, dict):
         raise ValueError(f"method: expected tables like [method.pgsd], got {sections!r}")
@@ -244,6 +296,14 @@ def validate(cfg: ExperimentConfig) -> None:
         raise ValueError(f"seed: expected an integer >= 0, got {cfg.seed!r}")
     if not cfg.methods:
         raise ValueError("methods: expected at least one method name, got []")
+    validate_policy(cfg.policy)
+    if cfg.policy.kind == "mlp":
+        for key in ("theta0", "mask"):
+            if getattr(cfg.problem, key) is not None:
+                raise ValueError(
+                    f"problem.{key}: the mlp policy has no linear part to set; use "
+                    "policy.kind = 'residual_mlp' or leave problem." + key + " out"
+                )
     p = cfg.problem
     if p.mask is not None:
         off = sorted({v for v in _leaves(p.mask) if v not in (0, 1)})

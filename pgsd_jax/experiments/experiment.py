@@ -2,6 +2,9 @@
 
     results.npz   per method M: M_cost (seeds, steps), M_theta (seeds, k, m), M_diverged (seeds,),
                   M_diverged_step, M_theta_hist (seeds, updates, k, m), M_xy (seeds, steps, 2),
+                  (a pytree theta, [policy] kind other than linear: one array per leaf,
+                  M_theta.PATH and M_theta_hist.PATH, PATH its keys and indices joined by
+                  dots, e.g. M_theta.mlp.0.w; :func:`theta_from_arrays` rebuilds the tree),
                   M_eval_cost (seeds,) and M_eval_xy (eval_steps, 2); plus pd_eval_cost,
                   pd_eval_xy, ref_xy; and M_KEY (seeds, updates, ...) for each entry KEY of
                   the task's per-update ``info`` record, where the task has one
@@ -32,6 +35,7 @@ import numpy as np
 import envs
 from pgsd_jax import estimators, files
 from pgsd_jax._checks import check_array
+from pgsd_jax.core import policy as policy_lib
 from pgsd_jax.core.problem import Problem, make_problem
 from pgsd_jax.core.rollout import rollout, sample_noise, trace_costs
 from pgsd_jax.experiments import shard
@@ -61,7 +65,18 @@ def build_problem(cfg: ExperimentConfig, base: Problem | None = None) -> Problem
             shape = np.shape(value) if np.ndim(value) in (1, 2) else (width,)
             cost_params[key] = check_array(f"problem.{key}", value, shape)
     pick = lambda new, old: old if new is None else new  # noqa: E731
+    task = base.task
+    policy = cfg.policy.make(task.k, task.m)
+    theta0, mask = pick(p.theta0, base.theta0), pick(p.mask, base.mask)
     try:
+        if not policy_lib.is_linear(policy):
+            init = policy.init(jax.random.PRNGKey(cfg.policy.seed))
+            if policy_lib.has_linear_part(policy, init):  # the task's (or config's) controller
+                theta0 = policy_lib.with_linear(policy, init, check_theta0(theta0, task))
+                if mask is not None:
+                    mask = check_array("mask", mask, (task.k, task.m))
+            else:  # no linear part: the network's own start, every parameter free
+                theta0, mask = init, None
         problem = make_problem(
             base.task,
             base.cost,
@@ -69,10 +84,11 @@ def build_problem(cfg: ExperimentConfig, base: Problem | None = None) -> Problem
             params=base.params,
             cost_params=cost_params,
             S=pick(p.S, base.S),
-            theta0=pick(p.theta0, base.theta0),
-            mask=pick(p.mask, base.mask),
+            theta0=theta0,
+            mask=mask,
             noise_std=pick(p.noise_std, base.noise_std),
             diverge_cost=float(pick(p.diverge_cost, base.diverge_cost)),
+            policy=policy,
         )
     except ValueError as err:  # name a field the config set as the config names it
         field = str(err).split(":", 1)[0]
@@ -84,6 +100,56 @@ def build_problem(cfg: ExperimentConfig, base: Problem | None = None) -> Problem
             f"steps: expected a multiple of H = {problem.H} (whole updates), got {cfg.steps}"
         )
     return problem
+
+
+def check_theta0(theta0, task) -> jax.Array:
+    """theta0 as a (k, m) array; ValueError naming theta0."""
+    return check_array("theta0", theta0, (task.k, task.m), f"(k={task.k} features, m={task.m})")
+
+
+def _path_name(path) -> str:
+    parts = []
+    for key in path:
+        for attr in ("key", "idx", "name"):
+            if hasattr(key, attr):
+                parts.append(str(getattr(key, attr)))
+                break
+    return ".".join(parts)
+
+
+def theta_arrays(name: str, theta) -> dict:
+    """{name: theta} for an array theta; for a pytree {name.PATH: leaf} per leaf (PATH its
+    dict keys and list indices joined by dots), so results files keep the tree's structure."""
+    if isinstance(theta, jax.Array | np.ndarray):
+        return {name: theta}
+    flat, _ = jax.tree_util.tree_flatten_with_path(theta)
+    return {f"{name}.{_path_name(path)}": leaf for path, leaf in flat}
+
+
+def theta_from_arrays(arrays: dict, name: str):
+    """The theta pytree saved by :func:`theta_arrays` under ``name`` (e.g. 'pgsd_theta'):
+    the array itself, or nested dicts and lists rebuilt from the dotted paths."""
+    if name in arrays:
+        return arrays[name]
+    prefix = name + "."
+    tree: dict = {}
+    for key in sorted(k for k in arrays if k.startswith(prefix)):
+        node, parts = tree, key[len(prefix) :].split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = arrays[key]
+    if not tree:
+        raise KeyError(f"{name}: no such array or tree in the results")
+
+    def listify(node):
+        if not isinstance(node, dict):
+            return node
+        node = {k: listify(v) for k, v in node.items()}
+        if node and all(k.isdigit() for k in node):
+            return [node[str(i)] for i in range(len(node))]
+        return node
+
+    return listify(tree)
 
 
 def seed_keys(cfg: ExperimentConfig) -> jax.Array:
@@ -367,7 +433,7 @@ def reference_arrays(cfg: ExperimentConfig, problem: Problem, mesh=None) -> dict
     and ref_xy (eval_steps+1, 2): its path (seed 0) and the desired one, where the task has
     positions."""
     n_eval = eval_steps(cfg)
-    theta0 = jnp.broadcast_to(problem.theta0, (cfg.seeds,) + problem.theta0.shape)
+    theta0 = jax.tree.map(lambda a: jnp.broadcast_to(a, (cfg.seeds,) + a.shape), problem.theta0)
     pd_cost, pd_s = evaluate_seeds(problem, theta0, eval_keys(cfg), n_eval, mesh)
     arrays = {"pd_eval_cost": pd_cost}
     ref = jax.vmap(problem.task.reference, (None, 0))(problem.params, jnp.arange(n_eval + 1))
@@ -414,18 +480,18 @@ def method_arrays(
         per_update = timing["update_s"]
         meta = {
             "steps_per_update": estimators.steps_per_update(method.make()[0], problem),
-            "n_params": int(np.sum(np.asarray(problem.mask))),
+            "n_params": int(sum(np.sum(np.asarray(a)) for a in jax.tree.leaves(problem.mask))),
             "update_time_ms": None if np.isnan(per_update) else round(1e3 * per_update, 4),
         }
     arrays = {
         f"{name}_cost": result.cost,
-        f"{name}_theta": result.theta,
+        **theta_arrays(f"{name}_theta", result.theta),
         f"{name}_diverged": result.diverged,
         f"{name}_diverged_step": result.diverged_step,
     }
     has_xy = problem.task.position is not None
     if full:
-        arrays[f"{name}_theta_hist"] = result.theta_hist
+        arrays.update(theta_arrays(f"{name}_theta_hist", result.theta_hist))
         for key, value in (result.info or {}).items():  # the task's per-update record
             arrays[f"{name}_{key}"] = np.asarray(value)
         if has_xy:

@@ -19,7 +19,8 @@ A sweep file (``configs/sweeps/*.toml``)::
 Axis names: ``method``; ``task``, ``seeds``, ``steps``, ``seed``; ``alpha``, ``optimizer`` and any
 estimator option (e.g. ``sigma``), all of the cell's method; a [problem] field (``H``, ``S``,
 ``Q``, ``R``, ``theta0``, ``mask``, ``noise_std``, ``diverge_cost``); or a dotted key under
-``env.``, ``problem.`` or ``method.NAME.``. A cell runs one method (without a method axis, the
+``env.``, ``problem.``, ``policy.`` (``policy.kind``, ``policy.hidden``) or
+``method.NAME.``. A cell runs one method (without a method axis, the
 base's methods are one), so its resolved config holds only that method's settings; its store
 hash is the hash of that config (pgsd_jax.experiments.store). Two cells with one resolved config
 are an
@@ -117,12 +118,12 @@ def target(axis: str, method: str) -> tuple[str, ...]:
     if axis in PROBLEM_AXES:
         return ("problem", axis)
     head, _, rest = axis.partition(".")
-    if rest and head in ("env", "problem", "method"):
+    if rest and head in ("env", "problem", "method", "policy"):
         return tuple(axis.split("."))
     known = sorted({"method", *TOP_AXES, *METHOD_AXES, *PROBLEM_AXES, *option_names()})
     raise ValueError(
         f"axes: unknown axis {axis!r}; expected one of {known} or a dotted key under env., "
-        "problem. or method.NAME. (e.g. env.noise_std, method.pgsd.alpha)"
+        "problem., policy. or method.NAME. (e.g. env.noise_std, method.pgsd.alpha, policy.kind)"
     )
 
 

@@ -3,7 +3,8 @@
     agent = AskTell(updater, theta0, features, H=5, reference=reference)
     s = system.reset()
     for t in range(T):
-        u = agent.act(s, t)        # u = theta^T phi(s, t); logs s_t, phi_t, u_t, s*_t
+        u = agent.act(s, t)        # u = theta^T phi(s, t) (or the updater's policy); logs s_t,
+                                   # phi_t, u_t, s*_t
         s = system.step(u + w_t)   # the system adds what it adds (noise, delays, ...)
         agent.observe(s)           # logs s_{t+1}; every H-th call updates theta (PGSD)
 
@@ -49,10 +50,9 @@ def learner_noise(problem: Problem, key, n_updates: int):
 class AskTell:
     """PGSD through act/observe calls. theta lives here and changes every H observations.
 
-    updater: a :class:`~pgsd_jax.interop.trace_api.TraceUpdater`; theta0: (k, m); features(s, t) ->
-    (k,)
-    (any callable, NumPy or JAX); H: steps per update; reference(t) -> (n,) the desired state
-    (default: none, the cost sees s itself).
+    updater: a :class:`~pgsd_jax.interop.trace_api.TraceUpdater`; theta0: (k, m), or a pytree
+    of the updater's policy; features(s, t) -> (k,) (any callable, NumPy or JAX); H: steps per
+    update; reference(t) -> (n,) the desired state (default: none, the cost sees s itself).
     """
 
     def __init__(
@@ -67,15 +67,36 @@ class AskTell:
         check_positive("H", H, integer=True)
         self.updater, self.features, self.reference, self.H = updater, features, reference, H
         self.theta0 = updater.check_theta(theta0)
-        self.k = self.theta0.shape[0]
+        self.k = self._k(self.theta0)
+        self._apply = None if updater.policy is None else jax.jit(updater.policy.apply)
         self.restart()
+
+    def _k(self, theta0) -> int | None:
+        """k from theta0 (linear policy), else None: fixed by the first features seen."""
+        return theta0.shape[0] if self.updater.policy is None else None
+
+    def _features(self, s, t) -> np.ndarray:
+        phi = np.asarray(self.features(s, t), np.float64).reshape(-1)
+        if self.k is None:
+            self.k = phi.shape[0]
+        return self._row("features", phi, self.k, t)
+
+    def _control(self, phi) -> np.ndarray:
+        if self._apply is None:
+            return phi @ np.asarray(self.theta, np.float64)
+        u = np.asarray(self._apply(self.theta, phi.astype(np.float32)), np.float64)
+        if u.shape != (self.updater.m,):
+            raise ValueError(
+                f"policy: expected apply(theta, phi) of shape ({self.updater.m},), got {u.shape}"
+            )
+        return u
 
     def restart(self, theta0=None) -> None:
         """Start learning afresh (a new seed) from theta0 (default: the one given at creation),
         with a new optimiser state and an empty window; compiled functions are kept."""
         if theta0 is not None:
             self.theta0 = self.updater.check_theta(theta0)
-            self.k = self.theta0.shape[0]
+            self.k = self._k(self.theta0)
         self.theta = self.theta0
         self.opt_state = self.updater.init(self.theta)
         self.updates = 0
@@ -91,6 +112,7 @@ class AskTell:
             cost=problem.cost,
             cost_params=problem.cost_params,
             mask=problem.mask,
+            policy=problem.policy,
         )
         theta0 = problem.theta0 if theta0 is None else theta0
         task, params = problem.task, problem.params
@@ -117,8 +139,7 @@ class AskTell:
     def policy(self, s, t: int) -> np.ndarray:
         """u = theta^T phi(s, t), (m,), without logging anything (to evaluate theta)."""
         s = self._row("s", s, self.updater.n, t)
-        phi = self._row("features", self.features(s, t), self.k, t)
-        return phi @ np.asarray(self.theta, np.float64)
+        return self._control(self._features(s, t))
 
     def act(self, s, t: int) -> np.ndarray:
         """The control u_t = theta^T phi(s, t), (m,). s: (n,) the state at step t."""
@@ -140,8 +161,8 @@ class AskTell:
                     f"act at step {t}: s differs from the state given to observe; "
                     "call reset() to start a new episode"
                 )
-        phi = self._row("features", self.features(s, t), self.k, t)
-        u = phi @ np.asarray(self.theta, np.float64)
+        phi = self._features(s, t)
+        u = self._control(phi)
         ref = (
             None
             if self.reference is None

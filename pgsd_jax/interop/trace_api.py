@@ -12,6 +12,9 @@ and Algorithm 1 needs nothing else (no model, no simulator):
     grad_u_t = S^T sum_{t'=t+1..H} grad_s C_t'  +  grad_u C_t,    g = 1/H sum_t phi_t grad_u_t^T
     theta'   = optax update of theta with g * mask        (optax.sgd(alpha): theta - alpha g)
 
+With another policy (``policy=``, :mod:`pgsd_jax.core.policy`) theta, g and the mask are pytrees
+of ``policy.init``'s structure and g = 1/H sum_t (d u_t/d theta)^T grad_u_t (one vjp).
+
 The estimate is :func:`pgsd_jax.estimators.pgsd.pgsd_gradient` on a
 :class:`~pgsd_jax.core.rollout.Trace` built from the arrays, and the update is the one
 :func:`pgsd_jax.learning.learn.update` applies, so a window logged from any system gives the same
@@ -37,6 +40,7 @@ import optax
 
 from pgsd_jax._checks import check_array, float_dtype
 from pgsd_jax.core import costs as costs_lib
+from pgsd_jax.core import policy as policy_lib
 from pgsd_jax.core.rollout import Trace
 from pgsd_jax.estimators.pgsd import pgsd_gradient
 
@@ -44,7 +48,8 @@ Array = jax.Array
 
 
 class Update(NamedTuple):
-    """What one window gives. g: (k, m) the PGSD gradient (masked); theta: (k, m) updated;
+    """What one window gives (pytrees of theta's structure in place of (k, m) for a non-linear
+    policy). g: (k, m) the PGSD gradient (masked); theta: (k, m) updated;
     opt_state: the optimiser's new state; costs: (H,) the window's one-step costs
     c_state(s_{t+1}) + c_control(u_t); finite: () bool, False if the update was refused."""
 
@@ -55,31 +60,47 @@ class Update(NamedTuple):
     finite: Array
 
 
-def pgsd_update(S, cost, cost_params, optimizer, mask, theta, opt_state, trace: Trace) -> Update:
-    """One PGSD update from a trace (pure, jittable; cost and optimizer are static).
+def _finite(tree) -> Array:
+    leaves = [jnp.all(jnp.isfinite(a)) for a in jax.tree.leaves(tree)]
+    return leaves[0] if len(leaves) == 1 else jnp.all(jnp.stack(leaves))
 
-    S: (n, m); mask: (k, m); theta: (k, m); trace: a Trace of H steps (x0, w, eps unused).
-    If the gradient or the new theta is not finite, theta and opt_state come back unchanged
-    and ``finite`` is False.
+
+def pgsd_update(
+    S, cost, cost_params, optimizer, mask, theta, opt_state, trace: Trace, policy=None
+) -> Update:
+    """One PGSD update from a trace (pure, jittable; cost, optimizer and policy are static).
+
+    S: (n, m); mask: (k, m); theta: (k, m); trace: a Trace of H steps (x0, w, eps unused);
+    policy: None (linear) or a :class:`~pgsd_jax.core.policy.Policy`, whose theta and mask are
+    pytrees. If the gradient or the new theta is not finite, theta and opt_state come back
+    unchanged and ``finite`` is False.
     """
-    g = pgsd_gradient(S, cost, cost_params, trace) * mask
+    g = pgsd_gradient(S, cost, cost_params, trace, policy, theta)
+    g = jax.tree.map(jnp.multiply, g, mask)  # g * mask
     updates, new_opt = optimizer.update(g, opt_state, theta)
     new_theta = optax.apply_updates(theta, updates)
-    finite = jnp.all(jnp.isfinite(g)) & jnp.all(jnp.isfinite(new_theta))
+    finite = _finite(g) & _finite(new_theta)
     keep = lambda new, old: jnp.where(finite, new, old)  # noqa: E731
     step_costs = costs_lib.step_costs(
         cost, cost_params, trace.s, trace.ref, trace.u, trace.u_prev, trace.t
     )
     return Update(
         g,
-        keep(new_theta, theta),
+        jax.tree.map(keep, new_theta, theta),
         jax.tree.map(keep, new_opt, opt_state),
         step_costs,
         finite,
     )
 
 
-_pgsd_update_jit = jax.jit(pgsd_update, static_argnames=("cost", "optimizer"))
+_pgsd_update_jit = jax.jit(pgsd_update, static_argnames=("cost", "optimizer", "policy"))
+
+
+def _width(features) -> int:
+    """The width k of a (steps, k) features array (0 when it is not two-dimensional: the row
+    check then names the field)."""
+    shape = np.shape(features)
+    return int(shape[1]) if len(shape) == 2 else 0
 
 
 def _first_bad_row(a: np.ndarray) -> int | None:
@@ -112,10 +133,15 @@ class TraceUpdater:
     is the paper's update); cost: a :class:`~pgsd_jax.core.costs.Cost` (default: the quadratic
     1/2 e^T Q e + 1/2 u^T R u, give Q (n,) and R (m,)); cost_params: the cost's weights
     (instead of Q, R); mask: (k, m) 1 = free, 0 = forced to zero (default: all free; k is then
-    taken from theta). Everything is checked here, once; ValueError names the field.
+    taken from theta); policy: a :class:`~pgsd_jax.core.policy.Policy` (default linear); theta
+    is then a pytree of ``policy.init``'s structure, mask a 0/1 pytree of it (or a (k, m) mask
+    of its linear part), and k the width of the features given. Everything is checked here,
+    once; ValueError names the field.
     """
 
-    def __init__(self, S, optimizer, *, Q=None, R=None, cost=None, cost_params=None, mask=None):
+    def __init__(
+        self, S, optimizer, *, Q=None, R=None, cost=None, cost_params=None, mask=None, policy=None
+    ):
         S = np.asarray(S, np.float64)
         if S.ndim != 2:
             raise ValueError(f"S: expected a (n, m) matrix, got shape {S.shape}")
@@ -142,7 +168,19 @@ class TraceUpdater:
                 f"optimizer: expected an optax GradientTransformation, got {type(optimizer)}"
             )
         self.optimizer = optimizer
+        if policy is not None and not isinstance(policy, policy_lib.Policy):
+            raise ValueError(f"policy: expected a pgsd_jax Policy (init, apply), got {policy!r}")
+        self.policy = None if policy_lib.is_linear(policy) else policy
         self.mask = None
+        if self.policy is not None:
+            self._template = jax.eval_shape(self.policy.init, jax.random.PRNGKey(0))
+            zeros = jax.tree.map(lambda t: jnp.zeros(t.shape, float_dtype()), self._template)
+            self.mask = policy_lib.expand_mask("mask", mask, zeros)
+            self._checked_k: set[int] = set()
+            self._step = functools.partial(
+                _pgsd_update_jit, cost=cost, optimizer=optimizer, policy=self.policy
+            )
+            return
         if mask is not None:
             mask = np.asarray(mask, np.float64)
             if mask.ndim != 2 or mask.shape[1] != self.m:
@@ -155,11 +193,16 @@ class TraceUpdater:
 
     @property
     def k(self) -> int | None:
-        """Number of features, when fixed by the mask."""
+        """Number of features, when fixed by the mask (None for a non-linear policy)."""
+        if self.policy is not None:
+            return None
         return None if self.mask is None else self.mask.shape[0]
 
     def check_theta(self, theta) -> Array:
-        """theta as a (k, m) float array; ValueError on a wrong shape or a non-finite entry."""
+        """theta as a (k, m) float array (a pytree of ``policy.init``'s structure for another
+        policy); ValueError on a wrong structure or shape or a non-finite entry."""
+        if self.policy is not None:
+            return policy_lib.check_theta("theta", theta, self._template)
         if isinstance(theta, jax.Array) and theta.dtype == float_dtype() and theta.ndim == 2:
             k = self.k if self.k is not None else theta.shape[0]
             if theta.shape == (k, self.m) and np.all(np.isfinite(np.asarray(theta))):
@@ -185,7 +228,7 @@ class TraceUpdater:
         the control before u_0 (only control-change costs use it; default zeros).
         """
         theta = self.check_theta(theta)
-        k = theta.shape[0]
+        k = theta.shape[0] if self.policy is None else _width(features)
         if isinstance(t0, bool) or not isinstance(t0, int | np.integer) or t0 < 0:
             raise ValueError(f"t0: expected an integer >= 0, got {t0!r}")
         t0 = int(t0)
@@ -220,13 +263,20 @@ class TraceUpdater:
             )
         # NumPy arrays of the working dtype: jit converts them (no eager JAX op per window).
         f = np.dtype(float_dtype())
+        if self.policy is not None:
+            if k not in self._checked_k:
+                policy_lib.check_output(self.policy, theta, k, self.m)
+                self._checked_k.add(k)
+            eps = jax.tree.map(lambda a: np.zeros((H, *a.shape), f), self._template)
+        else:
+            eps = np.zeros((H, k, self.m), f)
         return Trace(
             s=s.astype(f),
             ref=ref.astype(f),
             phi=phi.astype(f),
             u=u.astype(f),
             w=np.zeros((H, self.m), f),
-            eps=np.zeros((H, k, self.m), f),
+            eps=eps,
             t=np.arange(t0, t0 + H + 1, dtype=np.int32),
             u_prev=u_prev.astype(f),
             x0=None,
@@ -236,7 +286,9 @@ class TraceUpdater:
         """The update from an already validated trace (see :meth:`window`)."""
         theta = self.check_theta(theta)
         mask = self.mask
-        if mask is None or mask.shape != theta.shape:
+        if self.policy is not None:
+            pass  # the mask pytree was fixed at creation
+        elif mask is None or mask.shape != theta.shape:
             mask = self.mask = jnp.ones(theta.shape, float_dtype())  # k fixed from now on
         out = self._step(
             self.S,

@@ -7,6 +7,9 @@ One update, from the learner state (simulator state x at step t, parameters thet
     theta'    = optax update of theta with g * mask    plain SGD: theta - alpha g
     continue from x' at step t + H.
 
+theta is (k, m) for the linear policy and any pytree for another (``problem.policy``); g and
+the mask then have its structure, and every (k, m) below reads "theta's structure".
+
 Everything is written for one seed; ``jax.vmap`` over PRNG keys runs many seeds in one call:
 
     learner = make_learner(estimator, optax.sgd(alpha), n_updates)
@@ -86,6 +89,12 @@ class Result(NamedTuple):
     info: Any = None
 
 
+def all_finite(tree) -> Array:
+    """() bool: every entry of every leaf is finite."""
+    leaves = [jnp.all(jnp.isfinite(a)) for a in jax.tree.leaves(tree)]
+    return leaves[0] if len(leaves) == 1 else jnp.all(jnp.stack(leaves))
+
+
 def init_state(problem: Problem, optimizer: optax.GradientTransformation, key: Array):
     """The learner state at step 0: the task's start state and theta0."""
     k_init, k_run = jax.random.split(key)
@@ -125,16 +134,12 @@ def update(problem: Problem, estimator: Estimator, optimizer, state: LearnState)
     else:
         trace, x_end = rollout(*args, estimator.sigma)
         g = estimator.gradient(problem, state.theta, trace, k_est)
-    g = g * problem.mask
+    g = jax.tree.map(jnp.multiply, g, problem.mask)  # g * mask
     updates, opt_state = optimizer.update(g, state.opt_state, state.theta)
     theta = optax.apply_updates(state.theta, updates)
     costs = trace_costs(problem, trace)
 
-    bad = (
-        ~jnp.all(jnp.isfinite(costs))
-        | jnp.any(costs > problem.diverge_cost)
-        | ~jnp.all(jnp.isfinite(theta))
-    )
+    bad = ~jnp.all(jnp.isfinite(costs)) | jnp.any(costs > problem.diverge_cost) | ~all_finite(theta)
     new = LearnState(
         x=x_end,
         t=state.t + problem.H,
