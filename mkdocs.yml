@@ -22,7 +22,9 @@ nav:
       - Quadruped jump: tasks/quadruped.md
       - Any MuJoCo model: tasks/mjcf.md
   - Signed vs exact gradients: signed-vs-exact.md
+  - Neural and residual policies: policies.md
   - Interop: interop.md
+  - "Model-free peers: PPO, ARS": peers.md
   - Performance: performance.md
   - Developer notes: developer.md
 

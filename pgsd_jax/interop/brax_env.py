@@ -13,10 +13,12 @@ AutoResetWrapper restarts all three; the noise key lives in ``info`` and keeps r
 
 :func:`pgsd_jax.experiments.tasks.register_brax` registers every task of ``envs.names()`` with
 brax as ``"pgsd-<task>"``, after which ``brax.envs.get_environment("pgsd-arm")`` works (brax is an
-optional dependency, so nothing registers at import).
+optional dependency, so nothing registers at import; ``pgsd_jax.brax_env.register_all`` is the
+deprecated name of the same call). Call it once before looking a task up by name.
 
 With ``observation="features"`` a linear policy ``a = theta^T obs`` is exactly the PGSD policy;
-:func:`linear_apg_networks` gives brax's APG trainer that policy class, starting from theta0.
+:func:`linear_apg_networks` gives brax's APG trainer that policy class, starting from theta0
+(:mod:`pgsd_jax.interop.brax_trainers` does the same for brax's PPO and ARS).
 """
 
 from __future__ import annotations
@@ -79,13 +81,22 @@ def _env_class():
                 reward=zero,
                 done=zero,
                 metrics={"cost": zero},
-                info={"noise_key": k_noise},
+                info=self._noise_info(k_noise),
             )
+
+        def _noise_info(self, k_noise):
+            """The info of a reset state: the key the control noise is drawn from."""
+            return {"noise_key": k_noise}
+
+        def _noise(self, state, dtype):
+            """(w (m,), info): this step's control noise and the info to carry on."""
+            key, k_w = jax.random.split(state.info["noise_key"])
+            w = self.problem.noise_std * jax.random.normal(k_w, (self.problem.task.m,), dtype)
+            return w, {**state.info, "noise_key": key}
 
         def step(self, state, action):
             p, ps = self.problem, state.pipeline_state
-            key, k_w = jax.random.split(state.info["noise_key"])
-            w = p.noise_std * jax.random.normal(k_w, (p.task.m,), action.dtype)
+            w, info = self._noise(state, action.dtype)
             x = p.task.step(p.params, ps["x"], action + w)
             t = ps["t"] + 1
             s = p.task.observe(p.params, x, t)
@@ -99,7 +110,7 @@ def _env_class():
                 reward=-cost,
                 done=jnp.zeros_like(state.done),
                 metrics={**state.metrics, "cost": cost},
-                info={**state.info, "noise_key": key},
+                info=info,
             )
 
         @property
