@@ -1,7 +1,9 @@
 """Shared, compile-once fixtures. MJX functions take seconds to compile, so the arm problem,
 its PGSD run and one `pgsd run` with every method are made once per session and read by every
 test that needs them; JAX's persistent compilation cache (below) keeps compiled programs
-between sessions. Also the NumPy reference of Algorithm 1 that several tests check against."""
+between sessions. Also the NumPy reference of Algorithm 1 that several tests check against, and
+`background`: subprocesses a test only checks, started once collection is done, one at a time on
+the core this process leaves idle."""
 
 from __future__ import annotations
 
@@ -15,6 +17,11 @@ if "xla_cpu_multi_thread_eigen" not in _flags:
     os.environ["XLA_FLAGS"] = f"{_flags} --xla_cpu_multi_thread_eigen=false".strip()
 
 import functools  # noqa: E402
+import shutil  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import threading  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import jax  # noqa: E402
@@ -28,10 +35,10 @@ import pytest  # noqa: E402
 # cold, 67 s warm (what is left is mostly subprocesses, which start cold every time).
 # PGSD_TEST_CACHE=off turns it off; PGSD_TEST_CACHE=DIR puts it elsewhere (default:
 # .pytest_cache/jax in the repository, ignored by git).
-_cache = os.environ.get(
-    "PGSD_TEST_CACHE", str(Path(__file__).resolve().parent.parent / ".pytest_cache" / "jax")
-)
-if _cache.strip().lower() not in ("", "off", "0", "none"):
+ROOT = Path(__file__).resolve().parent.parent
+_cache = os.environ.get("PGSD_TEST_CACHE", str(ROOT / ".pytest_cache" / "jax"))
+CACHE = _cache.strip().lower() not in ("", "off", "0", "none")
+if CACHE:
     jax.config.update("jax_compilation_cache_dir", _cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
@@ -100,38 +107,205 @@ def algorithm1_gradient(S, Q_at, R_at, s, s_star, u, phi, t):
 # --- the MJX arm, compiled once per session ---------------------------------------------------
 
 ARM_METHODS = ["pgsd", "exact", "reinforce", "reinforce_noreset", "finite_diff", "lqr"]
+ARM_SEEDS, ARM_STEPS = 4, 300  # arm_pgsd's run, and the CLI run's (60 updates of H = 5)
+
+
+def _arm_cli(directory: Path):
+    """`pgsd run` of the MJX arm with every method, as a background job: ARM_SEEDS seeds,
+    ARM_STEPS steps (arm_pgsd's run: compiling dominates, and its PGSD can be compared bit for
+    bit), on one device, with this session's compilation cache (or none)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "PGSD_CACHE_DIR": _cache if CACHE else "off"}
+    args = ["run", "--seeds", str(ARM_SEEDS), "--steps", str(ARM_STEPS), "--devices", "1"]
+    args += ["--methods", ",".join(ARM_METHODS), "--out", str(directory / "run"), "--quiet"]
+    return [([sys.executable, "-m", "pgsd_jax.cli", *args], {"env": env, "cwd": ROOT})]
+
+
+def start_arm_cli(items):
+    JOBS.submit("arm cli", _arm_cli)
 
 
 @pytest.fixture(scope="session")
-def arm_cli_run(tmp_path_factory):
-    """One `pgsd run` of the MJX arm with every method (2 seeds, 50 steps): what the arm's CLI
-    test and the baselines test read. Returns (out directory, the command's stdout)."""
-    import contextlib
-    import io
-
-    from pgsd_jax import cli
-
-    out = tmp_path_factory.mktemp("arm_cli") / "run"
-    args = ["run", "--seeds", "2", "--steps", "50", "--methods", ",".join(ARM_METHODS)]
-    stdout = io.StringIO()
-    with contextlib.redirect_stdout(stdout):
-        code = cli.main([*args, "--out", str(out), "--quiet"])
-    assert code == 0
-    return out, stdout.getvalue()
+def arm_cli_run():
+    """One `pgsd run` of the MJX arm with every method (tests marked
+    ``@background(start_arm_cli)`` read it): what the arm's CLI test and the baselines test
+    check. Returns (out directory, the command's stdout)."""
+    (proc,) = JOBS.result("arm cli", _arm_cli, timeout=1800)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return JOBS.dir("arm cli") / "run", proc.stdout
 
 
 @pytest.fixture(scope="session")
 def arm_pgsd(arm_problem):
-    """PGSD on the MJX arm with configs/arm.toml's step size: 4 seeds, 300 steps (60 updates),
-    on the session's arm problem (so its compiled functions are shared). Returns (cfg, problem,
-    Result as numpy arrays)."""
+    """PGSD on the MJX arm with configs/arm.toml's step size: ARM_SEEDS = 4 seeds, ARM_STEPS =
+    300 steps (60 updates), on the session's arm problem (so its compiled functions are shared,
+    with arm_cli_run's too). Returns (cfg, problem, Result as numpy arrays)."""
     import envs.arm as arm
     from pgsd_jax.experiments import config, experiment
 
     raw = config.load_raw(config.default_config_path())
-    raw.update(seeds=4, steps=300, methods=["pgsd"])
+    raw.update(seeds=ARM_SEEDS, steps=ARM_STEPS, methods=["pgsd"])
     cfg = config.from_dict(raw)
     assert cfg.env == arm.Config(), "configs/arm.toml's [env] is the default arm's"
     problem = experiment.build_problem(cfg, arm_problem)  # the session's task and cost functions
     result, _ = experiment.learn(problem, cfg.method["pgsd"], experiment.seed_keys(cfg), cfg.steps)
     return cfg, problem, result
+
+
+# --- subprocesses started in the background -----------------------------------------------------
+# This process compiles on one core at a time; on two cores the other one idles unless a
+# subprocess runs beside it. A test whose work is a subprocess that does not depend on this
+# process (a docs page, a run with forced XLA flags) is marked `@background(start)`: once
+# collection is done, `start(items)` is called once with the selected items that carry it and
+# queues their jobs with `JOBS.submit(key, make)`; the queued jobs run one after another
+# (in the order of the tests) beside the tests, and the test reads its job's
+# `JOBS.result(key, make)`: the finished processes, or, if its job has not started yet, the job
+# started right away. A test run on its own (no collection hook) runs its job then.
+
+
+class Job:
+    """Processes started together (argv lists, with subprocess.Popen keyword arguments) in a
+    directory of their own (``dir``); their output goes to files, not pipes (nothing blocks)."""
+
+    def __init__(self, key, make):
+        self.key = key
+        self.dir = Path(tempfile.mkdtemp(prefix="pgsd-job-"))
+        self.procs: list = []
+        self.started = False
+        self.error = None
+        try:
+            self.specs = make(self.dir)  # [(argv, popen kwargs), ...]
+        except Exception as error:  # raised to the test that reads the job
+            self.specs, self.error = [], error
+
+    def start(self):
+        self.started = True
+        if self.error is not None:
+            return
+        try:
+            for i, (argv, kwargs) in enumerate(self.specs):
+                out = open(self.dir / f"{i}.stdout", "w+")  # noqa: SIM115 (closed by Jobs)
+                err = open(self.dir / f"{i}.stderr", "w+")  # noqa: SIM115
+                proc = subprocess.Popen(argv, stdout=out, stderr=err, text=True, **kwargs)
+                self.procs.append((proc, out, err))
+        except Exception as error:  # raised to the test that reads the job
+            self.error = error
+            self.kill()
+
+    def wait(self, timeout=None) -> list[subprocess.CompletedProcess]:
+        """The finished processes (stdout, stderr as text); TimeoutExpired (all killed) if one
+        runs past ``timeout`` seconds."""
+        if self.error is not None:
+            raise self.error
+        try:
+            for proc, _, _ in self.procs:
+                proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            raise
+        done = []
+        for proc, out, err in self.procs:
+            out.seek(0)
+            err.seek(0)
+            done.append(
+                subprocess.CompletedProcess(proc.args, proc.returncode, out.read(), err.read())
+            )
+        return done
+
+    def kill(self):
+        for proc, _, _ in self.procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+
+
+class Jobs:
+    """The queue of background jobs and the one thread that runs them in turn."""
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.queue: list[Job] = []
+        self.jobs: dict = {}
+        self.thread = None
+
+    def submit(self, key, make):
+        with self.lock:
+            if key not in self.jobs:
+                self.jobs[key] = job = Job(key, make)
+                self.queue.append(job)
+            if self.thread is None:
+                self.thread = threading.Thread(target=self._run, daemon=True)
+                self.thread.start()
+
+    def _run(self):
+        while True:
+            with self.lock:
+                if not self.queue:
+                    self.thread = None
+                    return
+                job = self.queue.pop(0)
+                job.start()
+            for proc, _, _ in job.procs:
+                proc.wait()  # only waits: the test reads the output
+
+    def result(self, key, make, timeout=600) -> list[subprocess.CompletedProcess]:
+        """The job's finished processes (see Job.wait), started now if the queue has not."""
+        with self.lock:
+            if key not in self.jobs:
+                self.jobs[key] = Job(key, make)
+            job = self.jobs[key]
+            if not job.started:
+                if job in self.queue:
+                    self.queue.remove(job)
+                job.start()
+        return job.wait(timeout)
+
+    def dir(self, key) -> Path:
+        return self.jobs[key].dir
+
+    def close(self):
+        with self.lock:
+            self.queue.clear()
+            jobs = list(self.jobs.values())
+        for job in jobs:
+            job.kill()
+            for _, out, err in job.procs:
+                out.close()
+                err.close()
+            shutil.rmtree(job.dir, ignore_errors=True)
+
+
+JOBS = Jobs()
+
+
+def background(start):
+    """Mark a test whose subprocesses ``start(items)`` queues once collection is done."""
+    return pytest.mark.background.with_args(start)  # with_args: start is a function
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers", "background(start): subprocesses queued by start(items) after collection"
+    )
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests that read a background job run last (in their order): their jobs have the whole
+    session to finish beside the other tests."""
+    late = {id(item) for item in items if item.get_closest_marker("background") is not None}
+    items[:] = [i for i in items if id(i) not in late] + [i for i in items if id(i) in late]
+
+
+def pytest_collection_finish(session):
+    if session.config.option.collectonly:
+        return
+    starts: dict = {}
+    for item in session.items:
+        marker = item.get_closest_marker("background")
+        if marker is not None:
+            starts.setdefault(marker.args[0], []).append(item)
+    for start, items in starts.items():
+        start(items)
+
+
+def pytest_sessionfinish(session):
+    JOBS.close()

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from conftest import ARM_METHODS
+from conftest import ARM_METHODS, ARM_SEEDS, ARM_STEPS, background, start_arm_cli
 
 import envs.arm as arm
 from pgsd_jax import files
@@ -66,22 +66,29 @@ def test_a_short_pgsd_run_lowers_the_cost_below_the_pd_controller(arm_pgsd):
 
 
 @pytest.mark.slow
-def test_pgsd_run_cli_writes_results_meta_and_figures(arm_cli_run):
+@background(start_arm_cli)  # the run is a subprocess beside the other tests
+def test_pgsd_run_cli_writes_results_meta_and_figures(arm_cli_run, arm_pgsd):
     out, printed = arm_cli_run  # one `pgsd run` with every method (tests/conftest.py)
+    seeds, steps = ARM_SEEDS, ARM_STEPS  # 4 seeds, 300 steps
     results = files.load_npz(out / "results.npz")
     for m in ("pgsd", "exact"):
-        assert results[f"{m}_cost"].shape == (2, 50)
-        assert results[f"{m}_theta"].shape == (2, 7, 2)
-        assert results[f"{m}_diverged"].shape == (2,)
+        assert results[f"{m}_cost"].shape == (seeds, steps)
+        assert results[f"{m}_theta"].shape == (seeds, 7, 2)
+        assert results[f"{m}_diverged"].shape == (seeds,)
         assert np.all(np.isfinite(results[f"{m}_cost"]))
+    # The command's PGSD is the library's learner on the same seeds: bit-identical.
+    _, _, learned = arm_pgsd
+    np.testing.assert_array_equal(results["pgsd_cost"], learned.cost)
+    np.testing.assert_array_equal(results["pgsd_theta"], learned.theta)
     meta = json.loads((out / "meta.json").read_text())
-    assert meta["config"]["seeds"] == 2 and meta["config"]["methods"] == ARM_METHODS
+    assert meta["config"]["seeds"] == seeds and meta["config"]["steps"] == steps
+    assert meta["config"]["methods"] == ARM_METHODS
     assert set(meta["wall_time_s"]) == set(ARM_METHODS)
     assert meta["versions"]["jax"] and meta["git_commit"]
     for png in ("curves.png", "trajectory.png"):
         assert (out / png).stat().st_size > 10_000
-    for m in ARM_METHODS:
-        assert f"{m}: mean cost over the last 50 steps" in printed
+    for m in ARM_METHODS:  # the last min(steps, period) = 300 steps
+        assert f"{m}: mean cost over the last {steps} steps" in printed
 
 
 @pytest.mark.slow

@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import ARM_METHODS
+from conftest import ARM_METHODS, ARM_SEEDS, ARM_STEPS, background, start_arm_cli
 
 from pgsd_jax import files
 
@@ -15,9 +15,10 @@ METHODS = ARM_METHODS  # pgsd, exact, reinforce, reinforce_noreset, finite_diff,
 
 
 @pytest.mark.slow
+@background(start_arm_cli)  # the run is a subprocess beside the other tests
 def test_pgsd_run_with_the_baselines_writes_figures_and_summary(arm_cli_run):
     out, _ = arm_cli_run  # one `pgsd run` with every method (tests/conftest.py)
-    seeds, steps = 2, 50
+    seeds, steps = ARM_SEEDS, ARM_STEPS  # 4 seeds, 300 steps
     results = files.load_npz(out / "results.npz")
     meta = json.loads((out / "meta.json").read_text())
     for m in METHODS:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import JOBS, background
 
 from pgsd_jax import _checks, cli
 from pgsd_jax.experiments import config, experiment
@@ -335,18 +336,21 @@ def test_devices_are_checked_against_the_cores_this_process_may_use(monkeypatch)
         runtime.check_devices(9)
 
 
-def test_the_console_command_refuses_too_many_devices_before_setting_up_jax():
+def _console_command(directory):
     import os
-    import subprocess
     import sys
 
     env = {**os.environ, "PYTHONPATH": str(ROOT), "XLA_FLAGS": "", "JAX_PLATFORMS": "cpu"}
     n = _checks.cores() + 1
     # seeds=0: were --devices not checked first, the config's error would end the run.
     argv = ["run", "--devices", str(n), "--set", "seeds=0"]
-    proc = subprocess.run(
-        [sys.executable, "-m", "pgsd_jax.cli", *argv], env=env, capture_output=True, text=True
-    )
+    return [([sys.executable, "-m", "pgsd_jax.cli", *argv], {"env": env})]
+
+
+@background(lambda items: JOBS.submit("too many devices", _console_command))
+def test_the_console_command_refuses_too_many_devices_before_setting_up_jax():
+    n = _checks.cores() + 1
+    (proc,) = JOBS.result("too many devices", _console_command)
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert proc.stderr.strip() == (
         f"pgsd: error: --devices: expected at most {n - 1} (one host device per core this "

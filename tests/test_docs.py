@@ -23,6 +23,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import JOBS, background
 
 REPO = Path(__file__).resolve().parents[1]
 README = REPO / "README.md"
@@ -146,7 +147,8 @@ def _shell_pages():
 
 
 # Runs one page's blocks, in order, in one fresh module, in a process of its own: what a page
-# registers or sets (an estimator, a JAX flag) does not leak into the other tests.
+# registers or sets (an estimator, a JAX flag) does not leak into the other tests. The processes
+# run one after another in the background (tests/conftest.py), started once collection is done.
 RUNNER = """
 import json, sys, types
 page = types.ModuleType("doc_page")
@@ -157,18 +159,31 @@ for path, line, code in json.load(open(sys.argv[1])):
 """
 
 
+def _page_job(page: Path):
+    """The background job (tests/conftest.py) that runs one page's python blocks."""
+
+    def make(directory: Path):
+        code = [
+            (str(page), b.line, b.code) for b in blocks(page) if b.lang == "python" and not b.skip
+        ]
+        spec = directory / "blocks.json"
+        spec.write_text(json.dumps(code))
+        env = {**os.environ, "MPLBACKEND": "Agg"}
+        return [([sys.executable, "-c", RUNNER, str(spec)], {"cwd": REPO, "env": env})]
+
+    return make
+
+
+def _start_pages(items):
+    for item in items:
+        page = item.callspec.params["page"]
+        JOBS.submit(("docs", page), _page_job(page))
+
+
+@background(_start_pages)  # each page's process runs beside the other tests
 @pytest.mark.parametrize("page", _python_pages())
-def test_python_blocks_run(page, tmp_path):
-    code = [(str(page), b.line, b.code) for b in blocks(page) if b.lang == "python" and not b.skip]
-    spec = tmp_path / "blocks.json"
-    spec.write_text(json.dumps(code))
-    result = subprocess.run(
-        [sys.executable, "-c", RUNNER, str(spec)],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        env={**os.environ, "MPLBACKEND": "Agg"},
-    )
+def test_python_blocks_run(page):
+    (result,) = JOBS.result(("docs", page), _page_job(page))
     assert result.returncode == 0, (
         f"{_page_id(page)}: a python block failed\n{result.stdout[-2000:]}{result.stderr[-6000:]}"
     )

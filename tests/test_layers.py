@@ -6,21 +6,28 @@ from __future__ import annotations
 
 import ast
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import JOBS, background
 
 ROOT = Path(__file__).resolve().parents[1]
 REASON = "deferred import:"  # the comment that must explain an import inside a function
 
 
+LINT = shutil.which("lint-imports") or str(Path(sys.executable).with_name("lint-imports"))
+
+
+def _lint(directory):
+    return [([LINT], {"cwd": ROOT})]
+
+
+@background(lambda items: JOBS.submit("lint-imports", _lint) if Path(LINT).exists() else None)
 def test_import_contracts_hold():
-    lint = shutil.which("lint-imports") or str(Path(sys.executable).with_name("lint-imports"))
-    if not Path(lint).exists():
+    if not Path(LINT).exists():
         pytest.skip("import-linter is not installed (pip install -e '.[dev]')")
-    run = subprocess.run([lint], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    (run,) = JOBS.result("lint-imports", _lint, timeout=300)
     assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-2000:]
     assert "2 kept, 0 broken" in run.stdout
 
@@ -65,7 +72,7 @@ def test_the_check_finds_a_function_level_import(tmp_path):
     assert _function_imports(sample) == [(4, "import json")]
 
 
-def test_importing_the_library_sets_no_backend_and_creates_no_device():
+def _import_everything(directory):
     # No side effects at import: no matplotlib backend forced, no JAX backend initialised.
     code = (
         "import matplotlib, sys; before = matplotlib.get_backend.__module__;"
@@ -77,5 +84,10 @@ def test_importing_the_library_sets_no_backend_and_creates_no_device():
         "assert matplotlib.rcParams._get_backend_or_none() is None, matplotlib.rcParams['backend']"
     )
     env = {k: v for k, v in __import__("os").environ.items() if k != "MPLBACKEND"}
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    return [([sys.executable, "-c", code], {"env": env})]
+
+
+@background(lambda items: JOBS.submit("import side effects", _import_everything))
+def test_importing_the_library_sets_no_backend_and_creates_no_device():
+    (run,) = JOBS.result("import side effects", _import_everything)
     assert run.returncode == 0, run.stderr[-3000:]

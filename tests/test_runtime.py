@@ -6,9 +6,10 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 import sys
 from pathlib import Path
+
+from conftest import JOBS, background
 
 from pgsd_jax.experiments import runtime
 
@@ -40,35 +41,43 @@ print(json.dumps({"devices": len(jax.devices()), "cores": runtime.cores(), "flag
 """
 
 
-def _start(devices, tmp_path, xla_flags="", compile=False):
-    """The SETUP script in a subprocess (started, not waited for: the checks run side by side)."""
+def _spec(devices, directory, xla_flags="", compile=False):
+    """The SETUP script as one process of a background job (tests/conftest.py)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "XLA_FLAGS": xla_flags}
-    env[runtime.CACHE_ENV] = str(tmp_path / "cache")
+    env[runtime.CACHE_ENV] = str(directory / "cache")
     args = [sys.executable, "-c", SETUP, str(devices), "compile" if compile else "-"]
-    pipe = subprocess.PIPE
-    return subprocess.Popen(args, env=env, stdout=pipe, stderr=pipe, text=True)
+    return args, {"env": env}
+
+
+ASKED = max(1, runtime.cores() - 1)  # as asked: fewer than the default (more are refused)
+USER = "--xla_cpu_multi_thread_eigen=true"  # a user's own choice is kept
+FLAG = "--xla_force_host_platform_device_count=1"  # an explicit XLA flag of the user's
+
+
+def _setups(directory):
+    """Four setups side by side: the default (compiling), the user's Eigen flag, fewer devices
+    than cores, an explicit device count."""
+    return [
+        _spec(None, directory, compile=True),
+        _spec(None, directory, USER),
+        _spec(ASKED, directory),
+        _spec(None, directory, FLAG),
+    ]
 
 
 def _result(proc) -> dict:
-    stdout, stderr = proc.communicate(timeout=300)
-    assert proc.returncode == 0, stderr[-2000:]
-    return json.loads(stdout.strip().splitlines()[-1])
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def test_setup_gives_one_device_per_core_or_as_asked_and_fills_the_cache(tmp_path):
-    asked = max(1, runtime.cores() - 1)  # as asked: fewer than the default (more are refused)
-    user = "--xla_cpu_multi_thread_eigen=true"  # a user's own choice is kept
-    flag = "--xla_force_host_platform_device_count=1"  # an explicit XLA flag of the user's
-    default, own_eigen, fewer, forced = (
-        _start(None, tmp_path, compile=True),
-        _start(None, tmp_path, user),
-        _start(asked, tmp_path),
-        _start(None, tmp_path, flag),
-    )
+@background(lambda items: JOBS.submit("runtime setups", _setups))
+def test_setup_gives_one_device_per_core_or_as_asked_and_fills_the_cache():
+    default, own_eigen, fewer, forced = JOBS.result("runtime setups", _setups, timeout=300)
     out = _result(default)
     assert out["devices"] == out["cores"] == runtime.cores()
     assert runtime.SINGLE_THREADED_EIGEN in out["flags"].split()
-    assert _result(own_eigen)["flags"] == user
-    assert _result(fewer)["devices"] == asked
+    assert _result(own_eigen)["flags"] == USER
+    assert _result(fewer)["devices"] == ASKED
     assert _result(forced)["devices"] == 1  # wins over the default
-    assert any((tmp_path / "cache").iterdir()), "nothing was written to the compilation cache"
+    cache = JOBS.dir("runtime setups") / "cache"
+    assert any(cache.iterdir()), "nothing was written to the compilation cache"

@@ -18,21 +18,29 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import JOBS, background
 
 ROOT = Path(__file__).resolve().parent.parent
 TWO_DEVICES = "--xla_force_host_platform_device_count=2"
 ONE_DEVICE = "--xla_force_host_platform_device_count=1"
 
 
-def _run(code: str, tmp_path: Path, xla_flags: str = TWO_DEVICES, timeout=600) -> dict:
-    out = tmp_path / "out.json"
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "XLA_FLAGS": xla_flags}
-    script = textwrap.dedent(code).replace("OUT", repr(str(out)))
-    proc = subprocess.run(
-        [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=timeout
-    )
+def _job(code: str, xla_flags: str = TWO_DEVICES):
+    """A background job (tests/conftest.py) running ``code``, which writes OUT (out.json in the
+    job's directory)."""
+
+    def make(directory: Path):
+        env = {**os.environ, "PYTHONPATH": str(ROOT), "XLA_FLAGS": xla_flags}
+        script = textwrap.dedent(code).replace("OUT", repr(str(directory / "out.json")))
+        return [([sys.executable, "-c", script], {"env": env})]
+
+    return make
+
+
+def _run(key: str, code: str, xla_flags: str = TWO_DEVICES, timeout=600) -> dict:
+    (proc,) = JOBS.result(key, _job(code, xla_flags), timeout=timeout)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    return json.loads(out.read_text())
+    return json.loads((JOBS.dir(key) / "out.json").read_text())
 
 
 SHARDED = """
@@ -90,8 +98,9 @@ json.dump(out, open(OUT, "w"))
 
 
 @pytest.mark.slow
-def test_seeds_sharded_over_two_devices_are_bit_identical_to_one_device(tmp_path):
-    out = _run(SHARDED, tmp_path)
+@background(lambda items: JOBS.submit("sharded", _job(SHARDED)))
+def test_seeds_sharded_over_two_devices_are_bit_identical_to_one_device():
+    out = _run("sharded", SHARDED)
     assert out.pop("devices") == 2
     assert out.pop("linear evaluate")
     for d in ("None", "2"):
@@ -150,20 +159,25 @@ def _sweep_cmd(sweep_file: Path) -> list[str]:
     return [sys.executable, "-m", "pgsd_jax.cli", "sweep", str(sweep_file), "--quiet"]
 
 
-@pytest.fixture(scope="module")
-def one_process(tmp_path_factory):
-    """The sweep run by one process (the reference of both splits)."""
-    root = tmp_path_factory.mktemp("one_process")
-    sweep_file = root / "sweep.toml"
+def _one_process(directory: Path):
+    """The sweep run by one process (the reference of both splits), as a background job."""
+    sweep_file = directory / "sweep.toml"
     sweep_file.write_text(SWEEP_TOML)
-    cmd = _sweep_cmd(sweep_file) + ["--out", str(root / "one")]
-    env = _sweep_env()
-    one = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    cmd = _sweep_cmd(sweep_file) + ["--out", str(directory / "one")]
+    return [(cmd, {"env": _sweep_env()})]
+
+
+@pytest.fixture(scope="module")
+def one_process():
+    """(sweep file, environment, the one process's store), from the background job."""
+    (one,) = JOBS.result("one process", _one_process)
     assert one.returncode == 0, one.stderr[-3000:]
-    return sweep_file, env, _store_arrays(root / "one")
+    root = JOBS.dir("one process")
+    return root / "sweep.toml", _sweep_env(), _store_arrays(root / "one")
 
 
 @pytest.mark.slow
+@background(lambda items: JOBS.submit("one process", _one_process))
 @pytest.mark.parametrize("split", ["seeds", "cells"])
 def test_two_distributed_processes_on_localhost_equal_one_process(one_process, tmp_path, split):
     sweep_file, env, single = one_process

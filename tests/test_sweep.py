@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import JOBS, background
 
 from pgsd_jax.experiments import sweep
 from pgsd_jax.experiments.store import config_hash
@@ -77,18 +77,23 @@ def test_axis_aliases_reach_the_right_fields_and_labels_name_values():
     assert cells[1].axes["S"] == "upper"
 
 
-def test_hashes_are_stable_across_loads_processes_and_axis_order():
+def _hashes_in_another_process(directory):
     path = ROOT / "configs" / "sweeps" / "linear_demo.toml"
-    here = [c.hash for c in sweep.load(path).cells]
-    assert here == [c.hash for c in sweep.load(path).cells]
     code = (
         "import json; from pgsd_jax.experiments import sweep; "
         f"print(json.dumps([c.hash for c in sweep.load({str(path)!r}).cells]))"
     )
     env = {**os.environ, "PYTHONHASHSEED": "12345", "PYTHONPATH": str(ROOT)}
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env
-    )
+    return [([sys.executable, "-c", code], {"env": env})]
+
+
+@background(lambda items: JOBS.submit("sweep hashes", _hashes_in_another_process))
+def test_hashes_are_stable_across_loads_processes_and_axis_order():
+    path = ROOT / "configs" / "sweeps" / "linear_demo.toml"
+    here = [c.hash for c in sweep.load(path).cells]
+    assert here == [c.hash for c in sweep.load(path).cells]
+    (out,) = JOBS.result("sweep hashes", _hashes_in_another_process)
+    assert out.returncode == 0, out.stderr[-2000:]
     assert json.loads(out.stdout.strip().splitlines()[-1]) == here
     a = expand({"H": [5, 10], "noise_std": [0.1, 0.2]})
     b = expand({"noise_std": [0.1, 0.2], "H": [5, 10]})

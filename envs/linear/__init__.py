@@ -13,6 +13,7 @@ E = 0 when B = D S).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -79,7 +80,10 @@ class Params(NamedTuple):
     phase: jax.Array
 
 
+@functools.cache
 def make_task(n: int, m: int, features: str, period: int) -> Task:
+    """The linear Task for n states, m controls, the features and the reference's period
+    (cached: one Task, hence one compiled program, per combination)."""
     k = 2 * n + 1 if features == "tracking" else 3
 
     def reference(params, t):

@@ -14,10 +14,14 @@ u_{t-1}, like the car's control-change penalty) where it has R u_t.
 A ``Cost`` is a NamedTuple of pure functions of ``(cost_params, t, ...)``; its weights live in the
 ``cost_params`` pytree so they are traced, not baked into the compiled program. Diagonal weights
 may be time-varying: a table of shape (P, n) is read at row ``t mod P``.
+
+The constructors below are cached: the same arguments give the same ``Cost`` (the same function
+objects), so two Problems built alike have equal static parts and share compiled programs.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -55,6 +59,7 @@ def _check_diag(name: str, w, d: int, what: str) -> None:
         raise ValueError(f"{name}: expected finite entries >= 0 (a PSD diagonal), got {w.tolist()}")
 
 
+@functools.cache
 def quadratic() -> Cost:
     """The paper's cost: 1/2 e^T diag(Q_t) e + 1/2 u^T diag(R_t) u. cost_params {"Q", "R"}."""
 
@@ -71,6 +76,7 @@ def quadratic() -> Cost:
     return Cost(state, control, check)
 
 
+@functools.cache
 def l1() -> Cost:
     """sum_i W_i |e_i|: the quadruped's pitch error. cost_params {"W": (n,)}; no control cost.
 
@@ -86,6 +92,7 @@ def l1() -> Cost:
     return Cost(state, lambda cp, t, u, u_prev: jnp.zeros(()), check)
 
 
+@functools.cache
 def control_range(weight_key: str = "range_weight") -> Cost:
     """w * sum (relu(u - high)^2 + relu(low - u)^2): control outside its valid range.
 
@@ -108,6 +115,7 @@ def control_range(weight_key: str = "range_weight") -> Cost:
     return Cost(lambda cp, t, e: jnp.zeros(()), control, check)
 
 
+@functools.cache
 def control_change(weight_key: str = "change_weight", limit_key: str = "change_limit") -> Cost:
     """w * sum relu(|u_t - u_{t-1}| - limit)^2: control changing more than a set amount.
 
@@ -128,7 +136,14 @@ def control_change(weight_key: str = "change_weight", limit_key: str = "change_l
 
 def sum_costs(*costs: Cost) -> Cost:
     """The sum of several costs; all read the same cost_params dict."""
+    try:
+        return _sum_costs(costs)
+    except TypeError:  # a cost with an unhashable member: an uncached sum
+        return _sum_costs.__wrapped__(costs)
 
+
+@functools.cache
+def _sum_costs(costs: tuple[Cost, ...]) -> Cost:
     def state(cp, t, e):
         return sum(c.state(cp, t, e) for c in costs)
 
