@@ -21,6 +21,15 @@ Each section prints its measurements and the ratios its issue targets. Sections:
     profile  per task, ns per env step of the simulator step alone, the closed loop, the
           executed windows (rollout with noise and trace) and each full learner, one device
           (`--profile arm,car` to choose tasks): where the learners' time goes.
+    policy  the arm's PGSD learner at 1000 seeds with the residual MLP policy (hidden 32x32,
+          [policy] kind = "residual_mlp") against the linear policy: time per update and
+          env-steps/s, and their ratio (seeds sharded over one host device per core).
+    mjcf  per shipped MJCF config (configs/mjcf_*.toml), each in its own process with the XLA
+          flags its task asks for: compile time, PGSD learner env-steps/s at 20 and 1000
+          seeds against native MuJoCo C forward-only on the same MJCF (2 threads), the exact
+          learner's time per step as a ratio to PGSD's (at 20 seeds); then a hinge chain's
+          vmapped MJX step at depths 2-10 with and without --xla_cpu_use_fusion_emitters=false
+          (envs._mjx: why deep trees get that flag).
     sweep the arm's PGSD learner at 1000 seeds sharded over 2 forced host devices against 1
           (a subprocess, since XLA flags precede jax's import); the result store's and the
           progress bar's overhead per cell as a percentage of the cell's compute.
@@ -29,6 +38,8 @@ Each section prints its measurements and the ratios its issue targets. Sections:
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import functools
 import io
 import subprocess
 import sys
@@ -261,6 +272,34 @@ def section_baselines(args) -> None:
     )
 
 
+def section_policy(args) -> None:
+    import dataclasses
+
+    from pgsd_jax.experiments.config import PolicyConfig
+
+    cfg = config.load(config.default_config_path())
+    seeds, steps = 1000, 200  # 40 updates: theta_hist of the network stays ~0.2 GB
+    mesh = _mesh()
+    print(
+        f"== policy (arm, PGSD learner, {seeds} seeds x {steps} steps; per update = all seeds) =="
+    )
+    rows = {}
+    for kind in ("linear", "residual_mlp"):
+        c = dataclasses.replace(cfg, policy=PolicyConfig(kind=kind, hidden=(32, 32)))
+        problem = experiment.build_problem(c)
+        r = benchmark.learner_rate(problem, cfg.method["pgsd"], seeds, steps, mesh=mesh)
+        per_update = r.seconds / (steps // problem.H)
+        rows[kind] = (per_update, r.steps_per_s)
+        print(
+            f"{kind:>13}  {1e3 * per_update:8.3f} ms/update  {r.steps_per_s:12.0f} env-steps/s"
+            f"  (compile {r.compile_s:5.1f} s)"
+        )
+    (t0, v0), (t1, v1) = rows["linear"], rows["residual_mlp"]
+    print(
+        f"ratio residual_mlp / linear: time per update {t1 / t0:.2f}x, env-steps/s {v1 / v0:.2f}x"
+    )
+
+
 SHARDED = """
 import json, sys
 from pgsd_jax.experiments import benchmark, config, experiment, shard
@@ -387,6 +426,109 @@ def section_profile(args) -> None:
         print(_profile_task(name), flush=True)
 
 
+MJCF_CONFIGS = ("mjcf_arm", "mjcf_reacher", "mjcf_pusher")
+CHAIN_DEPTHS = (2, 4, 5, 6, 8, 10)
+
+
+def _child(argv: list[str], flags: tuple[str, ...] = ()) -> str:
+    """stdout of ``bench.py ARGV`` in a fresh process with ``flags`` added to XLA_FLAGS (XLA
+    flags precede jax's start)."""
+    import os
+
+    env = {**os.environ}
+    env["XLA_FLAGS"] = runtime.merged_flags(env.get("XLA_FLAGS", ""), flags)
+    proc = subprocess.run(
+        [sys.executable, __file__, *argv], env=env, capture_output=True, text=True, check=False
+    )
+    if proc.returncode != 0:
+        raise RuntimeError(f"bench {argv}: {proc.stderr[-2000:]}")
+    return proc.stdout
+
+
+def section_mjcf(args) -> None:
+    import envs.mjcf as mjcf
+    from pgsd_jax.experiments import tasks
+
+    print("== mjcf (the generic task; learners on one device per core, seeds sharded) ==")
+    for name in MJCF_CONFIGS:
+        cfg = config.load(config.repo_root() / "configs" / f"{name}.toml")
+        flags = tasks.xla_flags(cfg.task, cfg.env)
+        depth = _mjx_depth(mjcf.load_native(cfg.env))
+        print(f"-- {name}: {cfg.env.xml}, tree depth {depth}, XLA flags {list(flags) or 'none'}")
+        print(_child(["--only", "mjcf_model", "--model", name], flags), end="", flush=True)
+    print("-- hinge chain, MJX step vmapped over 20 seeds, ms per step (default -> flag)")
+    plain = _child(["--only", "mjcf_chain"]).split()
+    flag = _child(["--only", "mjcf_chain"], ("--xla_cpu_use_fusion_emitters=false",)).split()
+    for depth, a, b in zip(CHAIN_DEPTHS, map(float, plain), map(float, flag), strict=True):
+        print(f"depth {depth:2d}: {a:10.2f} -> {b:7.2f} ms  ({a / b:.1f}x)")
+
+
+def _mjx_depth(mj_model) -> int:
+    from envs import _mjx
+
+    return _mjx.tree_depth(mj_model)
+
+
+def section_mjcf_model(args) -> None:
+    """One MJCF config (``--model``), in the process section_mjcf starts for it."""
+    import envs.mjcf as mjcf
+
+    cfg = config.load(config.repo_root() / "configs" / f"{args.model}.toml")
+    mesh = _mesh()
+    problem = experiment.build_problem(cfg)
+    mj_model = mjcf.load_native(cfg.env)
+    method = cfg.method["pgsd"]
+    rates = {}
+    for seeds, steps in ((20, 2000), (1000, 200)):
+        native = benchmark.native_rate(mj_model, seeds, steps)
+        r = benchmark.learner_rate(problem, method, seeds, steps, repeats=2, mesh=mesh)
+        rates[seeds] = r.steps_per_s
+        print(
+            f"pgsd learner seeds={seeds:5d} {r.steps_per_s:12,.0f} env-steps/s (compile "
+            f"{r.compile_s:5.1f} s) = {r.steps_per_s / native:6.3f}x native forward "
+            f"({native:,.0f} steps/s)"
+        )
+    # time per step only: the step size does not matter (PGSD's where the config has none)
+    exact = cfg.method.get("exact") or dataclasses.replace(method, name="exact", options={})
+    ex = benchmark.learner_rate(problem, exact, 20, 200, repeats=1, mesh=mesh)
+    print(
+        f"exact learner seeds=   20 {ex.steps_per_s:12,.0f} env-steps/s (compile "
+        f"{ex.compile_s:5.1f} s): time per step {rates[20] / ex.steps_per_s:.1f}x PGSD's"
+    )
+
+
+def section_mjcf_chain(args) -> None:
+    """ms per vmapped (20) MJX step of a hinge chain at each CHAIN_DEPTHS, one per line."""
+    import jax
+    import mujoco
+
+    from envs import _mjx
+
+    mjx = _mjx.mjx()
+    for n in CHAIN_DEPTHS:
+        bodies = "".join(
+            f"<body pos='0 0 -0.2'><joint name='j{i}' axis='0 1 0'/>"
+            "<geom type='capsule' fromto='0 0 0 0 0 -0.2' size='0.02'/>"
+            for i in range(n)
+        )
+        xml = (
+            "<mujoco><option><flag contact='disable'/></option><worldbody>"
+            f"{bodies}{'</body>' * n}</worldbody></mujoco>"
+        )
+        model = mjx.put_model(mujoco.MjModel.from_xml_string(xml))
+        data = jax.tree.map(lambda a: jax.numpy.stack([a] * 20), mjx.make_data(model))
+        step = jax.jit(jax.vmap(functools.partial(mjx.step, model)))
+        data = jax.block_until_ready(step(data))
+        reps = 3 if n >= 8 else 20
+
+        def many(data=data, step=step, reps=reps):
+            for _ in range(reps):
+                data = step(data)
+            return data
+
+        print(f"{benchmark.best_of(many, 2) / reps * 1e3:.3f}")
+
+
 SECTIONS = {
     "arm": section_arm,
     "baselines": section_baselines,
@@ -394,7 +536,10 @@ SECTIONS = {
     "quadruped": section_quadruped,
     "sweep": section_sweep,
     "profile": section_profile,
+    "policy": section_policy,
+    "mjcf": section_mjcf,
 }
+CHILD_SECTIONS = {"mjcf_model": section_mjcf_model, "mjcf_chain": section_mjcf_chain}
 
 
 def main() -> None:
@@ -405,15 +550,16 @@ def main() -> None:
         default="arm,arm_jax,car,quadruped",
         help=f"tasks of the profile section, of {sorted(PROFILE_RUNS)}",
     )
+    parser.add_argument("--model", help="the MJCF config of the mjcf_model child section")
     args = parser.parse_args()
     # One host device per core, as under `pgsd run`; no compilation cache (compile times are
     # part of what is measured).
     runtime.setup(cache=False)
     chosen = args.only.split(",") if args.only else list(SECTIONS)
     for name in chosen:
-        if name not in SECTIONS:
+        if name not in SECTIONS and name not in CHILD_SECTIONS:
             sys.exit(f"bench: unknown section {name!r}; expected some of {sorted(SECTIONS)}")
-        SECTIONS[name](args)
+        {**SECTIONS, **CHILD_SECTIONS}[name](args)
 
 
 if __name__ == "__main__":

@@ -75,6 +75,15 @@ JOBS = {
         PY + ["scripts/apg_vs_pgsd.py", "--out", f"{OUT}/apg_vs_pgsd"],
         {"apg_vs_pgsd/apg_vs_pgsd.png": "apg_vs_pgsd.png"},
     ),
+    **{
+        f"mjcf_{model}": (
+            PGSD
+            + ["run", f"configs/mjcf_{model}.toml", "--seeds", "20", "--methods", "pgsd,exact"]
+            + ["--out", f"{OUT}/mjcf_{model}"],
+            {f"mjcf_{model}/curves.png": f"mjcf_{model}_curves.png"},
+        )
+        for model in ("reacher", "pusher")
+    },
 }
 
 
