@@ -14,11 +14,20 @@ from pgsd_jax import make_estimator, make_learner
 xml = sys.argv[1]
 alphas = [float(a) for a in sys.argv[2].split(",")] if len(sys.argv) > 2 else [0.1]
 extra = dict(a.split("=", 1) for a in sys.argv[3:])
-kw = {
-    k: (v == "true") if v in ("true", "false") else float(v) if "." in v else int(v)
-    for k, v in extra.items()
-    if k not in ("steps", "seeds")
-}
+
+
+def _value(text: str):
+    if text in ("true", "false"):
+        return text == "true"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text  # e.g. backend=native
+
+
+kw = {k: _value(v) for k, v in extra.items() if k not in ("steps", "seeds")}
 steps, seeds = int(extra.get("steps", 2000)), int(extra.get("seeds", 5))
 problem = mj.build(mj.Config(xml=xml, **kw))
 keys = jax.random.split(jax.random.PRNGKey(0), seeds)
