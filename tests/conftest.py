@@ -31,8 +31,8 @@ import pytest  # noqa: E402
 # JAX's persistent compilation cache for this pytest process (not for the subprocesses tests
 # start, which count compilations or set their own): most of the suite's time is XLA compiling
 # the same programs run after run (MJX models above all), and a later run loads them instead.
-# Measured here (2 cores): the whole suite 531 s cold, 226 s warm; `-m "not slow"` 144 s
-# cold, 67 s warm (what is left is mostly subprocesses, which start cold every time).
+# Measured here (2 cores, 505 tests, quiet): the whole suite 531 s cold, 226 s warm;
+# `-m "not slow"` 144 s cold, 67 s warm (docs/developer.md has the latest figures).
 # PGSD_TEST_CACHE=off turns it off; PGSD_TEST_CACHE=DIR puts it elsewhere (default:
 # .pytest_cache/jax in the repository, ignored by git).
 ROOT = Path(__file__).resolve().parent.parent
