@@ -3,11 +3,12 @@ kinematic trees need.
 
 XLA:CPU's fusion emitters (jax 0.10.2) fuse MJX's forward kinematics, a chain of quaternion
 products down the body tree, into kernels that recompute the chain, exponentially in its depth.
-Measured here (2 cores; ``python scripts/bench.py --only mjcf_chain``: a hinge chain's MJX step
-vmapped over 20 seeds, default flags -> ``--xla_cpu_use_fusion_emitters=false``):
+Measured here (2 cores, quiet; ``python scripts/bench.py --only mjcf_chain``, once as is and
+once with ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false``: a hinge chain's MJX step vmapped
+over 20 seeds, ms per step, default -> flag):
 
-    depth  2: 1.74 -> 1.43 ms    4: 0.97 -> 0.67    6: 23.6 -> 0.91    8: 4046 -> 1.87
-    depth 10: 5058 -> 0.81 ms;   gymnasium's Pusher (depth 10), one step: 60 -> 2.2 ms
+    depth 2: 0.39 -> 0.50   4: 0.56 -> 0.65   5: 1.26 -> 0.76   6: 11.3 -> 0.67
+    depth 8: 1524 -> 0.98   10: 2655 -> 0.74; gymnasium's Pusher (depth 10), one step: 60 -> 2.2
 
 The flag has a price on shallow models: the quadruped's PGSD learner (depth 3) ran at 96 -> 26
 env steps/s. So it is asked for by depth (:func:`xla_flags`), and only before JAX starts (the

@@ -75,15 +75,18 @@ JOBS = {
         PY + ["scripts/apg_vs_pgsd.py", "--out", f"{OUT}/apg_vs_pgsd"],
         {"apg_vs_pgsd/apg_vs_pgsd.png": "apg_vs_pgsd.png"},
     ),
-    **{
-        f"mjcf_{model}": (
-            PGSD
-            + ["run", f"configs/mjcf_{model}.toml", "--seeds", "20", "--methods", "pgsd,exact"]
-            + ["--out", f"{OUT}/mjcf_{model}"],
-            {f"mjcf_{model}/curves.png": f"mjcf_{model}_curves.png"},
-        )
-        for model in ("reacher", "pusher")
-    },
+    "mjcf_reacher": (
+        PGSD
+        + ["run", "configs/mjcf_reacher.toml", "--seeds", "20", "--methods", "pgsd,exact"]
+        + ["--out", f"{OUT}/mjcf_reacher"],
+        {"mjcf_reacher/curves.png": "mjcf_reacher_curves.png"},
+    ),
+    "mjcf_pusher": (  # PGSD only: the exact gradient's tuning stalls there (docs/tasks/mjcf.md)
+        PGSD
+        + ["run", "configs/mjcf_pusher.toml", "--seeds", "20", "--methods", "pgsd"]
+        + ["--out", f"{OUT}/mjcf_pusher_pgsd"],
+        {"mjcf_pusher_pgsd/curves.png": "mjcf_pusher_curves.png"},
+    ),
 }
 
 
