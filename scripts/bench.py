@@ -447,13 +447,14 @@ def _child(argv: list[str], flags: tuple[str, ...] = ()) -> str:
 
 def section_mjcf(args) -> None:
     import envs.mjcf as mjcf
+    from envs import _mjx
     from pgsd_jax.experiments import tasks
 
     print("== mjcf (the generic task; learners on one device per core, seeds sharded) ==")
     for name in MJCF_CONFIGS:
         cfg = config.load(config.repo_root() / "configs" / f"{name}.toml")
         flags = tasks.xla_flags(cfg.task, cfg.env)
-        depth = _mjx_depth(mjcf.load_native(cfg.env))
+        depth = _mjx.tree_depth(mjcf.load_native(cfg.env))
         print(f"-- {name}: {cfg.env.xml}, tree depth {depth}, XLA flags {list(flags) or 'none'}")
         print(_child(["--only", "mjcf_model", "--model", name], flags), end="", flush=True)
     print("-- hinge chain, MJX step vmapped over 20 seeds, ms per step (default -> flag)")
@@ -461,12 +462,6 @@ def section_mjcf(args) -> None:
     flag = _child(["--only", "mjcf_chain"], ("--xla_cpu_use_fusion_emitters=false",)).split()
     for depth, a, b in zip(CHAIN_DEPTHS, map(float, plain), map(float, flag), strict=True):
         print(f"depth {depth:2d}: {a:10.2f} -> {b:7.2f} ms  ({a / b:.1f}x)")
-
-
-def _mjx_depth(mj_model) -> int:
-    from envs import _mjx
-
-    return _mjx.tree_depth(mj_model)
 
 
 def section_mjcf_model(args) -> None:
