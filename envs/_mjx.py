@@ -1,5 +1,5 @@
-"""Loading MJCF models into MJX quietly (shared by the MJX tasks), and the XLA flag deep
-kinematic trees need.
+"""The XLA flag deep kinematic trees need, and MJX loading for the tasks (re-exported from
+:mod:`pgsd_jax.core.mjx_model`).
 
 XLA:CPU's fusion emitters (jax 0.10.2) fuse MJX's forward kinematics, a chain of quaternion
 products down the body tree, into kernels that recompute the chain, exponentially in its depth.
@@ -17,32 +17,19 @@ env steps/s. So it is asked for by depth (:func:`xla_flags`), and only before JA
 
 from __future__ import annotations
 
-import contextlib
-import functools
-import io
 import os
-from pathlib import Path
 
-import mujoco
+from pgsd_jax.core.mjx_model import load, mjx
 
-
-@functools.cache
-def mjx():
-    """The ``mujoco.mjx`` module. Its import prints "Failed to import warp" with a plain print
-    (harmless on CPU); swallow it so command output stays clean."""
-    with contextlib.redirect_stdout(io.StringIO()):
-        # deferred import: mujoco.mjx prints at import (the warp message); swallowed here
-        from mujoco import mjx as module
-    return module
-
-
-def load(xml_path: str | Path):
-    """(mj_model, mjx_model, mjx_data0) for an MJCF file: native model, MJX model, blank data."""
-
-    mj_model = mujoco.MjModel.from_xml_path(str(xml_path))
-    m = mjx()
-    model = m.put_model(mj_model)
-    return mj_model, model, m.make_data(model)
+__all__ = [
+    "DEEP_TREE",
+    "NO_FUSION_EMITTERS",
+    "load",
+    "missing_flags",
+    "mjx",
+    "tree_depth",
+    "xla_flags",
+]
 
 
 NO_FUSION_EMITTERS = "--xla_cpu_use_fusion_emitters=false"

@@ -106,14 +106,23 @@ def _value_and_jacobians(f, xf, u):
     return out, tangents[:nx].T, tangents[nx:].T
 
 
-def _run(problem: Problem, theta, x0, t0, w, eps, delta, jacobians: bool = False):
+def _run(
+    problem: Problem, theta, x0, t0, w, eps, delta, jacobians: bool = False, step=None, model=None
+):
     """Scan the closed loop over len(w) steps.
 
+    step(x, u, t) -> x: the transition that executes (default the task's, ``task.step(params,
+    x, u)``); model(x, u, t) -> x: the one whose Jacobians are taken (default ``step``), so a
+    window can run on one system and be differentiated in another.
     Returns (x_end, s (H+1, n), phi (H, k), u (H, m), StepJacobians or None).
     """
     task, params = problem.task, problem.params
     apply = policy_of(problem).apply
     x0_flat, unravel = ravel_pytree(x0)
+    if step is None:
+        step = lambda x, u, t: task.step(params, x, u)  # noqa: E731
+    if model is None:
+        model = step
 
     def body(x_t, inputs):
         t, w_t, eps_t, delta_t = inputs
@@ -122,10 +131,14 @@ def _run(problem: Problem, theta, x0, t0, w, eps, delta, jacobians: bool = False
         theta_t = jax.tree.map(jnp.add, theta, eps_t)  # theta + eps_t
         u_t = apply(theta_t, phi_t) + delta_t
         if not jacobians:
-            return task.step(params, x_t, u_t + w_t), (s_t, phi_t, u_t, None)
+            return step(x_t, u_t + w_t, t), (s_t, phi_t, u_t, None)
         xf = ravel_pytree(x_t)[0]
-        step = lambda xf, u: ravel_pytree(task.step(params, unravel(xf), u + w_t))[0]  # noqa: E731
-        x_next, Fx, Fu = _value_and_jacobians(step, xf, u_t)
+        f = lambda xf, u: ravel_pytree(model(unravel(xf), u + w_t, t))[0]  # noqa: E731
+        if model is step:
+            x_next, Fx, Fu = _value_and_jacobians(f, xf, u_t)
+        else:  # executed by one transition, differentiated in another
+            _, Fx, Fu = _value_and_jacobians(f, xf, u_t)
+            x_next = ravel_pytree(step(x_t, u_t + w_t, t))[0]
         obs = lambda xf: task.observe(params, unravel(xf), t)  # noqa: E731
         pol = lambda xf: apply(theta_t, task.features(params, obs(xf), t))  # noqa: E731
         K = jax.jacfwd(pol)(xf)
@@ -154,15 +167,18 @@ def rollout(
     steps: int,
     sigma: float = 0.0,
     jacobians: bool = False,
+    model=None,
 ):
     """Execute ``steps`` steps from x0 at step t0. Returns (trace, x_end), or
-    (trace, x_end, StepJacobians) with ``jacobians=True`` (forward mode during the same pass).
+    (trace, x_end, StepJacobians) with ``jacobians=True`` (forward mode during the same pass;
+    of ``model(x, u, t) -> x`` at the executed states and controls if given, else of the task).
 
     theta: (k, m), or the policy's pytree; t0: () int; u_prev: (m,); key: PRNG key for this
     window's noise.
     """
     w, eps = sample_noise(problem, key, steps, sigma)
-    x_end, s, phi, u, jac = _run(problem, theta, x0, t0, w, eps, jnp.zeros_like(w), jacobians)
+    zero = jnp.zeros_like(w)
+    x_end, s, phi, u, jac = _run(problem, theta, x0, t0, w, eps, zero, jacobians, model=model)
     t = t0 + jnp.arange(steps + 1)
     ref = jax.vmap(problem.task.reference, (None, 0))(problem.params, t)
     trace = Trace(s, ref, phi, u, w, eps, t, u_prev, x0)
@@ -180,10 +196,22 @@ def replay(problem: Problem, theta, trace: Trace, delta=None) -> tuple[Array, Ar
     return s, u
 
 
-def replay_jacobians(problem: Problem, theta, trace: Trace) -> StepJacobians:
-    """The per-step Jacobians of a trace's window, re-executed from trace.x0 in forward mode."""
+def replay_jacobians(problem: Problem, theta, trace: Trace, model=None) -> StepJacobians:
+    """The per-step Jacobians of a trace's window, re-executed from trace.x0 in forward mode:
+    of the task, or of ``model(x, u, t) -> x`` at the re-executed states and controls."""
     zero = jnp.zeros_like(trace.w)
-    return _run(problem, theta, trace.x0, trace.t[0], trace.w, trace.eps, zero, True)[-1]
+    args = (problem, theta, trace.x0, trace.t[0], trace.w, trace.eps, zero, True)
+    return _run(*args, model=model)[-1]
+
+
+def model_replay(problem: Problem, theta, trace: Trace, model):
+    """The trace's window replayed in ``model(x, u, t) -> x`` from trace.x0 with its recorded
+    noise, with the model's per-step Jacobians along that replay. Returns (s (H+1, n),
+    phi (H, k), u (H, m), StepJacobians)."""
+    zero = jnp.zeros_like(trace.w)
+    args = (problem, theta, trace.x0, trace.t[0], trace.w, trace.eps, zero, True)
+    _, s, phi, u, jac = _run(*args, step=model)
+    return s, phi, u, jac
 
 
 def trace_costs(problem: Problem, trace: Trace) -> Array:

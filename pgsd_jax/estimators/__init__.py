@@ -2,6 +2,7 @@
 
 estimators/pgsd.py         Algorithm 1: the signed derivative (start here)
 estimators/exact.py        the model-based gradient, forward mode through the simulator
+estimators/model.py        the same with an approximate model's Jacobians
 estimators/reinforce.py    likelihood-ratio baselines, with and without resets
 estimators/finite_diff.py  central differences with common random numbers
 estimators/base.py         ``Estimator`` and ``steps_per_update``

@@ -13,12 +13,13 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable
 
-from pgsd_jax.estimators import exact, finite_diff, pgsd, reinforce
+from pgsd_jax.estimators import exact, finite_diff, model, pgsd, reinforce
 from pgsd_jax.estimators.base import Estimator
 
 _BUILT_IN: dict[str, Callable[..., Estimator]] = {
     "pgsd": pgsd.pgsd,
     "exact": exact.exact,
+    "model": model.model,
     "reinforce": reinforce.reinforce,
     "reinforce_noreset": reinforce.reinforce_noreset,
     "finite_diff": finite_diff.finite_diff,
