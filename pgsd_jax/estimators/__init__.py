@@ -10,6 +10,6 @@ estimators/registry.py     ``register``, ``make``, ``names``
 """
 
 from pgsd_jax.estimators.base import Estimator, steps_per_update
-from pgsd_jax.estimators.registry import make, names, register
+from pgsd_jax.estimators.registry import factory, make, names, register
 
-__all__ = ["Estimator", "make", "names", "register", "steps_per_update"]
+__all__ = ["Estimator", "factory", "make", "names", "register", "steps_per_update"]

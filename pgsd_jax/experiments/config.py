@@ -404,6 +404,7 @@ def anchor_paths(raw: dict, folder: str | Path, keys=None) -> dict:
     ``xml`` and ``reference``; only those in ``keys`` if given) joined to ``folder`` where they
     are relative plain paths (:func:`pgsd_jax.files.anchored`), so a config names files next to
     itself. An unknown task is left for :func:`from_dict` to report."""
+    raw = _anchor_method_paths(raw, folder) if keys is None else raw
     task = raw.get("task", ExperimentConfig.task)
     env = raw.get("env")
     if not isinstance(task, str) or task not in envs.names() or not isinstance(env, dict):
@@ -412,6 +413,21 @@ def anchor_paths(raw: dict, folder: str | Path, keys=None) -> dict:
     fields &= set(fields if keys is None else keys)
     anchored = {k: files.anchored(v, folder) for k, v in env.items() if k in fields}
     return {**raw, "env": {**env, **anchored}}
+
+
+def _anchor_method_paths(raw: dict, folder: str | Path) -> dict:
+    """The estimator options that name files (a factory's ``PATH_OPTIONS``, e.g. the model
+    estimator's ``xml``) joined to ``folder`` where relative."""
+    methods = raw.get("method")
+    if not isinstance(methods, dict):
+        return raw
+    out = {}
+    for name, table in methods.items():
+        if isinstance(table, dict) and name in estimators.names():
+            fields = getattr(estimators.factory(name), "PATH_OPTIONS", ())
+            table = {k: files.anchored(v, folder) if k in fields else v for k, v in table.items()}
+        out[name] = table
+    return {**raw, "method": out}
 
 
 def load(path: str | Path, overrides: tuple[str, ...] = ()) -> ExperimentConfig:

@@ -165,8 +165,16 @@ def _chunk(n_updates: int) -> int:
 
 def _method_key(method) -> tuple:
     """A hashable key of a MethodConfig's values (its options dict is not hashable)."""
-    options = tuple(sorted(method.options.items()))
+    options = tuple(sorted((k, _hashable(v)) for k, v in method.options.items()))
     return (method.name, method.alpha, method.optimizer, options, method.seed_batch)
+
+
+def _hashable(value):
+    """A table option (e.g. the model estimator's ``scale``) as sorted (key, value) pairs; the
+    factory takes either form."""
+    if isinstance(value, dict):
+        return tuple(sorted((k, _hashable(v)) for k, v in value.items()))
+    return value
 
 
 def over_seeds(fn, seed_batch: int | None = None, mesh=None):
