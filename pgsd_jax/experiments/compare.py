@@ -61,4 +61,3 @@ def write_report(arrays: dict, out: str | Path, header: str = "") -> str:
     text = compare_lib.report(arrays, header)
     files.write_atomic(Path(out) / "compare.md", text.encode())
     return text
-

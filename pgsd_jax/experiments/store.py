@@ -140,7 +140,7 @@ class Store:
 
 def done_record(h: str, name: str, axes: dict, meta: dict, **extra) -> dict:
     """The index line of a finished cell, from its meta."""
-    keep = ("config", "wall_s", "diverged", "seeds", "versions", "git_commit", "devices")
+    keep = ("config", "wall_s", "diverged", "seeds", "versions", "git_commit", "devices", "tune")
     return {
         "hash": h,
         "status": "done",

@@ -12,7 +12,8 @@ A sweep file (``configs/sweeps/*.toml``)::
     [[grid]]                  # optional: several grids, each crossed with [axes]; the cells are
     method = ["pgsd"]         # their union (e.g. a step-size grid per method)
     alpha = [5.0, 10.0]
-    [sweep]                   # options: evaluate (true), full (false); see SweepOptions
+    [sweep]                   # options: evaluate (true), full (false), tune (false: true tunes
+                              # each cell's step size first); see SweepOptions
     [[figure]]                # optional figures for scripts/reproduce_paper.py
     (pgsd_jax.plotting.report)
 
@@ -57,6 +58,7 @@ import envs
 from pgsd_jax import estimators
 from pgsd_jax.core.problem import Problem
 from pgsd_jax.experiments import config, experiment, shard
+from pgsd_jax.experiments import tune as tune_lib
 from pgsd_jax.experiments.config import ExperimentConfig, ProblemConfig
 from pgsd_jax.experiments.store import Store, config_hash, done_record
 
@@ -76,6 +78,35 @@ class SweepOptions:
     full: bool = False
     """Also store the per-update parameters (theta_hist) and per-step positions of every seed
     (large: 1000 seeds x 2000 steps is tens of MB per cell)."""
+    tune: bool = False
+    """Tune each learning cell's step size before it runs, by ``pgsd tune``'s procedure with its
+    defaults (pgsd_jax.experiments.tune: tune_seeds seeds from root seed seed + 1000, step sizes
+    the cell's alpha * 2^j, j = -3..3, extended at an edge, the edge of stability located,
+    rule 'octaves' with margin 1, refined in quarter octaves), so every cell of a comparison
+    gets the same procedure; the cell then runs with the chosen step size, and its record holds
+    the choice and the tuning cost (``tune``; its config keeps the starting alpha, so the cell's
+    identity does not depend on the outcome; tables and plots show the tuned alpha)."""
+    tune_seeds: int = 5
+    """Tuning seeds per cell when ``tune`` is on."""
+
+    def __post_init__(self):
+        if isinstance(self.tune_seeds, bool) or not isinstance(self.tune_seeds, int):
+            raise ValueError(
+                f"sweep.tune_seeds: expected a positive integer, got {self.tune_seeds!r}"
+            )
+        if self.tune_seeds < 1:
+            raise ValueError(
+                f"sweep.tune_seeds: expected a positive integer, got {self.tune_seeds}"
+            )
+
+    def identity(self) -> dict:
+        """What the options add to a cell's identity (its store hash and the record of which
+        arrays it holds): evaluate and full, and the tuning settings when ``tune`` is on (so
+        stores written before ``tune`` existed keep their hashes)."""
+        out = {"evaluate": self.evaluate, "full": self.full}
+        if self.tune:
+            out.update(tune=True, tune_seeds=self.tune_seeds)
+        return out
 
 
 @dataclass(frozen=True)
@@ -223,9 +254,10 @@ def from_dict(raw: dict, base_dir: str | Path = ".", overrides: tuple[str, ...] 
     opts = raw.get("sweep", {})
     bad = sorted(set(opts) - {f.name for f in dataclasses.fields(SweepOptions)})
     if bad:
-        raise ValueError(f"sweep: unknown option(s) {bad}; expected some of ['evaluate', 'full']")
+        names = [f.name for f in dataclasses.fields(SweepOptions)]
+        raise ValueError(f"sweep: unknown option(s) {bad}; expected some of {names}")
     for key, value in opts.items():
-        if not isinstance(value, bool):
+        if key != "tune_seeds" and not isinstance(value, bool):
             raise ValueError(f"sweep.{key}: expected true or false, got {value!r}")
     figures = raw.get("figure", [])
     if not isinstance(figures, list) or not all(isinstance(f, dict) for f in figures):
@@ -283,7 +315,7 @@ def expand(
             except ValueError as err:
                 raise ValueError(f"cell '{name}': {err}") from None
             cfg = dataclasses.replace(cfg, method={method: cfg.method[method]})
-            h = config_hash(cfg.to_dict(), dataclasses.asdict(options))
+            h = config_hash(cfg.to_dict(), options.identity())
             if h in seen:
                 raise ValueError(
                     f"sweep: cells '{seen[h].name}' and '{name}' have the same resolved config "
@@ -348,14 +380,23 @@ def compute_cell(cell: Cell, problem, mesh=None, progress=None, options=SweepOpt
     reference arrays when ``options.evaluate``."""
     cfg = cell.config
     start = time.perf_counter()
+    tuned, run_cfg = None, cfg
+    if options.tune and not config.is_controller(cell.method):
+        run_cfg, tuned = tuned_config(cfg, cell.method, options.tune_seeds)
     arrays = experiment.reference_arrays(cfg, problem, mesh) if options.evaluate else {}
     got, learn_s, bad, _ = experiment.method_arrays(
-        cfg, problem, cell.method, progress, mesh, full=options.full, evaluation=options.evaluate
+        run_cfg,
+        problem,
+        cell.method,
+        progress,
+        mesh,
+        full=options.full,
+        evaluation=options.evaluate,
     )
     arrays.update(got)
     meta = {
-        "config": cfg.to_dict(),
-        "arrays": dataclasses.asdict(options),
+        "config": cfg.to_dict(),  # the cell as hashed; a tuned step size is in "tune"
+        "arrays": options.identity(),
         "name": cell.name,
         "axes": cell.axes,
         "wall_s": round(time.perf_counter() - start, 3),
@@ -366,7 +407,31 @@ def compute_cell(cell: Cell, problem, mesh=None, progress=None, options=SweepOpt
         "devices": 1 if mesh is None else int(mesh.devices.size),
         "processes": jax.process_count(),
     }
+    if tuned is not None:
+        meta["tune"] = tuned
     return arrays, meta
+
+
+def tuned_config(cfg: ExperimentConfig, method: str, seeds: int) -> tuple[ExperimentConfig, dict]:
+    """(cfg with ``method``'s step size chosen by :func:`pgsd_jax.experiments.tune.tune` with
+    its command's defaults, a record of the choice and its cost)."""
+    alpha0 = cfg.method[method].alpha
+    res = tune_lib.tune(
+        cfg, method, {}, seeds, range(-3, 4), 2, cfg.seed + tune_lib.TUNE_SEED_OFFSET
+    )
+    chosen = dataclasses.replace(cfg.method[method], alpha=float(res["alpha"]))
+    cfg = dataclasses.replace(cfg, method={**cfg.method, method: chosen})
+    stable, first_bad = res["edges"][0][1:]
+    record = {
+        "alpha0": alpha0,
+        "alpha": float(res["alpha"]),
+        "score": float(res["score"]),
+        "stable_up_to": stable,
+        "first_unstable": first_bad,
+        "rule": tune_lib.describe_rule(res["rule"], res["margin"]),
+        "cost": {k: float(v) for k, v in res["cost"].items()},
+    }
+    return cfg, record
 
 
 def run(
@@ -397,7 +462,7 @@ def run(
         problems(cell.config)
     if rank == 0:
         store.clean_temporary()
-    kept = dataclasses.asdict(sweep.options)  # which arrays the cell files hold
+    kept = sweep.options.identity()  # which arrays the cell files hold (and how tuned)
     finished = np.array([store.finished(c.hash, c.config.to_dict(), kept) for c in sweep.cells])
     if nproc > 1:  # one view of what is done, so every process walks the same cells
         finished = np.asarray(multihost_utils.broadcast_one_to_all(finished), bool)

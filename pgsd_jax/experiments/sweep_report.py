@@ -1,11 +1,11 @@
 """Reading a sweep's store back: summary tables and learning-curve figures (nothing recomputed).
 
 Every finished cell (pgsd_jax.experiments.store) is an :class:`Entry`. Its *keys* are the sweep's
-axes as
-named there (``method``, ``alpha``, ``H``, ...) plus a flat view of its config: ``task``,
-``seeds``, ``steps``, ``seed``, ``method``, ``alpha``, ``optimizer``, the method's options by
-name, the [problem] overrides by name (``H``, ``S``, ...) and ``env.FIELD``. Plots and tables
-select cells by these keys (``--where alpha=10``) and label or pool lines by them (``--by``).
+axes as named there (``method``, ``alpha``, ``H``, ...) plus a flat view of its config:
+``task``, ``seeds``, ``steps``, ``seed``, ``method``, ``alpha``, ``optimizer``, the method's
+options by name (a table option's entries also as ``OPTION.KEY``, e.g. ``scale.body_mass``),
+the [problem] overrides by name (``H``, ``S``, ...) and ``env.FIELD``. Plots and tables select
+cells by these keys (``--where alpha=10``) and label or pool lines by them (``--by``).
 
 Final cost of a seed: its mean one-step cost over the last P steps, P = one pass of the task's
 path (the env's ``period``, else min(steps, 500)), as ``pgsd run`` reports it; the table gives
@@ -67,7 +67,10 @@ def flat_keys(config: dict) -> dict:
     method = config["methods"][0]
     settings = config["method"][method]
     out.update(method=method, alpha=settings["alpha"], optimizer=settings["optimizer"])
-    out.update(settings.get("options", {}))
+    for key, value in settings.get("options", {}).items():
+        out[key] = value
+        if isinstance(value, dict):  # a table option: each entry by a dotted key too
+            out.update({f"{key}.{k}": v for k, v in value.items()})
     for key, value in (config.get("problem") or {}).items():
         if value is not None:
             out[key] = value
@@ -84,6 +87,8 @@ def entries(root: str | Path) -> list[Entry]:
     out = []
     for h, rec in store.done().items():
         keys = flat_keys(rec["config"])
+        if rec.get("tune"):  # a cell tuned by `[sweep] tune` ran at the chosen step size
+            keys["alpha"] = rec["tune"]["alpha"]
         keys.update(rec.get("axes") or {})
         out.append(Entry(h, rec.get("name", h), keys, rec))
     if not out:
