@@ -10,6 +10,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 import envs.arm as arm
@@ -17,7 +18,10 @@ from pgsd_jax import estimators
 from pgsd_jax.core import mjx_model
 from pgsd_jax.core.rollout import rollout
 from pgsd_jax.experiments import config as config_lib
+from pgsd_jax.experiments import systems
+from pgsd_jax.experiments.config import MethodConfig
 from pgsd_jax.experiments.experiment import _method_key
+from pgsd_jax.learning.learn import make_learner
 
 F_A = np.array([[1.3, 0.5], [1.0, 0.8]])  # the model's A = A * F_A (entrywise), B = B * F_B
 F_B = np.array([[0.6, 2.0], [1.5, 1.2]])
@@ -249,3 +253,39 @@ def test_config_table_and_relative_xml(tmp_path):
     hash(_method_key(method))  # a table option still gives a hashable compile key
     name, _, _, options, _ = _method_key(method)
     estimators.make(name, **dict(options))  # the frozen pairs build the same estimator
+
+
+def test_seed_systems_draws_and_nominal_model(linear_problem):
+    problem = linear_problem
+    keys = jax.random.split(jax.random.PRNGKey(0), 4)
+    ranges = systems.check_ranges(problem, {"A": [0.9, 1.1], "B": (0.5, 2.0)})
+    f = systems.draw(keys, ranges)
+    assert set(f) == {"A", "B"}
+    for name, (lo, hi) in ranges.items():
+        assert np.all((f[name] >= lo) & (f[name] <= hi)) and len(set(np.asarray(f[name]))) == 4
+    assert not np.allclose(f["A"], (f["B"] - 0.5) / 1.5 * 0.2 + 0.9)  # independent draws
+    np.testing.assert_array_equal(f["A"], systems.draw(keys, ranges)["A"])
+    with pytest.raises(ValueError, match=r"systems.C: not a field"):
+        systems.check_ranges(problem, {"C": [0.9, 1.1]})
+    with pytest.raises(ValueError, match=r"systems.A: expected finite 0 <= lo <= hi"):
+        systems.check_ranges(problem, {"A": [1.2, 1.1]})
+
+    steps = 20
+    got = {}
+    for name in ("exact", "model"):
+        method = MethodConfig(name, 0.05)
+        got[name] = systems.learn(problem, method, keys, steps, f).cost
+    # seed by seed, built independently: the system's A, B written into a fresh problem; the
+    # model estimator told the nominal by the inverse factors
+    for i in range(4):
+        fa, fb = float(f["A"][i]), float(f["B"][i])
+        params = problem.params._replace(A=problem.params.A * fa, B=problem.params.B * fb)
+        own = problem.replace(params=params)
+        for name, est in (
+            ("exact", estimators.make("exact")),
+            ("model", estimators.make("model", scale={"A": 1 / fa, "B": 1 / fb})),
+        ):
+            learner = make_learner(est, optax.sgd(0.05), steps // problem.H)
+            want = jax.jit(learner.run)(keys[i], own).cost
+            np.testing.assert_allclose(got[name][i], want, rtol=2e-4, atol=1e-7)
+    assert not np.allclose(got["exact"], got["model"])  # the nominal model is not the system

@@ -26,6 +26,7 @@ import functools
 import io
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -98,17 +99,21 @@ def check_scale(params, factors: dict, what: str = "method.model.scale") -> dict
             raise ValueError(f"{what}.{name}: not a floating-point array field")
         try:
             f = np.asarray(factor, np.float64)
+        except jax.errors.TracerArrayConversionError:
+            f = None  # traced (a seed's drawn system): its values are checked where drawn
         except (TypeError, ValueError):
             raise ValueError(
                 f"{what}.{name}: expected a number or a list, got {factor!r}"
             ) from None
-        if not np.issubdtype(f.dtype, np.number) or not np.all(np.isfinite(f)) or np.any(f < 0):
+        if f is None:
+            f = factor
+        elif not np.all(np.isfinite(f)) or np.any(f < 0):
             raise ValueError(f"{what}.{name}: expected finite factors >= 0, got {factor!r}")
         try:
-            np.broadcast_shapes(f.shape, value.shape)
+            np.broadcast_shapes(jnp.shape(f), value.shape)
         except ValueError:
             raise ValueError(
-                f"{what}.{name}: factor of shape {f.shape} does not broadcast to the field's "
+                f"{what}.{name}: factor of shape {jnp.shape(f)} does not broadcast to the field's "
                 f"shape {tuple(value.shape)}"
             ) from None
         out[name] = f

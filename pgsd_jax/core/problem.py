@@ -77,6 +77,9 @@ class Problem:
       noise_std: standard deviation of the Gaussian noise added to each control, (m,).
       diverge_cost: a one-step cost above this marks a seed as diverged, ().
       policy: the :class:`~pgsd_jax.core.policy.Policy` (static); None is the linear policy.
+      model_params: the params of the *nominal model* the ``model`` estimator starts from when
+        the system differs from it (a seed's own system, :mod:`pgsd_jax.experiments.systems`);
+        None: the model starts from ``params``, the system itself.
     """
 
     task: Task
@@ -90,6 +93,7 @@ class Problem:
     noise_std: Array
     diverge_cost: Array
     policy: Policy | None = None
+    model_params: PyTree = None
 
     def replace(self, **changes) -> Problem:
         return dataclasses.replace(self, **changes)
@@ -97,7 +101,16 @@ class Problem:
 
 jax.tree_util.register_dataclass(
     Problem,
-    data_fields=["params", "cost_params", "S", "theta0", "mask", "noise_std", "diverge_cost"],
+    data_fields=[
+        "params",
+        "cost_params",
+        "S",
+        "theta0",
+        "mask",
+        "noise_std",
+        "diverge_cost",
+        "model_params",
+    ],
     meta_fields=["task", "cost", "H", "policy"],
 )
 

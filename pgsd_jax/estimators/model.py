@@ -28,7 +28,9 @@ What the model is (combined in this order):
   state). The linearisation of a window's H steps is recomputed in each update (the same A_t,
   B_t every time: a cost, not a difference).
 
-With no ``xml``, no ``scale`` and ``kind = "simulator"`` the model is the system, and the
+The model starts from the problem's ``model_params`` when set (the nominal model, while each
+seed runs its own drawn system: :mod:`pgsd_jax.experiments.systems`), else from its ``params``.
+With no ``xml``, no ``scale`` and ``kind = "simulator"`` the model is then the system, and the
 estimate equals :func:`.exact.exact_gradient` to float rounding (tested).
 """
 
@@ -128,7 +130,7 @@ def model(at: str = "trace", scale=None, xml: str | None = None, kind: str = "si
             raise ValueError(f"{WHAT}.xml: MuJoCo could not load {xml}: {err}") from None
 
     def params_of(problem):
-        params = problem.params
+        params = problem.params if problem.model_params is None else problem.model_params
         if other is not None:
             params = mjx_model.with_model(params, *other, what=f"{WHAT}.xml")
         if table:

@@ -5,7 +5,9 @@
 The cells that have the key ``x`` (e.g. the model estimator at several mass errors) make lines:
 final cost (mean and 95% CI over seeds, as ``pgsd table`` computes it) against x, one line per
 value of the ``--by`` keys (default: the method). The cells without it (PGSD, the exact
-gradient, a linearised model) are flat references. Against each *reference* (the cells matching
+gradient, a linearised model) are flat references, except those with a sibling key (for x =
+``scale.body_mass``, a cell with ``scale.geom_friction`` but no mass factor): they belong to
+another part of the sweep and are left out. Against each *reference* (the cells matching
 ``--reference``, default ``method=pgsd``) every line's crossings are reported: the values of x
 where the line's mean final cost crosses the reference's, interpolated linearly in log x
 between the two neighbouring points, and the points where the reference is lower with the two
@@ -51,9 +53,12 @@ def versus(root, x: str, where=None, by=None, reference=None) -> dict:
     refs: dict = {}
     ref_where = sweep_report.parse_where(reference or ["method=pgsd"])
     chosen = set()
+    head = x.rsplit(".", 1)[0] + "." if "." in x else None
     for row in rows:
         e = keyed[row["hash"]]
         value = e.keys.get(x)
+        if value is None and head and any(k.startswith(head) for k in e.keys):
+            continue  # a cell of another part of the sweep (another scaled field): left out
         if value is None:
             label = sweep_report.label(e, by) if by else e.name
             refs[label] = row
