@@ -30,6 +30,9 @@ Each section prints its measurements and the ratios its issue targets. Sections:
           learner's time per step as a ratio to PGSD's (at 20 seeds); then a hinge chain's
           vmapped MJX step at depths 2-10 with and without --xla_cpu_use_fusion_emitters=false
           (envs._mjx: why deep trees get that flag).
+    models  time per update of PGSD, exact and the approximate-model gradient (scaled masses
+          at the trace and along a model replay; the linearised arm) on the arm (20 seeds) and
+          the car (10 seeds), as ratios to PGSD.
     sweep the arm's PGSD learner at 1000 seeds sharded over 2 forced host devices against 1
           (a subprocess, since XLA flags precede jax's import); the result store's and the
           progress bar's overhead per cell as a percentage of the cell's compute.
@@ -300,6 +303,39 @@ def section_policy(args) -> None:
     )
 
 
+def section_models(args) -> None:
+    """Time per update of PGSD, the exact gradient and the approximate-model gradient (issue:
+    approximate models) on the arm (20 seeds) and the car (10 seeds, seed by seed for the
+    forward-mode learners as configs/car.toml runs its exact cell), as ratios to PGSD."""
+    from pgsd_jax.experiments.config import MethodConfig
+
+    variants = {
+        "pgsd": ("pgsd", {}),
+        "exact": ("exact", {}),
+        "model (x1.5 mass, trace)": ("model", {"scale": {"body_mass": 1.5}}),
+        "model (x1.5 mass, replay)": ("model", {"scale": {"body_mass": 1.5}, "at": "model"}),
+        "model (linearized)": ("model", {"kind": "linearized"}),
+    }
+    for cfg_name, seeds, steps in (("arm.toml", 20, 1000), ("car.toml", 10, 250)):
+        cfg = config.load(config.repo_root() / "configs" / cfg_name)
+        problem = experiment.build_problem(cfg)
+        updates = steps // problem.H
+        print(f"== models ({cfg.task}, {seeds} seeds x {steps} steps; per update = all seeds) ==")
+        rows = {}
+        for label, (name, options) in variants.items():
+            if cfg.task == "car" and "linearized" in label:
+                continue  # the car observes deviations, not its whole state: no linearisation
+            base = cfg.method["exact" if name == "model" else name]
+            method = MethodConfig(name, base.alpha, base.optimizer, options, base.seed_batch)
+            r = benchmark.learner_rate(problem, method, seeds, steps)
+            rows[label] = r.seconds / updates
+            print(
+                f"{label:>28}  {1e3 * rows[label]:9.3f} ms/update  (compile {r.compile_s:5.1f} s)"
+            )
+        for label, t in rows.items():
+            print(f"ratio to PGSD  {label:>28}: wall time {t / rows['pgsd']:7.2f}x")
+
+
 SHARDED = """
 import json, sys
 from pgsd_jax.experiments import benchmark, config, experiment, shard
@@ -533,6 +569,7 @@ SECTIONS = {
     "profile": section_profile,
     "policy": section_policy,
     "mjcf": section_mjcf,
+    "models": section_models,
 }
 CHILD_SECTIONS = {"mjcf_model": section_mjcf_model, "mjcf_chain": section_mjcf_chain}
 

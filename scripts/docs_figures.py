@@ -87,6 +87,30 @@ JOBS = {
         + ["--out", f"{OUT}/mjcf_pusher_pgsd"],
         {"mjcf_pusher_pgsd/curves.png": "mjcf_pusher_curves.png"},
     ),
+    "model_error_arm_sweep": (  # the arm's model-error sweep, every cell tuned first
+        PGSD
+        + ["sweep", "configs/sweeps/model_error_arm.toml", "--quiet"]
+        + ["--out", f"{OUT}/model_error_arm"],
+        {},
+    ),
+    "model_error_arm": (  # needs model_error_arm_sweep first
+        PGSD
+        + ["plot", f"{OUT}/model_error_arm", "--x", "scale.body_mass", "--by", "method,at"]
+        + ["--out", f"{OUT}/model_error_arm/versus.png"],
+        {"model_error_arm/versus.png": "model_error_arm.png"},
+    ),
+    "model_error_car_sweep": (  # the car's: not tuned per cell (see the sweep file), long
+        PGSD
+        + ["sweep", "configs/sweeps/model_error_car.toml", "--quiet"]
+        + ["--out", f"{OUT}/model_error_car"],
+        {},
+    ),
+    "model_error_car": (  # needs model_error_car_sweep first
+        PGSD
+        + ["plot", f"{OUT}/model_error_car", "--x", "scale.geom_friction"]
+        + ["--out", f"{OUT}/model_error_car/versus.png"],
+        {"model_error_car/versus.png": "model_error_car.png"},
+    ),
 }
 
 

@@ -4,7 +4,8 @@
 
 The cells that have the key ``x`` (e.g. the model estimator at several mass errors) make lines:
 final cost (mean and 95% CI over seeds, as ``pgsd table`` computes it) against x, one line per
-value of the ``--by`` keys (default: the method). The cells without it (PGSD, the exact
+value of the ``--by`` keys it has (default: the method). The cells without it, named by their
+grid's axes, (PGSD, the exact
 gradient, a linearised model) are flat references, except those with a sibling key (for x =
 ``scale.body_mass``, a cell with ``scale.geom_friction`` but no mass factor): they belong to
 another part of the sweep and are left out. Against each *reference* (the cells matching
@@ -38,7 +39,9 @@ def crossings(xs, ys, ref: float) -> list[float]:
 
 
 def _label(entry, by) -> str:
-    return sweep_report.label(entry, by) if by else entry.method
+    """A line's name: its values of the ``by`` keys it has (default: its method)."""
+    keys = [k for k in by or ["method"] if entry.keys.get(k) is not None]
+    return sweep_report.label(entry, keys)
 
 
 def versus(root, x: str, where=None, by=None, reference=None) -> dict:
@@ -60,7 +63,7 @@ def versus(root, x: str, where=None, by=None, reference=None) -> dict:
         if value is None and head and any(k.startswith(head) for k in e.keys):
             continue  # a cell of another part of the sweep (another scaled field): left out
         if value is None:
-            label = sweep_report.label(e, by) if by else e.name
+            label = e.name  # its grid's axes: 'method=pgsd S=hand'
             refs[label] = row
             if all(canonical(e.keys.get(k)) == canonical(v) for k, v in ref_where.items()):
                 chosen.add(label)
