@@ -7,11 +7,12 @@ final cost (mean and 95% CI over seeds, as ``pgsd table`` computes it) against x
 value of the ``--by`` keys it has (default: the method). The cells without it (PGSD, the exact
 gradient, a linearised model) are flat references named by their grid's axes, except those with
 a sibling key (for x = ``scale.body_mass``, a cell with ``scale.geom_friction`` but no mass
-factor): they belong to another part of the sweep and are left out. Against each *reference* (the cells matching
-``--reference``, default ``method=pgsd``) every line's crossings are reported: the values of x
-where the line's mean final cost crosses the reference's, interpolated linearly in log x
-between the two neighbouring points, and the points where the reference is lower with the two
-95% intervals apart (``lo`` of the line above ``hi`` of the reference).
+factor): they belong to another part of the sweep and are left out. Against each
+*reference* (the cells matching ``--reference``, default ``method=pgsd``) every line's
+crossings are reported: the values of x where the line's mean final cost crosses the
+reference's, interpolated linearly in log x between the two neighbouring points, and the points
+where the reference is lower with the two 95% intervals apart (``lo`` of the line above ``hi``
+of the reference).
 """
 
 from __future__ import annotations
