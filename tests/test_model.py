@@ -18,7 +18,7 @@ from pgsd_jax import estimators
 from pgsd_jax.core import mjx_model
 from pgsd_jax.core.rollout import rollout
 from pgsd_jax.experiments import config as config_lib
-from pgsd_jax.experiments import systems
+from pgsd_jax.experiments import sweep, systems
 from pgsd_jax.experiments.config import MethodConfig
 from pgsd_jax.experiments.experiment import _method_key
 from pgsd_jax.learning.learn import make_learner
@@ -289,3 +289,16 @@ def test_seed_systems_draws_and_nominal_model(linear_problem):
             want = jax.jit(learner.run)(keys[i], own).cost
             np.testing.assert_allclose(got[name][i], want, rtol=2e-4, atol=1e-7)
     assert not np.allclose(got["exact"], got["model"])  # the nominal model is not the system
+
+
+def test_sweep_axis_of_a_file_option_is_relative_to_the_sweep(tmp_path):
+    (tmp_path / "models").mkdir()
+    (tmp_path / "models" / "arm_copy.xml").write_text(arm.XML.read_text())
+    raw = {
+        "base": {"task": "arm", "methods": ["model"], "method": {"model": {"alpha": 1.0}}},
+        "grid": [{"method": ["model"], "method.model.xml": ["models/arm_copy.xml"]}],
+    }
+    (cell,) = sweep.from_dict(raw, tmp_path).cells
+    assert cell.config.method["model"].options["xml"] == str(
+        tmp_path.resolve() / "models" / "arm_copy.xml"
+    )

@@ -55,7 +55,7 @@ import numpy as np
 from jax.experimental import multihost_utils
 
 import envs
-from pgsd_jax import estimators
+from pgsd_jax import estimators, files
 from pgsd_jax.core.problem import Problem
 from pgsd_jax.experiments import config, experiment, shard
 from pgsd_jax.experiments import tune as tune_lib
@@ -242,6 +242,11 @@ def from_dict(raw: dict, base_dir: str | Path = ".", overrides: tuple[str, ...] 
                     config.anchor_paths({**base, "env": {key: v}}, folder, [key]) for v in values
                 ]
                 grid[axis] = [raw_one["env"][key] for raw_one in one]
+            parts = axis.split(".")
+            if len(parts) == 3 and parts[0] == "method" and parts[1] in estimators.names():
+                if parts[2] in getattr(estimators.factory(parts[1]), "PATH_OPTIONS", ()):
+                    folder = Path(base_dir).resolve()  # e.g. method.model.xml
+                    grid[axis] = [files.anchored(v, folder) for v in values]
     labels = _flatten(raw.get("labels", {}), "labels")
     for axis, names in labels.items():
         sizes = {len(g[axis]) for g in grids if axis in g}
