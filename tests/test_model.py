@@ -170,7 +170,7 @@ def test_errors_name_the_option(arm_problem, tmp_path):
     with pytest.raises(ValueError, match=r"method.model.at: expected one of"):
         estimators.make("model", at="future")
     with pytest.raises(ValueError, match=r"method.model.kind"):
-        estimators.make("model", kind="bicycle")
+        estimators.make("model", kind="")
     with pytest.raises(ValueError, match=r"method.model.xml: expected the path"):
         estimators.make("model", xml=str(tmp_path / "missing.xml"))
     with pytest.raises(ValueError, match=r"method.model.scale: expected a table"):
@@ -302,3 +302,56 @@ def test_sweep_axis_of_a_file_option_is_relative_to_the_sweep(tmp_path):
     assert cell.config.method["model"].options["xml"] == str(
         tmp_path.resolve() / "models" / "arm_copy.xml"
     )
+
+
+def test_a_model_the_task_ships_is_differentiated_by_name(linear_case, arm_problem):
+    problem, theta, trace = linear_case
+
+    def half_b(params, x, u, t):  # B halved: the same model as scale = {"B": 0.5}
+        return params.A @ x + 0.5 * params.B @ u
+
+    shipped = problem.replace(task=problem.task._replace(models=(("half_b", half_b),)))
+    for at in ("trace", "model"):
+        by_name = estimators.make("model", kind="half_b", at=at)
+        by_scale = estimators.make("model", scale={"B": 0.5}, at=at)
+        g1 = by_name.gradient(shipped, theta, trace, None)
+        g2 = by_scale.gradient(problem, theta, trace, None)
+        np.testing.assert_allclose(g1, g2, rtol=1e-5, atol=1e-7)
+    est = estimators.make("model", kind="half_b")
+    x0 = arm_problem.task.init(arm_problem.params, jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match=r"task 'arm' ships \(it ships none\), got 'half_b'"):
+        jax.eval_shape(
+            lambda p: est.window(
+                p, p.theta0, x0, jnp.int32(0), jnp.zeros(2), jax.random.PRNGKey(0), p.H, 0.0
+            ),
+            arm_problem,
+        )
+
+
+def test_car_bicycle_step_closed_form():
+    from envs.car import bicycle
+    from envs.car.pose import car_pose
+
+    c = bicycle.CONSTANTS
+    psi, v, dt = 0.7, 1.8, 0.02
+    qpos = np.zeros(13)
+    qpos[:3] = (1.0, -2.0, 0.045)
+    qpos[3:7] = (np.cos(psi / 2), 0.0, 0.0, np.sin(psi / 2))
+    qpos[7:] = np.arange(6) * 0.1  # wheel and steering joints: carried over
+    qvel = np.zeros(12)
+    qvel[:2] = v * np.cos(psi), v * np.sin(psi)
+    qvel[6:] = np.arange(6) * -0.2
+    u = np.array([0.6, 0.2])
+    q2, v2 = bicycle.step((jnp.asarray(qpos), jnp.asarray(qvel)), jnp.asarray(u), dt)
+    p, psi2, vw, w = (np.asarray(a, np.float64) for a in car_pose((q2, v2)))
+    turn = np.tan(c.steer_gain * u[1]) / c.wheelbase
+    v_next = v + dt / c.tau * (c.v_top * u[0] - v)
+    np.testing.assert_allclose(
+        p, [1.0 + dt * v * np.cos(psi), -2.0 + dt * v * np.sin(psi)], rtol=1e-5
+    )
+    np.testing.assert_allclose(psi2, psi + dt * v * turn, rtol=1e-5)
+    np.testing.assert_allclose(vw, v_next * np.array([np.cos(psi2), np.sin(psi2)]), rtol=1e-5)
+    np.testing.assert_allclose(w, v_next * turn, rtol=1e-5)
+    np.testing.assert_allclose(q2[7:], qpos[7:], rtol=1e-6)
+    np.testing.assert_allclose(v2[6:], qvel[6:], rtol=1e-6)
+    np.testing.assert_allclose(q2[2], qpos[2])

@@ -80,7 +80,8 @@ def test_versus_lines_references_and_text(store, tmp_path):
     assert ref["final"] == rows[ref["hash"]]["final"]
     (c,) = data["comparisons"]
     finals = [row["final"] for _, row in data["lines"]["model"]]
-    assert c["reference_lower"] == [x for x, f in zip([0.5, 2.0], finals, strict=True) if f > ref["final"]]
+    lower = [x for x, f in zip([0.5, 2.0], finals, strict=True) if f > ref["final"]]
+    assert c["reference_lower"] == lower
     text = versus.text(data)
     assert "scale.B=0.5" in text and "model vs" in text
     with pytest.raises(ValueError, match="--x scale.C: no finished cell"):

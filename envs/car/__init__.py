@@ -45,8 +45,10 @@ import mujoco
 import numpy as np
 
 from envs import _mjx
-from envs.car import plots
+from envs.car import bicycle, plots
 from envs.car import track as track_lib
+from envs.car.pose import car_pose, wrap
+from envs.car.pose import frame as _frame
 from pgsd_jax._checks import check_positive, float_dtype
 from pgsd_jax.core import costs
 from pgsd_jax.core.problem import Problem, Task, make_problem
@@ -194,34 +196,6 @@ class Params(NamedTuple):
     lookahead: jax.Array
 
 
-def wrap(a):
-    """Angle wrapped to (-pi, pi]."""
-    return jnp.arctan2(jnp.sin(a), jnp.cos(a))
-
-
-def yaw_of(quat):
-    """Heading (rotation about z) of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = quat
-    return jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
-def _frame(psi):
-    """(T, N): unit heading and left normal for heading psi."""
-    c, s = jnp.cos(psi), jnp.sin(psi)
-    return jnp.stack([c, s]), jnp.stack([-s, c])
-
-
-def car_pose(x):
-    """(p (2,), psi (), v (2,), w ()) of a simulator state: position and heading of the chassis,
-    its world-frame velocity and yaw rate."""
-    qpos, qvel = x[0], x[1]
-    quat = qpos[3:7]
-    w, qx, qy, qz = quat
-    # Free-joint angular velocity is in the body frame; the world z component is R[2] . omega.
-    r2 = jnp.stack([2 * (qx * qz - w * qy), 2 * (qy * qz + w * qx), 1 - 2 * (qx * qx + qy * qy)])
-    return qpos[:2], yaw_of(quat), qvel[:2], r2 @ qvel[3:6]
-
-
 def deviation(params, p, psi, v, w, t):
     """The learner's state s (6,) for a car at position p, heading psi, velocity v, yaw rate w,
     at step t (see the module docstring)."""
@@ -298,8 +272,11 @@ def make_task(substeps: int) -> Task:
     def position(params, s, t):
         return pose_of_state(params, s, t)[0]
 
+    def bicycle_step(params, x, u, t):  # the kinematic bicycle (envs/car/bicycle.py)
+        return bicycle.step(x, u, params.model.opt.timestep * substeps)
+
     return Task("car", N_STATE, N_CONTROL, N_FEATURE, init, step, observe, reference, features,
-                position)  # fmt: skip
+                position, models=(("bicycle", bicycle_step),))  # fmt: skip
 
 
 def native_model(cfg: Config):

@@ -46,6 +46,10 @@ class Task(NamedTuple):
     info(params, x) -> dict of arrays or None   what to record after each update (optional;
                                                 the learner logs it per update, ``pgsd run``
                                                 saves entry KEY as results.npz ``M_KEY``)
+    models: ((name, step_m), ...)               approximate models of the task shipped with it,
+                                                step_m(params, x, u, t) -> x, for the ``model``
+                                                estimator's ``kind = name`` (the car's
+                                                kinematic bicycle); a tuple, so Task hashes
     """
 
     name: str
@@ -59,6 +63,7 @@ class Task(NamedTuple):
     features: Callable[[PyTree, Array, Array], Array]
     position: Callable[[PyTree, Array, Array], Array] | None = None
     info: Callable[[PyTree, PyTree], dict] | None = None
+    models: tuple = ()
 
 
 @dataclasses.dataclass(frozen=True)

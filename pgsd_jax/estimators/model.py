@@ -22,11 +22,12 @@ What the model is (combined in this order):
 * ``xml``: another MJCF with the task's joints and actuators (:func:`~pgsd_jax.core.mjx_model.
   with_model`); ``scale``: MuJoCo fields of the MJX model times factors, e.g. ``{"body_mass":
   1.3}`` (:func:`~pgsd_jax.core.mjx_model.scaled`);
-* ``kind``: ``"simulator"`` (that MJX model stepped as the task steps) or ``"linearized"``
+* ``kind``: ``"simulator"`` (that MJX model stepped as the task steps), ``"linearized"``
   (the model linearised along the task's reference, :func:`~pgsd_jax.core.linearize.linearize`:
   the time-varying A_t, B_t the LQR controller plans with; for tasks that observe their whole
-  state). The linearisation of a window's H steps is recomputed in each update (the same A_t,
-  B_t every time: a cost, not a difference).
+  state), or the name of a model the task ships (``Task.models``: the car's kinematic
+  ``"bicycle"``, :mod:`envs.car.bicycle`). The linearisation of a window's H steps is
+  recomputed in each update (the same A_t, B_t every time: a cost, not a difference).
 
 The model starts from the problem's ``model_params`` when set (the nominal model, while each
 seed runs its own drawn system: :mod:`pgsd_jax.experiments.systems`), else from its ``params``.
@@ -117,8 +118,10 @@ def model(at: str = "trace", scale=None, xml: str | None = None, kind: str = "si
     (before anything compiles). ValueError naming the option."""
     if at not in AT:
         raise ValueError(f"{WHAT}.at: expected one of {AT}, got {at!r}")
-    if kind not in KINDS:
-        raise ValueError(f"{WHAT}.kind: expected one of {KINDS}, got {kind!r}")
+    if not isinstance(kind, str) or not kind:
+        raise ValueError(
+            f"{WHAT}.kind: expected one of {KINDS} or a model the task ships, got {kind!r}"
+        )
     table = _check_scale_table(scale)
     other = None
     if xml is not None:
@@ -143,6 +146,15 @@ def model(at: str = "trace", scale=None, xml: str | None = None, kind: str = "si
         params = params_of(problem)
         if kind == "simulator":
             return lambda x, u, t: problem.task.step(params, x, u)
+        if kind != "linearized":
+            shipped = dict(problem.task.models)
+            if kind not in shipped:
+                raise ValueError(
+                    f"{WHAT}.kind: expected one of {KINDS} or a model task "
+                    f"{problem.task.name!r} ships ({sorted(shipped) or 'it ships none'}), "
+                    f"got {kind!r}"
+                )
+            return lambda x, u, t: shipped[kind](params, x, u, t)
         lin = linearize(problem.replace(params=params), problem.H, t0=t0)
         x0 = problem.task.init(params, jax.random.PRNGKey(0))
         return _linear_step(lin, ravel_pytree(x0)[1], t0)
