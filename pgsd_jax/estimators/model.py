@@ -113,7 +113,8 @@ def model(at: str = "trace", scale=None, xml: str | None = None, kind: str = "si
     """The approximate-model gradient as an :class:`Estimator` (module docstring).
 
     at: 'trace' or 'model'; scale: {MuJoCo field: factor}; xml: path of another MJCF (with the
-    task's joints and actuators); kind: 'simulator' or 'linearized'. Options are checked here;
+    task's joints and actuators); kind: 'simulator', 'linearized' or a model the task ships
+    (``Task.models``). Options are checked here;
     field names and the xml's structure against the task when the learner is first traced
     (before anything compiles). ValueError naming the option."""
     if at not in AT:
@@ -140,8 +141,8 @@ def model(at: str = "trace", scale=None, xml: str | None = None, kind: str = "si
             params = mjx_model.scaled(params, table, what=f"{WHAT}.scale")
         return params
 
-    def step_of(problem, t0):
-        """The model's transition (x, u, t) -> x for the window starting at step t0."""
+    def step_of(problem, t0, T):
+        """The model's transition (x, u, t) -> x for the T-step window starting at step t0."""
         _check_state(problem, kind)
         params = params_of(problem)
         if kind == "simulator":
@@ -155,7 +156,7 @@ def model(at: str = "trace", scale=None, xml: str | None = None, kind: str = "si
                     f"got {kind!r}"
                 )
             return lambda x, u, t: shipped[kind](params, x, u, t)
-        lin = linearize(problem.replace(params=params), problem.H, t0=t0)
+        lin = linearize(problem.replace(params=params), T, t0=t0)
         x0 = problem.task.init(params, jax.random.PRNGKey(0))
         return _linear_step(lin, ravel_pytree(x0)[1], t0)
 
@@ -167,7 +168,7 @@ def model(at: str = "trace", scale=None, xml: str | None = None, kind: str = "si
         return policy_gradient(phi, grad_u, problem.policy, theta)
 
     def gradient(problem, theta, trace, key):
-        step = step_of(problem, trace.t[0])
+        step = step_of(problem, trace.t[0], trace.u.shape[0])
         if at == "trace":
             jac = replay_jacobians(problem, theta, trace, model=step)
             return estimate(problem, theta, trace.s, trace.phi, trace.u, trace, jac)
@@ -178,7 +179,7 @@ def model(at: str = "trace", scale=None, xml: str | None = None, kind: str = "si
         if at == "model":
             trace, x_end = rollout(problem, theta, x0, t0, u_prev, key, steps, sigma)
             return trace, x_end, gradient(problem, theta, trace, key)
-        step = step_of(problem, t0)
+        step = step_of(problem, t0, steps)
         trace, x_end, jac = rollout(problem, theta, x0, t0, u_prev, key, steps, sigma, True, step)
         return trace, x_end, estimate(problem, theta, trace.s, trace.phi, trace.u, trace, jac)
 
