@@ -7,6 +7,9 @@ along the executed trace (at = "trace") or along the window replayed in the mode
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -355,3 +358,24 @@ def test_car_bicycle_step_closed_form():
     np.testing.assert_allclose(q2[7:], qpos[7:], rtol=1e-6)
     np.testing.assert_allclose(v2[6:], qvel[6:], rtol=1e-6)
     np.testing.assert_allclose(q2[2], qpos[2])
+
+
+def test_a_config_naming_a_model_xml_loads_without_starting_jax():
+    """Config validation builds the estimator; the MJCF goes into MJX only when the learner is
+    traced, so `pgsd` can still set JAX's runtime flags (device count, XLA flags) after it."""
+    code = (
+        "import jax._src.xla_bridge as xb\n"
+        "from pgsd_jax.experiments import sweep\n"
+        "s = sweep.load('configs/sweeps/model_error_arm.toml')\n"
+        "assert any('xml' in c.config.method['model'].options for c in s.cells if "
+        "c.method == 'model')\n"
+        "assert not xb.backends_are_initialized()\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=config_lib.repo_root(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]

@@ -42,6 +42,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import mujoco
 from jax.flatten_util import ravel_pytree
 
 from pgsd_jax.core import mjx_model
@@ -124,19 +125,19 @@ def model(at: str = "trace", scale=None, xml: str | None = None, kind: str = "si
             f"{WHAT}.kind: expected one of {KINDS} or a model the task ships, got {kind!r}"
         )
     table = _check_scale_table(scale)
-    other = None
     if xml is not None:
         if not isinstance(xml, str | Path) or not Path(xml).is_file():
             raise ValueError(f"{WHAT}.xml: expected the path of an MJCF file, got {xml!r}")
-        try:
-            other = _load(str(Path(xml).resolve()))
+        xml = str(Path(xml).resolve())
+        try:  # parsed natively here (no JAX yet: runtime flags may still be unset) ...
+            mujoco.MjModel.from_xml_path(xml)
         except ValueError as err:  # MuJoCo's parse errors
             raise ValueError(f"{WHAT}.xml: MuJoCo could not load {xml}: {err}") from None
 
     def params_of(problem):
         params = problem.params if problem.model_params is None else problem.model_params
-        if other is not None:
-            params = mjx_model.with_model(params, *other, what=f"{WHAT}.xml")
+        if xml is not None:  # ... and put into MJX when the learner is first traced
+            params = mjx_model.with_model(params, *_load(xml), what=f"{WHAT}.xml")
         if table:
             params = mjx_model.scaled(params, table, what=f"{WHAT}.scale")
         return params
