@@ -20,6 +20,7 @@ import envs.arm as arm
 from pgsd_jax import estimators
 from pgsd_jax.core import mjx_model
 from pgsd_jax.core.rollout import rollout
+from pgsd_jax.estimators import model as model_estimator
 from pgsd_jax.experiments import config as config_lib
 from pgsd_jax.experiments import sweep, systems
 from pgsd_jax.experiments.config import MethodConfig
@@ -139,17 +140,25 @@ def test_window_equals_gradient_on_the_same_trace(linear_problem):
         )
 
 
-def test_arm_zero_error_equals_exact_and_scale_changes_only_the_model(arm_problem):
+def test_arm_zero_error_equals_exact_and_scale_changes_only_the_model(arm_problem, tmp_path):
     problem = arm_problem
     key = jax.random.PRNGKey(1)
     x0 = problem.task.init(problem.params, key)
     trace = rollout(problem, problem.theta0, x0, jnp.int32(40), jnp.zeros(2), key, problem.H)[0]
+    copy = tmp_path / "arm_copy.xml"  # the same MJCF under another name: zero model error
+    copy.write_text(arm.XML.read_text())
     one = estimators.make("model", scale={"body_mass": 1.0, "dof_damping": 1.0})
+    same = estimators.make("model", xml=str(copy))
     heavy = estimators.make("model", scale={"body_mass": 1.5, "body_inertia": 1.5})
     ex = estimators.make("exact")
-    f = jax.jit(lambda p, tr: [e.gradient(p, p.theta0, tr, key) for e in (one, heavy, ex)])
-    g_one, g_heavy, g_ex = f(problem, trace)
+    ests = (one, same, heavy, ex)
+    f = jax.jit(lambda p, tr: [e.gradient(p, p.theta0, tr, key) for e in ests])
+    g_one, g_same, g_heavy, g_ex = f(problem, trace)
     np.testing.assert_allclose(g_one, g_ex, rtol=1e-5, atol=1e-6 * float(jnp.abs(g_ex).max()))
+    np.testing.assert_allclose(g_same, g_ex, rtol=1e-5, atol=1e-6 * float(jnp.abs(g_ex).max()))
+    # the MJCF was first put into MJX inside that trace; the cached model must be concrete
+    # arrays (tracers there would leak into the next trace)
+    np.asarray(model_estimator._load(str(copy.resolve()))[0].body_mass)
     assert float(jnp.abs(g_heavy - g_ex).max()) > 0.05 * float(jnp.abs(g_ex).max())
 
     params = problem.params

@@ -60,7 +60,10 @@ WHAT = "method.model"
 
 @functools.cache
 def _load(path: str):
-    return mjx_model.load(path)[1:]  # (mjx model, data0)
+    """(mjx model, data0) of an MJCF, as concrete arrays even when first asked for inside a
+    trace (cached across traces, so it must not hold tracers)."""
+    with jax.ensure_compile_time_eval():
+        return mjx_model.load(path)[1:]
 
 
 def _check_scale_table(scale) -> dict:
