@@ -186,8 +186,12 @@ def _set_path(raw: dict, path: tuple[str, ...], value) -> None:
 
 
 def show(value) -> str:
+    """A value as a cell's name shows it: numbers short, a file path by its file name, a table
+    or list as JSON cut at 28 characters."""
     if isinstance(value, float):
         return f"{value:g}"
+    if isinstance(value, str) and "/" in value and Path(value).suffix:
+        return Path(value).name
     if isinstance(value, str | int):
         return str(value)
     text = json.dumps(value, separators=(",", ":"))

@@ -2,7 +2,7 @@
 
 ``plot(data, out)`` draws what :func:`pgsd_jax.experiments.versus.versus` returns: one line with
 95% CI bars per swept setting (log x), a flat line with its CI band per reference, and each
-crossing of a line with a reference marked by a dotted vertical line.
+crossing of a line with a reference marked (x) on the reference's line.
 """
 
 from __future__ import annotations
@@ -35,24 +35,23 @@ def _panel(ax, data, key, lo_key, hi_key, ylabel):
 
 def plot(data: dict, out: str | Path) -> Path:
     """Two panels (final cost; steps to the task's target) against ``data['x']``."""
-    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 6))
     _panel(a, data, "final", "lo", "hi", "final cost (mean, 95% CI)")
     _panel(b, data, "to_target", "to_target_lo", "to_target_hi", "steps to target (mean, 95% CI)")
     a.set_yscale("log")
-    for c in data["comparisons"]:
+    for c in data["comparisons"]:  # a crossing: where a line meets a reference's mean
+        ref = data["references"][c["reference"]]["final"]
         for v in c["crossings"]:
-            a.axvline(v, color="k", linestyle=":", linewidth=1)
-            a.annotate(
-                f"{v:.2g}",
-                (v, a.get_ylim()[1]),
-                textcoords="offset points",
-                xytext=(2, -12),
-                fontsize=8,
-            )
+            a.plot([v], [ref], marker="x", color="k", markersize=9, linestyle="none")
+    xs = sorted({p[0] for points in data["lines"].values() for p in points})
     for ax in (a, b):
         ax.set_xlabel(data["x"])
-    a.legend(fontsize=7)
-    fig.tight_layout()
+        ax.set_xticks(xs, [f"{v:g}" for v in xs], fontsize=8)
+        ax.minorticks_off()
+    a.set_title("x: a line crosses a reference's mean (values: pgsd plot --x)", fontsize=9)
+    handles, labels = a.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.06 + 0.035 * ((len(labels) + 1) // 2), 1, 1))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=120)
