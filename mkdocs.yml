@@ -22,6 +22,7 @@ nav:
       - Quadruped jump: tasks/quadruped.md
       - Any MuJoCo model: tasks/mjcf.md
   - Signed vs exact gradients: signed-vs-exact.md
+  - Approximate models: model-error.md
   - Neural and residual policies: policies.md
   - Interop: interop.md
   - "Model-free peers: PPO, ARS": peers.md

@@ -23,6 +23,7 @@ import numpy as np
 
 from pgsd_jax.experiments import sweep_report
 from pgsd_jax.experiments.store import canonical
+from pgsd_jax.experiments.sweep import show
 from pgsd_jax.plotting import versus as versus_plot
 
 
@@ -63,7 +64,8 @@ def versus(root, x: str, where=None, by=None, reference=None) -> dict:
         if value is None and head and any(k.startswith(head) for k in e.keys):
             continue  # a cell of another part of the sweep (another scaled field): left out
         if value is None:
-            label = e.name  # its grid's axes: 'method=pgsd S=hand'
+            axes = e.record.get("axes") or {}  # its grid's axes: 'method=pgsd S=hand'
+            label = " ".join(f"{k}={show(v)}" for k, v in axes.items()) or e.name
             refs[label] = row
             if all(canonical(e.keys.get(k)) == canonical(v) for k, v in ref_where.items()):
                 chosen.add(label)
