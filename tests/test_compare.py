@@ -19,7 +19,7 @@ S = ((1.0, 0.0), (0.0, -1.0))
 B = tuple(tuple(d * s for s in row) for d, row in zip(D, S, strict=True))  # B = D S
 
 
-def _cfg(**env):
+def _cfg(policy=None, **env):
     raw = {
         "task": "linear",
         "seeds": 3,
@@ -33,6 +33,8 @@ def _cfg(**env):
         },
         "method": {"pgsd": {"alpha": 0.05}, "exact": {"alpha": 0.05}},
     }
+    if policy is not None:
+        raw["policy"] = policy
     return config.from_dict(raw)
 
 
@@ -138,3 +140,38 @@ def test_suggest_s_command_warns_on_equal_controls(tmp_path, capsys):
     assert cli.main(["suggest-s", str(path), "--windows", "2"]) == 0
     err = capsys.readouterr().err
     assert "pgsd: warning: s[0]: two controls about equally dominant" in err
+
+
+def test_a_residual_mlp_policy_is_compared_on_its_flattened_gradients():
+    """With a pytree policy the gradients are compared flattened, and Theorem 1's reweighted
+    gradient g~ (state costs times weights) is the exact gradient of the reweighted cost: checked
+    against the exact estimator on a problem whose Q is multiplied by the weights."""
+    from jax.flatten_util import ravel_pytree
+
+    cfg = _cfg({"kind": "residual_mlp", "hidden": [8]}, features="tracking")
+    problem = experiment.build_problem(cfg)
+    est, opt = cfg.method["pgsd"].make()
+    states, run_cost = compare.capture_states(problem, est, opt, experiment.seed_keys(cfg), 6, 3)
+    ests = compare_run.make_estimators(cfg, ["pgsd", "exact"])
+    q = compare.measure(problem, ests, states)
+    P = ravel_pytree(problem.theta0)[0].size
+    assert q["exact"].shape == (3, 2, P, 1) and q["grads"].shape == (3, 2, 2, P, 1)
+    np.testing.assert_allclose(q["grads"][:, :, 1], q["exact"], rtol=1e-5, atol=1e-8)
+
+    w = np.array([0.25, 3.0])  # g~(w) from the parts, against the exact gradient of Q * w
+    parts = q["g_parts"][0, 1]
+    g_w = np.einsum("i,ipl->pl", w, parts[:2]) + parts[2]
+    state = jax.tree.map(lambda a: a[0, 1], states)
+    _, k_roll, k_est = jax.random.split(state.key, 3)
+    cp = dict(problem.cost_params, Q=problem.cost_params["Q"] * w)
+    reweighted = problem.replace(cost_params=cp)
+    trace, _ = compare.rollout(
+        reweighted, state.theta, state.x, state.t, state.u_prev, k_roll, problem.H
+    )
+    want = estimators.make("exact").gradient(reweighted, state.theta, trace, k_est)
+    np.testing.assert_allclose(g_w[:, 0], ravel_pytree(want)[0], rtol=1e-4, atol=1e-7)
+
+    r = compare.analyse(problem, list(ests), q, np.asarray(states.diverged), 3, run_cost)
+    assert np.all(np.isfinite(r["cos_pgsd"])) and np.all(np.abs(r["cos_pgsd"]) <= 1 + 1e-6)
+    np.testing.assert_allclose(r["cos_exact"], 1.0, atol=1e-5)
+    assert np.all(np.isfinite(r["cos_pgsd_tilde"]))

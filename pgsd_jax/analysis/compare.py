@@ -32,9 +32,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax.flatten_util import ravel_pytree
 
 from pgsd_jax import estimators, stats
 from pgsd_jax.analysis import theorem1 as analysis
+from pgsd_jax.core import policy as policy_lib
 from pgsd_jax.core.costs import window_grads
 from pgsd_jax.core.rollout import rollout, trace_costs
 from pgsd_jax.estimators.exact import (
@@ -73,7 +75,10 @@ def window_quantities(problem, ests: tuple, state) -> dict:
     """Everything measured on the window a learner state executes next (one seed, unbatched).
 
     Returns ds_du (H, n, H, m), du_du (H, m, H, m), g_s (H, n), g_u (H, m), phi (H, k),
-    exact (k, m), grads (E, k, m) for the E estimators in ``ests``, cost () of the window.
+    exact (k, m), grads (E, k, m) for the E estimators in ``ests``, cost () of the window. For
+    a policy other than the linear one the gradients are flattened, (P, 1) and (E, P, 1) with P
+    its parameter count, and ``g_parts`` (n + 1, P, 1) holds the exact gradient's part from each
+    state's cost and from the controls' (for the reweighted g~ of :func:`analyse`).
     """
     _, k_roll, k_est = jax.random.split(state.key, 3)  # as pgsd_jax.learning.learn.update splits it
     theta = state.theta
@@ -86,22 +91,52 @@ def window_quantities(problem, ests: tuple, state) -> dict:
         ds_du, du_du = closed_loop_jacobians(problem, theta, trace)
     cp = problem.cost_params
     g_s, g_u = window_grads(problem.cost, cp, trace.s, trace.ref, trace.u, trace.u_prev, trace.t)
-    exact = policy_gradient(trace.phi, exact_control_gradients(ds_du, du_du, g_s, g_u))
+    policy = problem.policy
+    if policy_lib.is_linear(policy):
+        flat = lambda g: g * problem.mask  # noqa: E731  (k, m) as it is
+    else:  # any policy: a gradient pytree flattened to (P, 1), masked
+        mask = ravel_pytree(problem.mask)[0][:, None]
+        flat = lambda g: ravel_pytree(g)[0][:, None] * mask  # noqa: E731
+    grad_u = exact_control_gradients(ds_du, du_du, g_s, g_u)
+    exact = flat(policy_gradient(trace.phi, grad_u, policy, theta))
     grads = []
     for est in ests:
         tr = trace if est.sigma == 0 else rollout(*args, est.sigma)[0]
-        grads.append(est.gradient(problem, theta, tr, k_est) * problem.mask)
-    return {
+        grads.append(flat(est.gradient(problem, theta, tr, k_est)))
+    out = {
         "ds_du": ds_du,
         "du_du": du_du,
         "g_s": g_s,
         "g_u": g_u,
         "phi": trace.phi,
-        "exact": exact * problem.mask,
-        "grads": jnp.stack(grads) if grads else jnp.zeros((0,) + theta.shape),
+        "exact": exact,
+        "grads": jnp.stack(grads) if grads else jnp.zeros((0,) + exact.shape),
         "cost": jnp.sum(trace_costs(problem, trace)),
         "t0": state.t,
     }
+    if not policy_lib.is_linear(policy):
+        # The gradient's part from each state's cost, (n + 1, P, 1) (the last: the controls'),
+        # so that a gradient with the state costs reweighted (Theorem 1's g~) is a weighted
+        # sum on the host: g~(w) = sum_i w_i parts[i] + parts[n].
+        eye = jnp.eye(problem.task.n, dtype=g_s.dtype)
+        zero_u = jnp.zeros_like(g_u)
+        parts = [
+            flat(
+                policy_gradient(
+                    trace.phi, exact_control_gradients(ds_du, du_du, g_s * e, zero_u), policy, theta
+                )
+            )
+            for e in eye
+        ]
+        parts.append(
+            flat(
+                policy_gradient(
+                    trace.phi, exact_control_gradients(ds_du, du_du, 0 * g_s, g_u), policy, theta
+                )
+            )
+        )
+        out["g_parts"] = jnp.stack(parts)
+    return out
 
 
 def measure(problem, ests: dict, states) -> dict:
@@ -156,13 +191,20 @@ def analyse(problem, names: list[str], q: dict, diverged, every: int, run_cost) 
     D, status = analysis.fit_D(J[ok], S)
     dec = analysis.decompose(J, S, rows, D=D)
     agree = analysis.sign_agreement(J, S)
-    mask = np.asarray(problem.mask)
     weights = np.where(status == "zero_row", 0.0, 1.0 / D)
-    g_tilde = analysis.scaled_gradient(J, du_du, g_s, g_u, phi, weights) * mask
-    g_paper = (
-        analysis.scaled_gradient(J, du_du, g_s, g_u, phi, np.where(status == "zero_row", 0.0, D))
-        * mask
-    )
+    paper_weights = np.where(status == "zero_row", 0.0, D)
+    if "g_parts" in q:  # any policy: the per-state parts of the gradient, reweighted
+        parts = zero(q["g_parts"])
+        n = len(D)
+
+        def reweighted(w):
+            return np.einsum("i,...ipl->...pl", w, parts[:, :, :n]) + parts[:, :, n]
+
+        g_tilde, g_paper = reweighted(weights), reweighted(paper_weights)
+    else:
+        mask = np.asarray(problem.mask)
+        g_tilde = analysis.scaled_gradient(J, du_du, g_s, g_u, phi, weights) * mask
+        g_paper = analysis.scaled_gradient(J, du_du, g_s, g_u, phi, paper_weights) * mask
     out = {
         "task": np.array(problem.task.name),
         "learner": np.array("?"),
