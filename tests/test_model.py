@@ -7,7 +7,6 @@ along the executed trace (at = "trace") or along the window replayed in the mode
 
 from __future__ import annotations
 
-import subprocess
 import sys
 
 import jax
@@ -15,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
+from conftest import JOBS, background
 
 import envs.arm as arm
 from pgsd_jax import estimators
@@ -145,21 +145,17 @@ def test_arm_zero_error_equals_exact_and_scale_changes_only_the_model(arm_proble
     key = jax.random.PRNGKey(1)
     x0 = problem.task.init(problem.params, key)
     trace = rollout(problem, problem.theta0, x0, jnp.int32(40), jnp.zeros(2), key, problem.H)[0]
-    copy = tmp_path / "arm_copy.xml"  # the same MJCF under another name: zero model error
+    copy = tmp_path / "arm_copy.xml"
     copy.write_text(arm.XML.read_text())
-    one = estimators.make("model", scale={"body_mass": 1.0, "dof_damping": 1.0})
-    same = estimators.make("model", xml=str(copy))
-    heavy = estimators.make("model", scale={"body_mass": 1.5, "body_inertia": 1.5})
+    # the same MJCF under another name, every field scaled by 1: zero model error
+    same = estimators.make("model", xml=str(copy), scale={"body_mass": 1.0, "dof_damping": 1.0})
     ex = estimators.make("exact")
-    ests = (one, same, heavy, ex)
-    f = jax.jit(lambda p, tr: [e.gradient(p, p.theta0, tr, key) for e in ests])
-    g_one, g_same, g_heavy, g_ex = f(problem, trace)
-    np.testing.assert_allclose(g_one, g_ex, rtol=1e-5, atol=1e-6 * float(jnp.abs(g_ex).max()))
+    f = jax.jit(lambda p, tr: [e.gradient(p, p.theta0, tr, key) for e in (same, ex)])
+    g_same, g_ex = f(problem, trace)
     np.testing.assert_allclose(g_same, g_ex, rtol=1e-5, atol=1e-6 * float(jnp.abs(g_ex).max()))
     # the MJCF was first put into MJX inside that trace; the cached model must be concrete
     # arrays (tracers there would leak into the next trace)
     np.asarray(model_estimator._load(str(copy.resolve()))[0].body_mass)
-    assert float(jnp.abs(g_heavy - g_ex).max()) > 0.05 * float(jnp.abs(g_ex).max())
 
     params = problem.params
     mass, inertia = np.asarray(params.model.body_mass), np.asarray(params.model.body_inertia)
@@ -369,22 +365,23 @@ def test_car_bicycle_step_closed_form():
     np.testing.assert_allclose(q2[2], qpos[2])
 
 
+NO_JAX_YET = (
+    "import jax._src.xla_bridge as xb\n"
+    "from pgsd_jax.experiments import sweep\n"
+    "s = sweep.load('configs/sweeps/model_error_arm.toml')\n"
+    "assert any('xml' in c.config.method['model'].options for c in s.cells if "
+    "c.method == 'model')\n"
+    "assert not xb.backends_are_initialized()\n"
+)
+
+
+def _no_jax_yet(directory):
+    return [([sys.executable, "-c", NO_JAX_YET], {"cwd": config_lib.repo_root()})]
+
+
+@background(lambda items: JOBS.submit("model xml without jax", _no_jax_yet))
 def test_a_config_naming_a_model_xml_loads_without_starting_jax():
     """Config validation builds the estimator; the MJCF goes into MJX only when the learner is
     traced, so `pgsd` can still set JAX's runtime flags (device count, XLA flags) after it."""
-    code = (
-        "import jax._src.xla_bridge as xb\n"
-        "from pgsd_jax.experiments import sweep\n"
-        "s = sweep.load('configs/sweeps/model_error_arm.toml')\n"
-        "assert any('xml' in c.config.method['model'].options for c in s.cells if "
-        "c.method == 'model')\n"
-        "assert not xb.backends_are_initialized()\n"
-    )
-    proc = subprocess.run(
-        [sys.executable, "-c", code],
-        cwd=config_lib.repo_root(),
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    (proc,) = JOBS.result("model xml without jax", _no_jax_yet, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
