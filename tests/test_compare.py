@@ -175,3 +175,14 @@ def test_a_residual_mlp_policy_is_compared_on_its_flattened_gradients():
     assert np.all(np.isfinite(r["cos_pgsd"])) and np.all(np.abs(r["cos_pgsd"]) <= 1 + 1e-6)
     np.testing.assert_allclose(r["cos_exact"], 1.0, atol=1e-5)
     assert np.all(np.isfinite(r["cos_pgsd_tilde"]))
+
+
+def test_a_stage_whose_windows_all_diverged_is_reported_as_nan(measured):
+    cfg, problem, states, run_cost, every, ests, q = measured
+    diverged = np.asarray(states.diverged).copy()
+    end = compare.stage_slices(diverged.shape[1], every)["end"]
+    diverged[:, end] = True  # as if every seed had diverged before the last stage
+    r = compare.analyse(problem, list(ests), q, diverged, every, run_cost)
+    assert np.all(np.isnan(r["D_end"])) and np.isnan(r["eps_end"])
+    np.testing.assert_allclose(r["D_start"], D, rtol=1e-5)  # the other stages as before
+    assert "| end |" in compare.report(r)

@@ -247,6 +247,15 @@ def analyse(problem, names: list[str], q: dict, diverged, every: int, run_cost) 
         out["cos_tilde_exact"] = nan(cosine(g_tilde, q["exact"]))
     for stage, idx in stage_slices(C, every).items():
         sub = J[:, idx][ok[:, idx]]
+        if not len(sub):  # every window of the stage diverged: its entries are NaN
+            n, m = S.shape
+            out[f"D_{stage}"] = np.full(n, np.nan)
+            out[f"status_{stage}"] = np.array(["no finite window"] * n)
+            out[f"eps_{stage}"] = out[f"eps_all_{stage}"] = np.nan
+            out[f"kappa_cost_{stage}"] = np.nan
+            out[f"Jbar_{stage}"] = np.full((int(dec.lag.max()), n, m), np.nan)
+            out[f"captures_{stage}"] = idx
+            continue
         Ds, st = analysis.fit_D(sub, S)
         ds = analysis.decompose(sub, S, rows, D=Ds)
         out[f"D_{stage}"], out[f"status_{stage}"] = Ds, st
@@ -335,7 +344,14 @@ def _fmt(x: tuple[float, float, float], f: str = ".3f") -> str:
 
 
 def report(r: dict, cfg_text: str = "") -> str:
-    """compare.md from the arrays of compare.npz."""
+    """compare.md from the arrays of compare.npz (a stage whose windows all diverged shows
+    nan)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # nan statistics of empty stages
+        return _report(r, cfg_text)
+
+
+def _report(r: dict, cfg_text: str = "") -> str:
     n = len(r["D"])
     names = [str(x) for x in r["names"]]
     rows = np.asarray(r["rows"], bool)
