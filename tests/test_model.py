@@ -200,20 +200,19 @@ def test_errors_name_the_option(arm_problem, tmp_path):
         mjx_model.with_model(params, *mjx_model.load(xml)[1:])
     # a bad field fails while the learner is traced (shapes only), before anything compiles
     est = estimators.make("model", scale={"geom_frictions": 2.0})
-    trace_shape = jax.eval_shape(
-        lambda p: rollout(
-            p,
-            p.theta0,
-            p.task.init(p.params, jax.random.PRNGKey(0)),
-            jnp.int32(0),
-            jnp.zeros(2),
-            jax.random.PRNGKey(0),
-            p.H,
-        )[0],
-        arm_problem,
-    )
     with pytest.raises(ValueError, match=r"method.model.scale.geom_frictions"):
-        jax.eval_shape(lambda p, tr: est.gradient(p, p.theta0, tr, None), arm_problem, trace_shape)
+        traced_window(est, arm_problem)
+
+
+def traced_window(est, problem):
+    """Trace (never compile) the estimator's window from the task's start state."""
+    key = jax.random.PRNGKey(0)
+
+    def window(p):
+        x0 = p.task.init(p.params, key)
+        return est.window(p, p.theta0, x0, jnp.int32(0), jnp.zeros(p.task.m), key, p.H, 0.0)
+
+    return jax.eval_shape(window, problem)
 
 
 def test_linearized_needs_full_state():
@@ -222,19 +221,7 @@ def test_linearized_needs_full_state():
     problem = car.build(car.Config())
     est = estimators.make("model", kind="linearized")
     with pytest.raises(ValueError, match=r"method.model.kind: 'linearized' needs a task whose"):
-        jax.eval_shape(
-            lambda p: est.window(
-                p,
-                p.theta0,
-                p.task.init(p.params, jax.random.PRNGKey(0)),
-                jnp.int32(0),
-                jnp.zeros(2),
-                jax.random.PRNGKey(0),
-                p.H,
-                0.0,
-            ),
-            problem,
-        )
+        traced_window(est, problem)
 
 
 def test_config_table_and_relative_xml(tmp_path):
@@ -326,14 +313,8 @@ def test_a_model_the_task_ships_is_differentiated_by_name(linear_case, arm_probl
         g2 = by_scale.gradient(problem, theta, trace, None)
         np.testing.assert_allclose(g1, g2, rtol=1e-5, atol=1e-7)
     est = estimators.make("model", kind="half_b")
-    x0 = arm_problem.task.init(arm_problem.params, jax.random.PRNGKey(0))
     with pytest.raises(ValueError, match=r"task 'arm' ships \(it ships none\), got 'half_b'"):
-        jax.eval_shape(
-            lambda p: est.window(
-                p, p.theta0, x0, jnp.int32(0), jnp.zeros(2), jax.random.PRNGKey(0), p.H, 0.0
-            ),
-            arm_problem,
-        )
+        traced_window(est, arm_problem)
 
 
 def test_car_bicycle_step_closed_form():
