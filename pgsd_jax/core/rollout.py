@@ -9,7 +9,9 @@ on every leaf of theta
 (only REINFORCE-style estimators execute a noisy policy; sigma = 0 otherwise). ``delta`` is an
 additive control perturbation, zero when executing. With ``jacobians=True`` the same pass also
 returns each step's Jacobians in forward mode (:class:`StepJacobians`), from which the exact
-estimator builds the closed-loop derivatives d s_t'/d u_t.
+estimator builds the closed-loop derivatives d s_t'/d u_t; with ``model`` they are another
+transition's Jacobians at the executed states (the approximate-model estimator's), and
+:func:`model_replay` re-runs a window in such a model.
 
 The trace keeps the start state x0 and the noise it saw, so any window can be replayed exactly
 (common random numbers). A trace is everything PGSD needs: a logged trace from a real system
