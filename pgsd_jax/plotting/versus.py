@@ -38,7 +38,11 @@ def plot(data: dict, out: str | Path) -> Path:
     fig, (a, b) = plt.subplots(1, 2, figsize=(12, 6))
     _panel(a, data, "final", "lo", "hi", "final cost (mean, 95% CI)")
     _panel(b, data, "to_target", "to_target_lo", "to_target_hi", "steps to target (mean, 95% CI)")
-    a.set_yscale("log")
+    values = [r["final"] for r in data["references"].values()]
+    values += [p[1]["final"] for points in data["lines"].values() for p in points]
+    values = np.asarray([v for v in values if np.isfinite(v) and v > 0])
+    if values.size and values.max() > 10 * values.min():  # log only across a decade or more
+        a.set_yscale("log")
     for c in data["comparisons"]:  # a crossing: where a line meets a reference's mean
         ref = data["references"][c["reference"]]["final"]
         for v in c["crossings"]:
