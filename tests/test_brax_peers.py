@@ -37,36 +37,30 @@ def pd_cost(linear_problem, keys):
     return float(np.mean(experiment.evaluate(linear_problem, theta0, keys, EPISODE)[0]))
 
 
-@pytest.fixture(scope="module")
-def ppo_run(linear_problem, keys):
+def _recorded(train, problem, steps, keys, options):
+    """A 3-evaluation run of a brax trainer wrapper, with the progress it reported."""
     seen = []
-    run = brax_trainers.run_ppo(
-        linear_problem,
+    run = train(
+        problem,
         0,
-        PPO_STEPS,
+        steps,
         eval_keys=keys,
         episode_length=EPISODE,
         num_evals=3,
         progress_fn=lambda step, m: seen.append((step, m)),
-        **PPO,
+        **options,
     )
     return run, seen
+
+
+@pytest.fixture(scope="module")
+def ppo_run(linear_problem, keys):
+    return _recorded(brax_trainers.run_ppo, linear_problem, PPO_STEPS, keys, PPO)
 
 
 @pytest.fixture(scope="module")
 def ars_run(linear_problem, keys):
-    seen = []
-    run = brax_trainers.run_ars(
-        linear_problem,
-        0,
-        ARS_STEPS,
-        eval_keys=keys,
-        episode_length=EPISODE,
-        num_evals=3,
-        progress_fn=lambda step, m: seen.append((step, m)),
-        **ARS,
-    )
-    return run, seen
+    return _recorded(brax_trainers.run_ars, linear_problem, ARS_STEPS, keys, ARS)
 
 
 def check_structure(run, seen, problem, total):

@@ -22,6 +22,7 @@ import numpy as np
 
 from pgsd_jax.core import mjx_model
 from pgsd_jax.core.problem import Problem
+from pgsd_jax.experiments import experiment
 from pgsd_jax.experiments.config import MethodConfig
 from pgsd_jax.learning.learn import make_learner
 
@@ -73,14 +74,10 @@ def learn(problem: Problem, method: MethodConfig, keys, steps: int, factors: dic
     estimator, optimizer = method.make()
     learner = make_learner(estimator, optimizer, steps // problem.H)
 
-    def one(key, f):
+    def one(seed, problem):  # seed: (key, {field: factor}) of one seed
+        key, f = seed
         return learner.run(key, seed_problem(problem, f))
 
-    if method.seed_batch is None:
-        run = jax.jit(jax.vmap(one))
-    else:
-        run = jax.jit(
-            lambda k, f: jax.lax.map(lambda a: one(*a), (k, f), batch_size=method.seed_batch)
-        )
+    run = jax.jit(experiment.over_seeds(one, method.seed_batch))
     factors = {k: jnp.asarray(v) for k, v in factors.items()}
-    return jax.device_get(run(keys, factors))
+    return jax.device_get(run((keys, factors), problem))

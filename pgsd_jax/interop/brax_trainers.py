@@ -264,6 +264,21 @@ def _check(problem, eval_keys, episode_length, num_evals):
 # -- trainers ----------------------------------------------------------------------------------
 
 
+def _shared(problem, seed, num_timesteps, episode_length, eval_keys, record) -> dict:
+    """The arguments brax's PPO and ARS trainers take alike: the training and evaluation envs
+    (the latter on the fixed evaluation keys), the budget, the seed and the progress recorder."""
+    return {
+        "environment": make_env(problem),
+        "num_timesteps": num_timesteps,
+        "episode_length": episode_length,
+        "seed": seed,
+        "eval_env": eval_env(problem, episode_length),
+        "num_eval_envs": len(eval_keys),
+        "wrap_env_fn": wrap_fn(eval_keys),
+        "progress_fn": record,
+    }
+
+
 def run_ppo(
     problem: Problem,
     seed: int,
@@ -302,18 +317,11 @@ def run_ppo(
     start = time.perf_counter()
     with brax_jax_compat():
         _, params, _ = b["ppo"].train(
-            make_env(problem),
-            num_timesteps=num_timesteps,
-            episode_length=episode_length,
+            **_shared(problem, seed, num_timesteps, episode_length, eval_keys, record),
             learning_rate=learning_rate,
-            seed=seed,
             network_factory=factory,
             num_evals=num_evals,
-            eval_env=eval_env(problem, episode_length),
-            num_eval_envs=len(eval_keys),
             deterministic_eval=True,
-            wrap_env_fn=wrap_fn(eval_keys),
-            progress_fn=record,
             **ppo_kwargs,
         )
     theta = np.asarray(jax.device_get(params[1]["theta"])) if policy == "linear" else None
@@ -345,18 +353,11 @@ def run_ars(
     start = time.perf_counter()
     with brax_jax_compat():
         _, params, _ = b["ars"].train(
-            make_env(problem),
-            num_timesteps=num_timesteps,
-            episode_length=episode_length,
+            **_shared(problem, seed, num_timesteps, episode_length, eval_keys, record),
             step_size=step_size,
             exploration_noise_std=exploration_noise_std,
-            seed=seed,
             network_factory=linear_ars_network(problem.theta0),
             num_evals=num_evals - 1,
-            eval_env=eval_env(problem, episode_length),
-            num_eval_envs=len(eval_keys),
-            wrap_env_fn=wrap_fn(eval_keys),
-            progress_fn=record,
             **ars_kwargs,
         )
     return _finish(points, metrics, params, np.asarray(jax.device_get(params[1])), start)
