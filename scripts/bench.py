@@ -8,8 +8,9 @@ Each section prints its measurements and the ratios its issue targets. Sections:
           sharded over one host device per core, at 20 and 1000 seeds, against native MuJoCo C
           forward-only throughput on the same MJCF; wall time and peak memory of the default
           `pgsd run`, with an empty compilation cache and again with the cache it filled.
-    car   car learner control-steps/s at 10 seeds (PGSD, exact; PGSD with its step on native
-          MuJoCo C, env.backend = "native", at 10 and 100 seeds) against native MuJoCo C
+    car   car learner control-steps/s at 10 seeds (PGSD, exact; the exact learner on native
+          MuJoCo C with finite-difference Jacobians as a ratio to MJX's; PGSD with its step on
+          native MuJoCo C, env.backend = "native", at 10 and 100 seeds) against native MuJoCo C
           stepping car.xml forward (control steps = substeps physics steps); wall time of
           `pgsd run configs/car.toml`.
     quadruped  simulated jumps (trials) per second at 20 seeds: MJX (vmapped), the PGSD,
@@ -157,6 +158,17 @@ def section_car(args) -> None:
             f"{name:>6} learner  seeds={seeds:3d}  {r.steps_per_s:10,.0f} control-steps/s  "
             f"(compile {r.compile_s:5.1f} s)  = {r.steps_per_s / native:6.3f}x native"
         )
+    exact_mjx = r.steps_per_s
+    exact_native = config.load(path, ("env.backend=native", 'methods=["exact"]',
+                                      f"method.exact.seed_batch={seeds}"))  # fmt: skip
+    r = benchmark.learner_rate(
+        experiment.build_problem(exact_native), exact_native.method["exact"], seeds, steps, 2
+    )
+    print(
+        f" exact learner on native C, Jacobians by finite differences (env.backend = 'native') "
+        f"seeds={seeds:3d}  {r.steps_per_s:10,.0f} control-steps/s  (compile {r.compile_s:5.1f} "
+        f"s) = {r.steps_per_s / exact_mjx:5.1f}x the MJX exact learner (target >= 3)"
+    )
     on_native = experiment.build_problem(config.load(path, _NATIVE))
     for n in (seeds, 10 * seeds):
         forward = native if n == seeds else benchmark.native_rate(

@@ -304,6 +304,33 @@ def test_the_exact_gradient_through_the_contacts_is_finite_and_the_cost_derivati
 
 
 @pytest.mark.slow
+def test_native_finite_difference_jacobians_agree_with_mjx_forward_mode(car_pass):
+    """The same 150 control steps of driving (start, noise, PD controller) on native MuJoCo C
+    with its Jacobians by finite differences (env.backend = "native", the exact gradient's
+    source there) against MJX's forward-mode Jacobians, step by step: relative difference of
+    A = d x'/d x (closed loop) and B = d x'/d u, measured median 7e-5 and 4e-6, largest 1.1e-3
+    and 4e-5 over the 150 steps (the paths stay within 5e-6). The bounds leave a factor of 9 or
+    more; eps = 1e-6 instead of the default 1e-7 gave 3e-2 at two steps (a contact switching
+    inside the difference)."""
+    import dataclasses
+
+    from pgsd_jax.core.rollout import rollout
+
+    _, x0, (trace, _, jac) = car_pass
+    native = car.build(dataclasses.replace(CFG, backend="native"))
+    rest = (jnp.zeros((), jnp.int32), jnp.zeros(2), jax.random.PRNGKey(2), trace.u.shape[0], 0.0)
+    trace_n, _, jac_n = jax.jit(rollout, static_argnums=(6, 7, 8))(
+        native, native.theta0, x0, *rest, True
+    )
+    assert np.abs(np.asarray(trace_n.s) - np.asarray(trace.s)).max() < 1e-4
+    for name, bound_median, bound_max in (("A", 1e-3, 1e-2), ("B", 1e-4, 4e-4)):
+        a = np.asarray(getattr(jac, name), np.float64)
+        b = np.asarray(getattr(jac_n, name), np.float64)
+        rel = np.linalg.norm(a - b, axis=(1, 2)) / np.linalg.norm(a, axis=(1, 2))
+        assert np.median(rel) < bound_median and rel.max() < bound_max, (name, rel.max())
+
+
+@pytest.mark.slow
 def test_a_short_pgsd_run_beats_pd_keeps_masked_parameters_zero_and_draws_the_figures(
     tmp_path,
 ):

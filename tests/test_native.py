@@ -4,6 +4,7 @@ Python loop around mj_step) and as the jitted learner's step (``env.backend = "n
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -77,14 +78,93 @@ def test_native_step_is_mj_step_batched_and_records_the_states():
     assert np.all(np.isnan(q_bad))
 
 
-def test_model_based_methods_are_refused_on_the_native_backend():
+def test_native_jacobians_are_differences_of_mj_step_and_match_a_hand_loop():
+    """native_jacobians on the arm, float64: the step is mj_step's, and each column is the
+    difference quotient of two mj_step calls made here by hand (substeps and a control map
+    included), forward and centred."""
+    import mujoco
+
+    import envs.arm as arm
+    from pgsd_jax.interop.native import native_jacobians
+
+    mj_model = arm.load_native()
+    rng = np.random.default_rng(1)
+    qpos, qvel, u = rng.normal(size=2), rng.normal(size=2), rng.normal(size=2)
+    ctrl = lambda u: jnp.stack([2.0 * u[0] - u[1], u[1]])  # noqa: E731
+    dc_du = np.array([[2.0, -1.0], [0.0, 1.0]])
+
+    def mj(x, c):  # 2 physics steps from x with ctrl c, float64
+        data = mujoco.MjData(mj_model)
+        data.qpos[:], data.qvel[:], data.ctrl[:] = x[:2], x[2:], c
+        mujoco.mj_step(mj_model, data, nstep=2)
+        return np.concatenate([data.qpos, data.qvel])
+
+    x, c = np.concatenate([qpos, qvel]), dc_du @ u
+    with jax.enable_x64(True):
+        for centered in (False, True):
+            jac = native_jacobians(mj_model, 2, ctrl, eps=1e-6, centered=centered, threads=2)
+            x_next, Fx, Fu = jax.jit(jac)((qpos, qvel), u)
+            np.testing.assert_allclose(x_next, mj(x, c), rtol=0, atol=1e-12)
+            e = np.eye(4)
+            if centered:
+                hand_x = [
+                    (mj(x + 1e-6 * e[i], c) - mj(x - 1e-6 * e[i], c)) / 2e-6 for i in range(4)
+                ]
+            else:
+                hand_x = [(mj(x + 1e-6 * e[i], c) - mj(x, c)) / 1e-6 for i in range(4)]
+            np.testing.assert_allclose(Fx, np.stack(hand_x, 1), rtol=1e-7, atol=1e-9)
+            ec = np.eye(2)
+            quotient = [(mj(x, c + 1e-6 * ec[i]) - mj(x, c)) / 1e-6 for i in range(2)]
+            if centered:
+                quotient = [
+                    (mj(x, c + 1e-6 * ec[i]) - mj(x, c - 1e-6 * ec[i])) / 2e-6 for i in range(2)
+                ]
+            np.testing.assert_allclose(Fu, np.stack(quotient, 1) @ dc_du, rtol=1e-7, atol=1e-9)
+        # under vmap, one call for every seed: the same as one by one
+        xs = (np.stack([qpos, -qpos]), np.stack([qvel, 2 * qvel]))
+        us = np.stack([u, -u])
+        batched = jax.jit(jax.vmap(jac))(xs, us)
+        for i in range(2):
+            single = jac((xs[0][i], xs[1][i]), us[i])
+            for a, b in zip(batched, single, strict=True):
+                np.testing.assert_allclose(a[i], b, rtol=0, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_the_exact_gradient_on_native_mujoco_matches_mjx_forward_mode(arm_pgsd):
+    """The exact gradient of one arm window with the step on native MuJoCo C (env.backend =
+    "native", Jacobians by native_jacobians' differences) against MJX's forward mode on the
+    same trace: measured 2e-7 relative; the bound leaves a factor of 400 (float32 forward mode
+    against float64 differences on other CPUs)."""
+    import envs.arm as arm
+    from pgsd_jax.core.rollout import rollout
+    from pgsd_jax.estimators.exact import exact_gradient
+
+    cfg, problem, _ = arm_pgsd
+    native = experiment.build_problem(cfg, arm.build(arm.Config(backend="native")))
+    x0 = problem.task.init(problem.params, jax.random.PRNGKey(0))
+    args = (x0, 0, jnp.zeros(2), jax.random.PRNGKey(3), problem.H)
+    trace, _ = jax.jit(rollout, static_argnums=6)(problem, problem.theta0, *args)
+    grads = [
+        np.asarray(jax.jit(exact_gradient)(p, p.theta0, trace), np.float64)
+        for p in (problem, native)
+    ]
+    rel = np.linalg.norm(grads[1] - grads[0]) / np.linalg.norm(grads[0])
+    assert np.linalg.norm(grads[0]) > 0 and rel < 1e-4, rel
+
+
+def test_model_based_methods_on_the_native_backend_need_the_tasks_jacobians():
     from pgsd_jax.experiments import config
 
-    path = config.repo_root() / "configs" / "arm.toml"
-    with pytest.raises(ValueError, match=r"\['exact'\] differentiate the simulator"):
-        config.load(path, ("env.backend=native",))
-    cfg = config.load(path, ("env.backend=native", 'methods=["pgsd"]'))
-    assert cfg.env.backend == "native"
+    arm_path = config.repo_root() / "configs" / "arm.toml"
+    with pytest.raises(ValueError, match=r"\['lqr'\] linearises the simulator"):
+        config.load(arm_path, ("env.backend=native", 'methods=["lqr"]'))
+    cfg = config.load(arm_path, ("env.backend=native", 'methods=["pgsd", "exact"]'))
+    assert cfg.env.backend == "native"  # the arm's native step brings its Jacobians
+    quad = config.repo_root() / "configs" / "quadruped.toml"
+    cfg = config.load(quad, ("env.backend=native",))
+    with pytest.raises(ValueError, match=r"'quadruped' on env.backend = 'native'.*no Jacobians"):
+        experiment.build_problem(cfg)
 
 
 def test_a_task_without_a_native_model_is_refused():

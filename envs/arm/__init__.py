@@ -33,7 +33,7 @@ from pgsd_jax._checks import check_positive, float_dtype
 from pgsd_jax.core import costs
 from pgsd_jax.core.policy import pd_theta
 from pgsd_jax.core.problem import Problem, Task, make_problem
-from pgsd_jax.interop.native import native_step
+from pgsd_jax.interop.native import native_jacobians, native_step
 from pgsd_jax.plotting import report
 
 XML = Path(__file__).with_name("arm.xml")
@@ -66,7 +66,8 @@ class Config:
     backend: str = "mjx"
     """Physics: 'mjx' (MuJoCo MJX, the default), 'jax' (the same arm's equations of motion
     written in JAX, envs/arm/fast.py: a verified fast path for large sweeps) or 'native'
-    (MuJoCo C through a callback, pgsd_jax.interop.native.native_step: model-free methods only)."""
+    (MuJoCo C through a callback, pgsd_jax.interop.native.native_step; the exact gradient's
+    Jacobians by finite differences of MuJoCo C, native_jacobians)."""
 
     def __post_init__(self):
 
@@ -163,6 +164,9 @@ def make_task(backend: str = "mjx") -> Task:
 
     step = {"mjx": step_mjx, "jax": step_jax, "native": step_native}[backend]
 
+    def jacobians_native(params, x, u):  # finite differences of MuJoCo C
+        return _native_jacobians()(x, u)
+
     def observe(params, x, t):
         return jnp.concatenate(x)
 
@@ -185,7 +189,9 @@ def make_task(backend: str = "mjx") -> Task:
     def position(params, s, t):
         return forward_kinematics(s[:2])
 
-    return Task("arm", 4, 2, 7, init, step, observe, reference, features, position)
+    jacobians = jacobians_native if backend == "native" else None
+    return Task("arm", 4, 2, 7, init, step, observe, reference, features, position,
+                jacobians=jacobians)  # fmt: skip
 
 
 TASKS = {backend: make_task(backend) for backend in BACKENDS}
@@ -195,6 +201,12 @@ TASKS = {backend: make_task(backend) for backend in BACKENDS}
 def _native_step():
 
     return native_step(load_native())
+
+
+@functools.cache
+def _native_jacobians():
+
+    return native_jacobians(load_native())
 
 
 def load_native(cfg: Config | None = None):

@@ -52,7 +52,7 @@ from envs.car.pose import frame as _frame
 from pgsd_jax._checks import check_positive, float_dtype
 from pgsd_jax.core import costs
 from pgsd_jax.core.problem import Problem, Task, make_problem
-from pgsd_jax.interop.native import QPOS_QVEL, native_step
+from pgsd_jax.interop.native import QPOS_QVEL, native_jacobians, native_step
 
 XML = Path(__file__).with_name("car.xml")
 CONES = {"pyramidal": 0, "elliptic": 1}  # mujoco.mjtCone values
@@ -98,8 +98,8 @@ class Config:
     On this car MJX and native MuJoCo agree to about 2e-5 m over 4 s with either cone."""
     backend: str = "mjx"
     """Physics: 'mjx' (MuJoCo MJX, the default) or 'native' (MuJoCo C through a callback,
-    pgsd_jax.interop.native.native_step, same model and solver settings: model-free methods
-    only)."""
+    pgsd_jax.interop.native.native_step, same model and solver settings; the exact gradient
+    takes its Jacobians by finite differences of MuJoCo C)."""
     throttle_range: tuple[float, float] = (-1.0, 1.0)
     """Valid throttle (actuator ctrlrange and the range penalty's bounds)."""
     steer_range: tuple[float, float] = (-0.5, 0.5)
@@ -299,10 +299,16 @@ load_native = native_model  # the name native MuJoCo loops look for (pgsd_jax.in
 @functools.cache
 def native_task(cfg: Config) -> Task:
     """The car's Task with its step on native MuJoCo C (``env.backend = "native"``): the same
-    model, solver settings, substeps and control map as :func:`make_task`'s MJX step."""
+    model, solver settings, substeps and control map as :func:`make_task`'s MJX step; its
+    Jacobians (the exact gradient's) by finite differences of MuJoCo C
+    (:func:`pgsd_jax.interop.native.native_jacobians`)."""
 
-    step = native_step(native_model(cfg), cfg.substeps, ctrl=actuator_controls)
-    return make_task(cfg.substeps)._replace(step=lambda params, x, u: step(x, u))
+    mj_model = native_model(cfg)
+    step = native_step(mj_model, cfg.substeps, ctrl=actuator_controls)
+    jac = native_jacobians(mj_model, cfg.substeps, ctrl=actuator_controls)
+    return make_task(cfg.substeps)._replace(
+        step=lambda params, x, u: step(x, u), jacobians=lambda params, x, u: jac(x, u)
+    )
 
 
 def native_bridge(cfg: Config):

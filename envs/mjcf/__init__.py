@@ -41,7 +41,7 @@ from envs.mjcf.model import load_mujoco, resolve, structural_S, structure
 from pgsd_jax._checks import check_positive, float_dtype
 from pgsd_jax.core import costs
 from pgsd_jax.core.problem import Problem, Task, make_problem
-from pgsd_jax.interop.native import native_step
+from pgsd_jax.interop.native import native_jacobians, native_step
 
 BACKENDS = ("mjx", "native")
 __all__ = [
@@ -117,7 +117,8 @@ class Config:
     """Horizon: steps per update."""
     backend: str = "mjx"
     """Physics: 'mjx' (MuJoCo MJX, differentiable) or 'native' (MuJoCo C through a callback,
-    pgsd_jax.interop.native.native_step: model-free methods only)."""
+    pgsd_jax.interop.native.native_step; the exact gradient's Jacobians by finite differences of
+    MuJoCo C, native_jacobians; no lqr)."""
 
     def __post_init__(self):
         check_positive("env.period", self.period, integer=True)
@@ -379,6 +380,11 @@ def _native_step(cfg: Config):
     return native_step(load_native(cfg))
 
 
+@functools.cache
+def _native_jacobians(cfg: Config):
+    return native_jacobians(load_native(cfg))
+
+
 def xla_flags(cfg: Config) -> tuple[str, ...]:
     """XLA flags this model's MJX step needs, to be set before JAX starts (``pgsd`` does):
     ``--xla_cpu_use_fusion_emitters=false`` for a kinematic tree 6 or more bodies deep
@@ -455,17 +461,20 @@ def build(cfg: Config) -> Problem:
         except NotImplementedError as err:
             raise ValueError(
                 f"env.xml: MJX does not support a feature of {cfg.xml}: {err or type(err).__name__}"
-                "; env.backend = 'native' runs it (MuJoCo C) for the model-free methods "
-                "(pgsd, reinforce, finite_diff)"
+                "; env.backend = 'native' runs it (MuJoCo C) for every method but lqr (the "
+                "exact gradient by finite differences of MuJoCo C)"
             ) from None
         data0 = m.make_data(model)
-        step = _step_mjx
+        step, jacobians = _step_mjx, None
     else:
         model = data0 = None
-        native = _native_step(cfg)
+        native, native_jac = _native_step(cfg), _native_jacobians(cfg)
 
         def step(params, x, u):
             return native(x, u)
+
+        def jacobians(params, x, u):  # finite differences of MuJoCo C
+            return native_jac(x, u)
 
     dtype = float_dtype()
     params = Params(
@@ -476,7 +485,7 @@ def build(cfg: Config) -> Problem:
         *(jnp.asarray(a, dtype) for a in (sp.ref_q, sp.ref_v, sp.ref_a, sp.scale)),
     )
     k = sp.theta0.shape[0]
-    task = make_task(st, k, cfg.constant_feature, step)
+    task = make_task(st, k, cfg.constant_feature, step)._replace(jacobians=jacobians)
     return make_problem(
         task,
         costs.quadratic(),

@@ -50,6 +50,11 @@ class Task(NamedTuple):
                                                 step_m(params, x, u, t) -> x, for the ``model``
                                                 estimator's ``kind = name`` (the car's
                                                 kinematic bicycle); a tuple, so Task hashes
+    jacobians(params, x, u) -> (x', F_x, F_u)   the step with its Jacobians on the flattened
+                                                state (n_x,), (n_x, n_x), (n_x, m), for a step
+                                                JAX cannot differentiate (native MuJoCo C:
+                                                finite differences); None: forward mode
+                                                through ``step``
     """
 
     name: str
@@ -64,6 +69,7 @@ class Task(NamedTuple):
     position: Callable[[PyTree, Array, Array], Array] | None = None
     info: Callable[[PyTree, PyTree], dict] | None = None
     models: tuple = ()
+    jacobians: Callable[[PyTree, PyTree, Array], tuple] | None = None
 
 
 @dataclasses.dataclass(frozen=True)

@@ -8,7 +8,8 @@ pytree), control noise w_t ~ N(0, diag(noise_std^2)) and parameter noise eps_t ~
 on every leaf of theta
 (only REINFORCE-style estimators execute a noisy policy; sigma = 0 otherwise). ``delta`` is an
 additive control perturbation, zero when executing. With ``jacobians=True`` the same pass also
-returns each step's Jacobians in forward mode (:class:`StepJacobians`), from which the exact
+returns each step's Jacobians in forward mode (:class:`StepJacobians`; or the task's own,
+``Task.jacobians``, for a step JAX cannot differentiate), from which the exact
 estimator builds the closed-loop derivatives d s_t'/d u_t; with ``model`` they are another
 transition's Jacobians at the executed states (the approximate-model estimator's), and
 :func:`model_replay` re-runs a window in such a model.
@@ -114,15 +115,18 @@ def _run(
     """Scan the closed loop over len(w) steps.
 
     step(x, u, t) -> x: the transition that executes (default the task's, ``task.step(params,
-    x, u)``); model(x, u, t) -> x: the one whose Jacobians are taken (default ``step``), so a
-    window can run on one system and be differentiated in another.
+    x, u)``, differentiated by ``task.jacobians`` when the task has them); model(x, u, t) -> x:
+    the one whose Jacobians are taken (default ``step``), so a window can run on one system and
+    be differentiated in another.
     Returns (x_end, s (H+1, n), phi (H, k), u (H, m), StepJacobians or None).
     """
     task, params = problem.task, problem.params
     apply = policy_of(problem).apply
     x0_flat, unravel = ravel_pytree(x0)
+    own_jacobians = None
     if step is None:
         step = lambda x, u, t: task.step(params, x, u)  # noqa: E731
+        own_jacobians = task.jacobians
     if model is None:
         model = step
 
@@ -136,7 +140,9 @@ def _run(
             return step(x_t, u_t + w_t, t), (s_t, phi_t, u_t, None)
         xf = ravel_pytree(x_t)[0]
         f = lambda xf, u: ravel_pytree(model(unravel(xf), u + w_t, t))[0]  # noqa: E731
-        if model is step:
+        if model is step and own_jacobians is not None:  # e.g. native MuJoCo C's differences
+            x_next, Fx, Fu = own_jacobians(params, x_t, u_t + w_t)
+        elif model is step:
             x_next, Fx, Fu = _value_and_jacobians(f, xf, u_t)
         else:  # executed by one transition, differentiated in another
             _, Fx, Fu = _value_and_jacobians(f, xf, u_t)

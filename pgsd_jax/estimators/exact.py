@@ -21,7 +21,9 @@ one of two ways, picked by ``mode``:
   over an additive perturbation delta (H, m) of the controls: H*m tangents. Cheaper when one
   step is a long simulation of a small state (the quadruped's jump, H = 1).
 
-``"auto"`` takes per_step when n_x + m <= H*m and the state is all floating point.
+``"auto"`` takes per_step when n_x + m <= H*m and the state is all floating point, and always
+for a task that brings its own step Jacobians (``Task.jacobians``: native MuJoCo C's finite
+differences, :func:`pgsd_jax.interop.native.native_jacobians`).
 """
 
 from __future__ import annotations
@@ -98,6 +100,14 @@ def resolve_mode(problem, x0, mode: str) -> str:
     """'per_step' or 'replay' for this problem (see the module docstring)."""
     if mode not in MODES:
         raise ValueError(f"method.exact.mode: expected one of {MODES}, got {mode!r}")
+    if problem.task.jacobians is not None:  # a step JAX cannot differentiate (native C)
+        if mode == "replay":
+            raise ValueError(
+                f"method.exact.mode: 'replay' differentiates task {problem.task.name!r}'s step "
+                "by forward mode, which it does not support (it brings its own Jacobians, "
+                "Task.jacobians); use mode = 'per_step' or 'auto'"
+            )
+        return "per_step"
     if mode != "auto":
         return mode
     leaves = jax.tree.leaves(x0)

@@ -153,9 +153,6 @@ def validate_policy(p: PolicyConfig) -> None:
         raise ValueError(f"policy.seed: expected an integer >= 0, got {p.seed!r}")
 
 
-MODEL_BASED = ("exact", "lqr")  # methods that need the simulator's Jacobians
-
-
 @dataclass(frozen=True)
 class ExperimentConfig:
     """A full experiment: a task, a problem, the methods to compare, seeds and length."""
@@ -317,13 +314,11 @@ def validate(cfg: ExperimentConfig) -> None:
         check_positive("problem.diverge_cost", p.diverge_cost)
     if p.H is not None:
         check_positive("problem.H", p.H, integer=True)
-    if cfg.native:
-        model_based = [name for name in cfg.methods if name in MODEL_BASED]
-        if model_based:
-            raise ValueError(
-                f"methods: {model_based} differentiate the simulator, and env.backend = "
-                "'native' (MuJoCo C) gives no derivatives; run them with env.backend = 'mjx'"
-            )
+    if cfg.native and "lqr" in cfg.methods:
+        raise ValueError(
+            "methods: ['lqr'] linearises the simulator by forward mode, and env.backend = "
+            "'native' (MuJoCo C) has none; run it with env.backend = 'mjx'"
+        )
     for name in cfg.methods:
         check_method_name(name, "methods")
         if name not in cfg.method:

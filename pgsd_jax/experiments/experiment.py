@@ -99,6 +99,12 @@ def build_problem(cfg: ExperimentConfig, base: Problem | None = None) -> Problem
         raise ValueError(
             f"steps: expected a multiple of H = {problem.H} (whole updates), got {cfg.steps}"
         )
+    if cfg.native and "exact" in cfg.methods and task.jacobians is None:
+        raise ValueError(
+            f"methods: ['exact'] differentiates the simulator, and task {task.name!r} on "
+            "env.backend = 'native' (MuJoCo C) gives no Jacobians (its Task has no "
+            "jacobians); run it with env.backend = 'mjx'"
+        )
     return problem
 
 

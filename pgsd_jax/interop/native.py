@@ -65,6 +65,59 @@ def _put_qpos_qvel(data, x) -> None:
 QPOS_QVEL = Bridge(lambda data: (data.qpos.copy(), data.qvel.copy()), _put_qpos_qvel)
 
 
+def _checked(mj_model):
+    """A copy of mj_model for callbacks: no auto-reset, (qpos, qvel) its whole state."""
+    # An unstable step gives NaN states as in MJX (so the learner flags the seed diverged)
+    # instead of MuJoCo's silent reset to qpos0, which would look like a finite, bad state.
+    if mj_model.na:  # the state passed in and out is (qpos, qvel) alone
+        raise ValueError(
+            f"native MuJoCo: the model has {mj_model.na} actuator activations; only models "
+            "whose state is (qpos, qvel) are supported"
+        )
+    mj_model = copy.copy(mj_model)
+    mj_model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+    return mj_model
+
+
+class _Pool:
+    """Batched open-loop rollouts of one model on the host: ``pool(qpos_qvel (B, nq + nv),
+    ctrl (B, T, nu))`` -> full physics states after every step, (B, T, nstate) float64 (time,
+    qpos, qvel, ...). Each rollout starts from a cold solver (zero warm start, as MJX's step
+    from blank data).
+
+    One ``mujoco.rollout`` thread pool and its MjData, made on the first call and used under a
+    lock: callbacks may come from several XLA threads, and thread-local storage would die with
+    each callback's Python thread state (taking the pool with it)."""
+
+    def __init__(self, mj_model, threads: int | None = None):
+        self.model = mj_model
+        self.spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        self.template = np.zeros(mujoco.mj_stateSize(mj_model, self.spec))
+        mujoco.mj_getState(mj_model, mujoco.MjData(mj_model), self.template, self.spec)
+        self.threads = threads or cores()
+        self.lock, self.pool = threading.Lock(), {}
+
+    def __call__(self, x: np.ndarray, control: np.ndarray) -> np.ndarray:
+        nx = self.model.nq + self.model.nv
+        B, T = control.shape[:2]
+        state = np.tile(self.template, (B, 1))
+        state[:, 1 : 1 + nx] = x
+        control = np.ascontiguousarray(control, np.float64)
+        out = np.empty((B, T, len(self.template)))
+        with self.lock:
+            if not self.pool:
+                n = self.threads
+                self.pool["rollout"] = rollout.Rollout(nthread=n if n > 1 else 0)
+                self.pool["datas"] = [mujoco.MjData(self.model) for _ in range(n)]
+            self.pool["rollout"].rollout(
+                [self.model] * B, self.pool["datas"], state, control,
+                control_spec=mujoco.mjtState.mjSTATE_CTRL.value, skip_checks=True, nstep=T,
+                initial_warmstart=np.zeros((B, self.model.nv)), state=out,
+                sensordata=np.empty((B, T, 0)),
+            )  # fmt: skip
+        return out
+
+
 def native_rollout(mj_model, threads: int | None = None, record: bool = False) -> Callable:
     """run(qpos (nq,), qvel (nv,), ctrl (T, nu)) -> (qpos, qvel) after T physics steps of
     native MuJoCo C with data.ctrl = ctrl[j] at step j; with ``record``, the states after every
@@ -73,45 +126,19 @@ def native_rollout(mj_model, threads: int | None = None, record: bool = False) -
     A ``jax.pure_callback`` into ``mujoco.rollout`` on ``threads`` threads (default: the cores
     this process may use), each rollout from a cold solver start (zero warm start, as MJX's step
     from blank data). Under ``jax.vmap`` all seeds go in one call (one C call per control step,
-    or per trial). Not differentiable: estimators that need the simulator's Jacobians (exact,
-    lqr) run on MJX. States come back in qpos's dtype (float32 unless x64 is on), as MJX's.
+    or per trial). Not differentiable by JAX: :func:`native_jacobians` gives the step's
+    Jacobians by finite differences. States come back in qpos's dtype (float32 unless x64 is
+    on), as MJX's.
     """
-    # An unstable step gives NaN states as in MJX (so the learner flags the seed diverged)
-    # instead of MuJoCo's silent reset to qpos0, which would look like a finite, bad state.
-    if mj_model.na:  # the state passed in and out is (qpos, qvel) alone
-        raise ValueError(
-            f"native_rollout: the model has {mj_model.na} actuator activations; only models "
-            "whose state is (qpos, qvel) are supported"
-        )
-    mj_model = copy.copy(mj_model)
-    mj_model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+    mj_model = _checked(mj_model)
     nq, nv, nu = mj_model.nq, mj_model.nv, mj_model.nu
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    template = np.zeros(mujoco.mj_stateSize(mj_model, spec))
-    mujoco.mj_getState(mj_model, mujoco.MjData(mj_model), template, spec)  # time, qpos, qvel, ..
-    threads = threads or cores()
-    # One thread pool and its MjData, made on the first call and used under a lock: callbacks
-    # may come from several XLA threads, and thread-local storage would die with each
-    # callback's Python thread state (taking the pool with it).
-    lock, pool = threading.Lock(), {}
+    pool = _Pool(mj_model, threads)
 
     def host(packed):  # packed (..., nq + nv + T nu): one argument, one transfer
         packed = np.asarray(packed)  # it arrives as a jax array: no jax operations in here
         batch, flat = packed.shape[:-1], packed.reshape(-1, packed.shape[-1])
         B, T = flat.shape[0], (flat.shape[1] - nq - nv) // nu
-        state = np.tile(template, (B, 1))
-        state[:, 1 : 1 + nq + nv] = flat[:, : nq + nv]
-        control = np.ascontiguousarray(flat[:, nq + nv :].reshape(B, T, nu), np.float64)
-        out = np.empty((B, T, len(template)))
-        with lock:
-            if not pool:
-                pool["rollout"] = rollout.Rollout(nthread=threads if threads > 1 else 0)
-                pool["datas"] = [mujoco.MjData(mj_model) for _ in range(threads)]
-            pool["rollout"].rollout(
-                [mj_model] * B, pool["datas"], state, control,
-                control_spec=mujoco.mjtState.mjSTATE_CTRL.value, skip_checks=True, nstep=T,
-                initial_warmstart=np.zeros((B, nv)), state=out, sensordata=np.empty((B, T, 0)),
-            )  # fmt: skip
+        out = pool(flat[:, : nq + nv], flat[:, nq + nv :].reshape(B, T, nu))
         out = out[:, :, 1 : 1 + nq + nv] if record else out[:, -1, 1 : 1 + nq + nv]
         return out.reshape(*batch, *out.shape[1:]).astype(packed.dtype)
 
@@ -137,6 +164,72 @@ def native_step(mj_model, substeps: int = 1, ctrl: Callable | None = None, threa
         return run(x[0], x[1], jnp.broadcast_to(c, (substeps, c.shape[-1])))
 
     return step
+
+
+def native_jacobians(
+    mj_model,
+    substeps: int = 1,
+    ctrl: Callable | None = None,
+    eps: float = 1e-7,
+    centered: bool = False,
+    threads=None,
+) -> Callable:
+    """jac(x, u) -> (x' (n_x,), F_x (n_x, n_x), F_u (n_x, m)): the step of :func:`native_step`
+    and its Jacobians on the flattened state x = (qpos, qvel) (n_x = nq + nv), by finite
+    differences of native MuJoCo C.
+
+    Each of the n_x state entries and nu actuator controls is moved by ``eps`` (both ways with
+    ``centered``) and the control step rerun from the same state: 1 + n_x + nu rollouts of
+    ``substeps`` physics steps (1 + 2 (n_x + nu) centred), all in one multi-threaded C call, in
+    float64 on the host whatever JAX's dtype; under ``jax.vmap`` every seed's too. d x'/d u is
+    d x'/d ctrl times the JAX Jacobian of ``ctrl`` (the map from controls to actuators).
+    A quaternion entry is moved off the unit sphere like any other; MuJoCo normalises
+    quaternions in its kinematics and integration, as MJX does, so the columns agree with MJX's
+    forward mode. Across a contact event inside the step a difference is not a derivative, so
+    ``eps`` is small: on 150 control steps of the car (tests/test_car.py) the closed-loop
+    d x'/d x agrees with MJX's forward mode to a median 7e-5 and at most 1.1e-3 (relative,
+    per step) at eps = 1e-7 or 1e-8, forward or centred; at 1e-6 forward, two steps by 3e-2,
+    at 1e-5 centred, one by 1e2 (a contact switching inside the difference).
+
+    MuJoCo ships ``mjd_transitionFD`` for one physics step in tangent space; this differences
+    the whole control step (substeps and the actuator map) in the learner's coordinates, batched
+    over seeds, which that function does not.
+    """
+    mj_model = _checked(mj_model)
+    nq, nv, nu = mj_model.nq, mj_model.nv, mj_model.nu
+    nx, ni = nq + nv, nq + nv + nu
+    pool = _Pool(mj_model, threads)
+    signs = (1.0, -1.0) if centered else (1.0,)
+    moves = np.concatenate([np.zeros((1, ni))] + [s * eps * np.eye(ni) for s in signs])
+
+    def host(packed):  # packed (..., n_x + nu): the state and the actuator controls
+        packed = np.asarray(packed)
+        batch, flat = packed.shape[:-1], packed.reshape(-1, ni).astype(np.float64)
+        inputs = (flat[:, None, :] + moves[None]).reshape(-1, ni)  # (B (1 + P), ni)
+        control = np.repeat(inputs[:, None, nx:], substeps, axis=1)
+        out = pool(inputs[:, :nx], control)[:, -1, 1 : 1 + nx].reshape(flat.shape[0], -1, nx)
+        x_next = out[:, 0]
+        if centered:
+            J = (out[:, 1 : 1 + ni] - out[:, 1 + ni :]) / (2 * eps)  # (B, ni, n_x)
+        else:
+            J = (out[:, 1:] - out[:, :1]) / eps
+        result = np.concatenate([x_next, J.reshape(len(flat), -1)], axis=1)
+        return result.reshape(*batch, -1).astype(packed.dtype)
+
+    def jac(x, u):
+        act = (lambda v: v) if ctrl is None else ctrl
+        xf = jnp.concatenate([x[0], x[1]])
+        c = act(u).astype(xf.dtype)
+        out = jax.pure_callback(
+            host,
+            jax.ShapeDtypeStruct((nx + ni * nx,), xf.dtype),
+            jnp.concatenate([xf, c]),
+            vmap_method="broadcast_all",
+        )
+        J = out[nx:].reshape(ni, nx)
+        return out[:nx], J[:nx].T, J[nx:].T @ jax.jacfwd(act)(u).astype(xf.dtype)
+
+    return jac
 
 
 class NativeResult(NamedTuple):
