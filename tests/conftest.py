@@ -14,7 +14,14 @@ import os
 # workaround. Read when the CPU backend starts, so it must be set before the first computation.
 _flags = os.environ.get("XLA_FLAGS", "")
 if "xla_cpu_multi_thread_eigen" not in _flags:
-    os.environ["XLA_FLAGS"] = f"{_flags} --xla_cpu_multi_thread_eigen=false".strip()
+    _flags = f"{_flags} --xla_cpu_multi_thread_eigen=false".strip()
+# Most of the suite's time is XLA compiling programs that then run once on small inputs, so the
+# tests compile with LLVM's optimisation level 0 (the subprocesses they start inherit it):
+# measured here, three compile-heavy tests 66 -> 42 s. Numbers are compared with tolerances or
+# against programs built with the same flags; benchmarks and scripts keep XLA's default.
+if "xla_backend_optimization_level" not in _flags:
+    _flags = f"{_flags} --xla_backend_optimization_level=0"
+os.environ["XLA_FLAGS"] = _flags
 
 import functools  # noqa: E402
 import shutil  # noqa: E402
@@ -288,15 +295,35 @@ def pytest_configure(config):
     )
 
 
+# --- several worker processes (pytest-xdist) ------------------------------------------------------
+# `pytest -n auto --dist loadgroup` (pyproject's addopts) runs the suite in one process per core.
+# Each test file is one group, so a file's compile-once fixtures are compiled by one worker;
+# session fixtures read by several files may compile once per worker (the persistent cache
+# above, shared on disk, often saves the second). The tests that read `arm_cli_run` form one
+# group, so the arm's CLI run happens once. Under workers the background lane is off: every core
+# already runs tests, and a test reads its job when it runs.
+WORKER = os.environ.get("PYTEST_XDIST_WORKER")
+ARM_CLI_GROUP = "arm cli"
+
+
 def pytest_collection_modifyitems(config, items):
     """Tests that read a background job run last (in their order): their jobs have the whole
-    session to finish beside the other tests."""
+    session to finish beside the other tests; under workers they run first instead. Every test
+    gets its file's xdist group (the arm CLI's readers share one)."""
     late = {id(item) for item in items if item.get_closest_marker("background") is not None}
-    items[:] = [i for i in items if id(i) not in late] + [i for i in items if id(i) in late]
+    if WORKER is None:
+        items[:] = [i for i in items if id(i) not in late] + [i for i in items if id(i) in late]
+    else:  # the long subprocess groups first, so no worker is left with one at the end
+        items[:] = [i for i in items if id(i) in late] + [i for i in items if id(i) not in late]
+    for item in items:
+        marker = item.get_closest_marker("background")
+        arm_cli = marker is not None and marker.args[0] is start_arm_cli
+        group = ARM_CLI_GROUP if arm_cli else item.nodeid.split("::")[0]
+        item.add_marker(pytest.mark.xdist_group(group))
 
 
 def pytest_collection_finish(session):
-    if session.config.option.collectonly:
+    if session.config.option.collectonly or WORKER is not None:
         return
     starts: dict = {}
     for item in session.items:
