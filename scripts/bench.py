@@ -34,6 +34,10 @@ Each section prints its measurements and the ratios its issue targets. Sections:
     models  time per update of PGSD, exact and the approximate-model gradient (scaled masses
           at the trace and along a model replay; the linearised arm) on the arm (20 seeds) and
           the car (10 seeds), as ratios to PGSD.
+    gpu   (for a lent device; not part of the default run) the arm's and the car's PGSD learner
+          env-steps/s on JAX's default device at 1e3, 1e4, 1e5 seeds (--gpu-seeds) against native
+          C on every core, and the largest seed count whose update fits in device memory
+          (doubling up to --gpu-max-seeds). One short script: `python scripts/bench.py --only gpu`.
     sweep the arm's PGSD learner at 1000 seeds sharded over 2 forced host devices against 1
           (a subprocess, since XLA flags precede jax's import); the result store's and the
           progress bar's overhead per cell as a percentage of the cell's compute.
@@ -572,6 +576,66 @@ def section_mjcf_chain(args) -> None:
         print(f"{benchmark.best_of(many, 2) / reps * 1e3:.3f}")
 
 
+def _if_fits(fn, *args):
+    """fn(*args), or None if the device ran out of memory (anything else is raised)."""
+    try:
+        return fn(*args)
+    except Exception as err:  # XlaRuntimeError: RESOURCE_EXHAUSTED / out of memory
+        text = str(err).lower()
+        if "resource_exhausted" in text or "out of memory" in text:
+            return None
+        raise
+
+
+def section_gpu(args) -> None:
+    """The PGSD learner on JAX's default device (a GPU where there is one) at large seed counts
+    against native MuJoCo C on every core; prepared as one short script for a lent device."""
+    import os
+
+    import jax
+
+    import envs.arm as arm
+    import envs.car as car
+
+    device = jax.devices()[0]
+    threads = os.cpu_count() or 1
+    counts = [int(c) for c in args.gpu_seeds.split(",")]
+    print(
+        f"== gpu (learners on {device.platform}: {device.device_kind}; native C: {threads} "
+        "threads, open loop) =="
+    )
+    if device.platform == "cpu":
+        print("   no accelerator here: JAX's default device is the CPU (numbers are a dry run)")
+    tasks = (  # name, config, control steps per seed, physics steps per control step
+        ("arm", config.default_config_path(), 100, 1),
+        ("car", config.repo_root() / "configs" / "car.toml", 50, 2),
+    )
+    for name, path, steps, sub in tasks:
+        cfg = config.load(path, ('methods=["pgsd"]',))
+        problem, method = experiment.build_problem(cfg), cfg.method["pgsd"]
+        mj_model = arm.load_native() if name == "arm" else car.native_model(cfg.env)
+        for seeds in counts:
+            r = _if_fits(benchmark.learner_rate, problem, method, seeds, steps, 2)
+            if r is None:
+                print(f"{name:>4} pgsd learner seeds={seeds:8d}  out of device memory")
+                break
+            native = benchmark.native_rate(mj_model, seeds, steps * sub, threads, 1) / sub
+            print(
+                f"{name:>4} pgsd learner seeds={seeds:8d}  {r.steps_per_s:14,.0f} env-steps/s "
+                f"(compile {r.compile_s:5.1f} s) = {r.steps_per_s / native:7.2f}x native C "
+                f"({native:,.0f} on {threads} threads)"
+            )
+        seeds, largest = counts[-1], None
+        while seeds <= args.gpu_max_seeds:  # double until one update no longer fits
+            if _if_fits(benchmark.learner_rate, problem, method, seeds, problem.H, 1) is None:
+                break
+            largest, seeds = seeds, 2 * seeds
+        print(
+            f"{name:>4} largest seed count whose update fits (doubling from {counts[-1]} up to "
+            f"{args.gpu_max_seeds}): {largest}"
+        )
+
+
 SECTIONS = {
     "arm": section_arm,
     "baselines": section_baselines,
@@ -583,27 +647,43 @@ SECTIONS = {
     "mjcf": section_mjcf,
     "models": section_models,
 }
+# Named only: the gpu section is for a lent accelerator, the child sections run in the
+# processes section_mjcf starts.
+NAMED_SECTIONS = {"gpu": section_gpu}
 CHILD_SECTIONS = {"mjcf_model": section_mjcf_model, "mjcf_chain": section_mjcf_chain}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--only", help=f"comma-separated sections of {sorted(SECTIONS)}")
+    parser.add_argument(
+        "--only", help=f"comma-separated sections of {sorted({**SECTIONS, **NAMED_SECTIONS})}"
+    )
     parser.add_argument(
         "--profile",
         default="arm,arm_jax,car,quadruped",
         help=f"tasks of the profile section, of {sorted(PROFILE_RUNS)}",
     )
     parser.add_argument("--model", help="the MJCF config of the mjcf_model child section")
+    parser.add_argument(
+        "--gpu-seeds", default="1000,10000,100000", help="seed counts of the gpu section"
+    )
+    parser.add_argument(
+        "--gpu-max-seeds",
+        type=int,
+        default=4_000_000,
+        help="the gpu section's memory search stops here",
+    )
     args = parser.parse_args()
     # One host device per core, as under `pgsd run`; no compilation cache (compile times are
     # part of what is measured).
     runtime.setup(cache=False)
     chosen = args.only.split(",") if args.only else list(SECTIONS)
     for name in chosen:
-        if name not in SECTIONS and name not in CHILD_SECTIONS:
-            sys.exit(f"bench: unknown section {name!r}; expected some of {sorted(SECTIONS)}")
-        {**SECTIONS, **CHILD_SECTIONS}[name](args)
+        every = {**SECTIONS, **NAMED_SECTIONS, **CHILD_SECTIONS}
+        if name not in every:
+            known = sorted({**SECTIONS, **NAMED_SECTIONS})
+            sys.exit(f"bench: unknown section {name!r}; expected some of {known}")
+        every[name](args)
 
 
 if __name__ == "__main__":
