@@ -81,11 +81,11 @@ JOBS = {
         + ["--out", f"{OUT}/mjcf_reacher"],
         {"mjcf_reacher/curves.png": "mjcf_reacher_curves.png"},
     ),
-    "mjcf_pusher": (  # PGSD only: the exact gradient's tuning stalls there (docs/tasks/mjcf.md)
+    "mjcf_pusher": (  # on native MuJoCo C: MJX's forward-mode learner stalls there (mjcf.md)
         PGSD
-        + ["run", "configs/mjcf_pusher.toml", "--seeds", "20", "--methods", "pgsd"]
-        + ["--out", f"{OUT}/mjcf_pusher_pgsd"],
-        {"mjcf_pusher_pgsd/curves.png": "mjcf_pusher_curves.png"},
+        + ["run", "configs/mjcf_pusher.toml", "--seeds", "20", "--methods", "pgsd,exact"]
+        + ["--set", "env.backend=native", "--out", f"{OUT}/mjcf_pusher_native"],
+        {"mjcf_pusher_native/curves.png": "mjcf_pusher_curves.png"},
     ),
     "model_error_arm_sweep": (  # the arm's model-error sweep, every cell tuned first
         PGSD

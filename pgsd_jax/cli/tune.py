@@ -120,6 +120,7 @@ def run(args) -> int:
     )
     if args.write:
         command = f"pgsd tune {path} --method {name}" + "".join(f" --grid {g}" for g in args.grid)
+        command += "".join(f" --set {item}" for item in args.set)  # e.g. the backend it ran on
         if args.seeds != 5:
             command += f" --seeds {args.seeds}"
         if args.rule != "octaves" or args.margin != 1.0:
