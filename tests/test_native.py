@@ -43,6 +43,36 @@ def test_native_arm_learns_like_the_mjx_arm(arm_pgsd):
     _assert_within_cis(c_fused, c_mjx, 50)
 
 
+@pytest.mark.slow
+def test_a_residual_mlp_learns_on_native_mujoco_as_in_the_jitted_learner():
+    """Any policy through the native loop (trace API around mj_step): the residual MLP on the
+    arm, 2 seeds x 20 updates, against the jitted learner with its step on native MuJoCo C (the
+    same physics and noise): the same costs (rtol 1e-3) and parameters, leaf by leaf, to float
+    tolerance (float32 JAX updates either way, float64 physics in both)."""
+    import envs.arm as arm
+    from pgsd_jax.experiments import config
+
+    raw = config.load_raw(config.default_config_path())
+    raw.update(seeds=2, steps=100, methods=["pgsd"], policy={"kind": "residual_mlp", "hidden": [8]})
+    raw["env"] = {**raw.get("env", {}), "backend": "native"}
+    cfg = config.from_dict(raw)
+    problem = experiment.build_problem(cfg, arm.build(arm.Config(backend="native")))
+    keys, n_updates = experiment.seed_keys(cfg), cfg.steps // problem.H
+    fused, _ = experiment.learn(problem, cfg.method["pgsd"], keys, cfg.steps)
+    _, optimizer = cfg.method["pgsd"].make()
+    loop = run_native_seeds(problem, native_model("arm"), keys, n_updates, optimizer)
+    assert not np.any(fused.diverged) and not np.any(loop["diverged"])
+    np.testing.assert_allclose(loop["cost"], np.asarray(fused.cost), rtol=1e-3, atol=1e-9)
+    moved = jax.tree.map(lambda a, b: float(np.abs(np.asarray(a)[:, -1] - b).max()),
+                         fused.theta_hist, problem.theta0)  # fmt: skip
+    assert max(jax.tree.leaves(moved)) > 1e-3, moved  # both parts learned something
+    # Each leaf to 5e-3 of how far it moved (measured at most 1.4e-3: float32 updates whose
+    # order of operations differs between the jitted learner and the trace updater).
+    leaves = jax.tree.leaves(loop["theta_hist"]), jax.tree.leaves(fused.theta_hist)
+    for a, b, by in zip(*leaves, jax.tree.leaves(moved), strict=True):
+        np.testing.assert_allclose(a, np.asarray(b), rtol=0, atol=5e-3 * by)
+
+
 def _assert_within_cis(a, b, bin_steps):
     assert np.all(stats.inside_ci(a, b, bin_steps)) and np.all(stats.inside_ci(b, a, bin_steps))
 

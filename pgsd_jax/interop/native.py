@@ -235,13 +235,13 @@ def native_jacobians(
 class NativeResult(NamedTuple):
     """One seed on native MuJoCo, laid out like :class:`pgsd_jax.learning.learn.Result`.
 
-    cost: (T,) one-step costs (NaN after divergence); theta: (k, m) final; theta_hist:
-    (U, k, m) after each update; diverged: bool; diverged_step: int (-1 if never);
-    seconds: wall time of the loop."""
+    cost: (T,) one-step costs (NaN after divergence); theta: (k, m) final (the policy's pytree
+    for another policy, NumPy leaves); theta_hist: (U, k, m) after each update (leaves (U, ...));
+    diverged: bool; diverged_step: int (-1 if never); seconds: wall time of the loop."""
 
     cost: np.ndarray
-    theta: np.ndarray
-    theta_hist: np.ndarray
+    theta: Any
+    theta_hist: Any
     diverged: bool
     diverged_step: int
     seconds: float
@@ -274,7 +274,7 @@ class NativeLoop:
 
         T = n_updates * H
         cost = np.full(T, np.nan)
-        hist = np.zeros((n_updates, *agent.theta.shape))
+        hist = [None] * n_updates  # theta after each update (any pytree)
         diverged_step = -1
         start = time.perf_counter()
         s = np.asarray(observe(self.bridge.get(data), 0))
@@ -297,13 +297,14 @@ class NativeLoop:
                 agent.theta, diverged_step = before, t + 1 - H
                 break
             cost[t + 1 - H : t + 1] = costs
-            hist[t // H] = np.asarray(agent.theta)
+            hist[t // H] = agent.theta
         if diverged_step >= 0:
-            hist[diverged_step // H :] = np.asarray(agent.theta)
+            hist[diverged_step // H :] = [agent.theta] * (n_updates - diverged_step // H)
+        stack = lambda *leaves: np.stack([np.asarray(a) for a in leaves])  # noqa: E731
         return NativeResult(
             cost=cost,
-            theta=np.asarray(agent.theta),
-            theta_hist=hist,
+            theta=jax.tree.map(np.asarray, agent.theta),
+            theta_hist=jax.tree.map(stack, *hist),
             diverged=diverged_step >= 0,
             diverged_step=diverged_step,
             seconds=time.perf_counter() - start,
@@ -313,9 +314,11 @@ class NativeLoop:
 def run_native_seeds(problem: Problem, native: tuple, keys, n_updates: int, optimizer) -> dict:
     """:meth:`NativeLoop.run` for each key in turn (a loop, as on real systems). ``native``:
     (mj_model, bridge) of the task (:func:`pgsd_jax.experiments.tasks.native_model` looks them
-    up by task name). Returns a dict of arrays with a leading seeds axis: cost (seeds, T), theta,
+    up by task name). Returns a dict of arrays (theta and theta_hist: pytrees of arrays for a
+    policy other than the linear one) with a leading seeds axis: cost (seeds, T), theta,
     theta_hist, diverged, diverged_step, and seconds (seeds,)."""
     mj_model, bridge = native
     loop = NativeLoop(problem, mj_model, optimizer, bridge)
     runs = [loop.run(k, n_updates) for k in keys]
-    return {f: np.stack([np.asarray(getattr(r, f)) for r in runs]) for f in NativeResult._fields}
+    stack = lambda *leaves: np.stack([np.asarray(a) for a in leaves])  # noqa: E731
+    return {f: jax.tree.map(stack, *[getattr(r, f) for r in runs]) for f in NativeResult._fields}
