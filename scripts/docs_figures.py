@@ -66,6 +66,8 @@ JOBS = {
             "configs/car.toml",
             "--bin",
             "50",
+            "--set",  # the step size the page's numbers were measured with
+            "method.pgsd.alpha=0.003",
             "--out",
             f"{OUT}/native_vs_mjx_car",
         ],

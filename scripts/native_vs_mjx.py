@@ -49,13 +49,11 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int)
     p.add_argument("--out", default="runs/native_vs_mjx")
     p.add_argument("--bin", type=int, default=100, help="steps per bin of the CI check")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override")
     args = p.parse_args(argv)
-    raw = config.load_raw(args.config)
-    raw["methods"] = ["pgsd"]
-    for key in ("seeds", "steps"):
-        if getattr(args, key) is not None:
-            raw[key] = getattr(args, key)
-    cfg = config.from_dict(raw)
+    overrides = ['methods=["pgsd"]', *args.set]
+    overrides += [f"{k}={getattr(args, k)}" for k in ("seeds", "steps") if getattr(args, k)]
+    cfg = config.load(args.config, tuple(overrides))
     problem = experiment.build_problem(cfg)
     keys = experiment.seed_keys(cfg)
     method = cfg.method["pgsd"]
