@@ -28,7 +28,8 @@ Each section prints its measurements and the ratios its issue targets. Sections:
     mjcf  per shipped MJCF config (configs/mjcf_*.toml), each in its own process with the XLA
           flags its task asks for: compile time, PGSD learner env-steps/s at 20 and 1000
           seeds against native MuJoCo C forward-only on the same MJCF (2 threads), the exact
-          learner's time per step as a ratio to PGSD's (at 20 seeds); then a hinge chain's
+          learner's time per step as a ratio to PGSD's (at 20 seeds, on native C with its
+          finite-difference Jacobians, then on MJX); then a hinge chain's
           vmapped MJX step at depths 2-10 with and without --xla_cpu_use_fusion_emitters=false
           (envs._mjx: why deep trees get that flag).
     models  time per update of PGSD, exact and the approximate-model gradient (scaled masses
@@ -537,6 +538,17 @@ def section_mjcf_model(args) -> None:
         )
     # time per step only: the step size does not matter (PGSD's where the config has none)
     exact = cfg.method.get("exact") or dataclasses.replace(method, name="exact", options={})
+    # Both on native MuJoCo C first (the exact gradient's Jacobians by finite differences of
+    # MuJoCo C): MJX's forward-mode learner stalled on the Pusher here (docs/tasks/mjcf.md).
+    on_native = experiment.build_problem(
+        config.load(config.repo_root() / "configs" / f"{args.model}.toml", ("env.backend=native",))
+    )
+    pg = benchmark.learner_rate(on_native, method, 20, 200, repeats=2)
+    ex = benchmark.learner_rate(on_native, exact, 20, 200, repeats=2)
+    print(
+        f"on native C, seeds=20: pgsd {pg.steps_per_s:,.0f}, exact {ex.steps_per_s:,.0f} "
+        f"env-steps/s: exact time per step {pg.steps_per_s / ex.steps_per_s:.1f}x PGSD's"
+    )
     ex = benchmark.learner_rate(problem, exact, 20, 200, repeats=1, mesh=mesh)
     print(
         f"exact learner seeds=   20 {ex.steps_per_s:12,.0f} env-steps/s (compile "
