@@ -180,3 +180,25 @@ def test_tune_rejects_bad_input(tmp_path, capsys):
         tune.tune(cfg, "pgsd", {}, seeds=2, factors=[1, 1], extend=0, seed=0)
     with pytest.raises(ValueError, match=r"^seeds: expected a positive number"):
         tune.tune(cfg, "pgsd", {}, seeds=0, factors=[0, 1], extend=0, seed=0)
+
+
+def test_worse_than_alpha_zero_counts_beyond_the_tolerance_only():
+    """scores(): two seeds, three step sizes; seed 1 ends 1%, 10% and 0% above its own cost
+    without learning (the reference). At worse_tol 0 any excess is unstable; at 0.05 only the
+    10% one; a diverged seed is unstable at any tolerance. Scores are means of the rest."""
+    reference = np.array([[2.0, 2.0], [1.0, 1.0]])  # (seeds, T): means 2 and 1
+    cost = np.array(
+        [
+            [[1.0, 1.0], [1.01, 1.01]],  # seed 1 1% worse than alpha 0
+            [[1.0, 1.0], [1.1, 1.1]],  # 10% worse
+            [[1.0, 1.0], [0.5, 0.5]],  # better
+        ]
+    )
+    diverged = np.array([[False, False], [False, False], [True, False]])
+    score, n_bad = tune.scores(cost, diverged, reference)
+    assert n_bad.tolist() == [1, 1, 1] and np.all(np.isinf(score))
+    score, n_bad = tune.scores(cost, diverged, reference, worse_tol=0.05)
+    assert n_bad.tolist() == [0, 1, 1]
+    assert score[0] == pytest.approx((1.0 + 1.01) / 2) and np.isinf(score[1:]).all()
+    with pytest.raises(ValueError, match="worse_tol: expected a fraction >= 0"):
+        tune.tune(None, "pgsd", {}, 5, [0, 1], 0, 0, worse_tol=-0.1)

@@ -2,7 +2,8 @@
 :mod:`pgsd_jax.experiments.tune`.
 
     pgsd tune [CONFIG] --method M [--grid NAME=V1,V2] [--seeds 5] [--steps T] [--factors -3..3]
-              [--extend 2] [--rule octaves] [--margin 1] [--seed S] [--set K=V] [--write]
+              [--extend 2] [--rule octaves] [--margin 1] [--worse-tol 0] [--seed S] [--set K=V]
+              [--write]
 
 Prints every cell, the choice and the tuning cost (cells x seeds x steps simulator steps, wall
 time).
@@ -50,6 +51,13 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--margin", type=float, default=1.0, help="the 'octaves' rule's margin (default 1)"
     )
+    p.add_argument(
+        "--worse-tol",
+        type=float,
+        default=0.0,
+        help="a seed is unstable if it ends more than this fraction worse than alpha 0 "
+        "(default 0: any amount worse)",
+    )
     p.add_argument("--seed", type=int, help="root seed of the tuning seeds (default seed + 1000)")
     p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key"
@@ -94,9 +102,11 @@ def run(args) -> int:
         progress_fn=err,
         rule=args.rule,
         margin=args.margin,
+        worse_tol=args.worse_tol,
     )
     print(
-        f"{'alpha':>12} {'options':<28} {'mean cost':>11} unstable (diverged or worse than alpha 0)"
+        f"{'alpha':>12} {'options':<28} {'mean cost':>11} unstable (diverged or worse than alpha 0"
+        + (f" by more than {args.worse_tol:g} of its cost)" if args.worse_tol else ")")
     )
     for alpha, options, score, bad, best in res["rows"]:
         shown = tune.format_options({k: options[k] for k in grid})
@@ -121,6 +131,8 @@ def run(args) -> int:
     if args.write:
         command = f"pgsd tune {path} --method {name}" + "".join(f" --grid {g}" for g in args.grid)
         command += "".join(f" --set {item}" for item in args.set)  # e.g. the backend it ran on
+        if args.worse_tol:
+            command += f" --worse-tol {args.worse_tol:g}"
         if args.seeds != 5:
             command += f" --seeds {args.seeds}"
         if args.rule != "octaves" or args.margin != 1.0:

@@ -75,17 +75,21 @@ def grid_learner(problem, method, options: dict, n_updates: int):
     return jax.jit(lambda alphas, keys: batched(alphas, keys, problem))
 
 
-def scores(cost, diverged, reference=None):
+def scores(cost, diverged, reference=None, worse_tol: float = 0.0):
     """(score (A,), unstable seeds (A,)): mean cost over run and seeds; inf where any seed is
     unstable: diverged, or (given ``reference`` (S, T), the same seeds' costs without learning,
-    alpha = 0) a mean cost above that seed's without learning: a step size that leaves a seed
-    worse off than not learning at all is as unusable as one that diverges (on the MJCF Reacher
-    the cost grew 100x at twice the best step without crossing diverge_cost)."""
+    alpha = 0) a mean cost above (1 + worse_tol) times that seed's without learning: a step size
+    that leaves a seed worse off than not learning at all is as unusable as one that diverges
+    (on the MJCF Reacher the cost grew 100x at twice the best step without crossing
+    diverge_cost). ``worse_tol`` > 0 is for tasks whose cost is noisy in the step size even
+    where it barely acts (the quadruped's discrete jump outcomes: a step of 1e-7 was "worse than
+    alpha 0" on 1 of 5 seeds by a flipped trial)."""
     cost = np.asarray(cost, np.float64)
     bad = np.asarray(diverged, bool)
     if reference is not None:
         with np.errstate(invalid="ignore"):
-            worse = cost.mean(axis=2) > np.asarray(reference, np.float64).mean(axis=1)
+            limit = (1.0 + worse_tol) * np.asarray(reference, np.float64).mean(axis=1)
+            worse = cost.mean(axis=2) > limit
         bad = bad | worse
     n_bad = bad.sum(axis=1)
     with np.errstate(invalid="ignore"):
@@ -190,11 +194,13 @@ def tune(
     progress_fn=None,
     rule: str = "octaves",
     margin: float = 1.0,
+    worse_tol: float = 0.0,
 ):
     """Run the grid for method ``name`` of ``cfg`` (module docstring). grid: option name ->
     values; factors: exponents j of alpha0 * 2^j (at least two); ``rule``, ``margin``: the
-    choice rule (:func:`pick`). ``progress_fn(line)``, if given, gets a line of text after each
-    option setting.
+    choice rule (:func:`pick`); ``worse_tol``: how much worse than alpha 0 a seed may end
+    before it counts as unstable (:func:`scores`; default 0). ``progress_fn(line)``, if given,
+    gets a line of text after each option setting.
 
     Returns a dict: the choice ("alpha", "options", "score"), "rows": (alpha, options, score,
     diverged, chosen) per cell, "edges": (options, largest stable alpha below the first
@@ -204,6 +210,8 @@ def tune(
     such as REINFORCE's K episodes or finite differences' replays, costs that many times
     more), "wall_s" (compiles included), "calls" (compiled calls)}."""
     check_rule(rule, margin)
+    if not (np.isfinite(worse_tol) and worse_tol >= 0):
+        raise ValueError(f"worse_tol: expected a fraction >= 0, got {worse_tol}")
     if isinstance(seeds, bool) or not isinstance(seeds, int | np.integer) or seeds < 1:
         raise ValueError(f"seeds: expected a positive number of tuning seeds, got {seeds!r}")
     factors = sorted({float(f) for f in factors})
@@ -239,7 +247,7 @@ def tune(
             alphas = method.alpha * 2.0 ** np.asarray(exps, np.float64)
             # alpha = 0 leads every call (one compiled shape): the seeds' costs without learning
             cost, bad = jax.device_get(run(jnp.asarray(np.r_[0.0, alphas]), keys))
-            score, n_bad = scores(cost[1:], bad[1:], cost[0])
+            score, n_bad = scores(cost[1:], bad[1:], cost[0], worse_tol)
             cells, calls = cells + len(exps), calls + 1
             for e, a, sc, bad in zip(exps, alphas, score, n_bad, strict=True):
                 tried.setdefault(e, (float(a), float(sc), int(bad)))
