@@ -606,8 +606,7 @@ def section_gpu(args) -> None:
 
     import jax
 
-    import envs.arm as arm
-    import envs.car as car
+    from pgsd_jax.experiments import tasks
 
     device = jax.devices()[0]
     threads = os.cpu_count() or 1
@@ -618,14 +617,15 @@ def section_gpu(args) -> None:
     )
     if device.platform == "cpu":
         print("   no accelerator here: JAX's default device is the CPU (numbers are a dry run)")
-    tasks = (  # name, config, control steps per seed, physics steps per control step
-        ("arm", config.default_config_path(), 100, 1),
-        ("car", config.repo_root() / "configs" / "car.toml", 50, 2),
+    runs = (  # name, config, control steps per seed
+        ("arm", config.default_config_path(), 100),
+        ("car", config.repo_root() / "configs" / "car.toml", 50),
     )
-    for name, path, steps, sub in tasks:
+    for name, path, steps in runs:
         cfg = config.load(path, ('methods=["pgsd"]',))
         problem, method = experiment.build_problem(cfg), cfg.method["pgsd"]
-        mj_model = arm.load_native() if name == "arm" else car.native_model(cfg.env)
+        mj_model, bridge = tasks.native_model(cfg.task, cfg.env)
+        sub = bridge.substeps  # physics steps per control step
         for seeds in counts:
             r = _if_fits(benchmark.learner_rate, problem, method, seeds, steps, 2)
             if r is None:

@@ -91,9 +91,9 @@ class _Pool:
 
     def __init__(self, mj_model, threads: int | None = None):
         self.model = mj_model
-        self.spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-        self.template = np.zeros(mujoco.mj_stateSize(mj_model, self.spec))
-        mujoco.mj_getState(mj_model, mujoco.MjData(mj_model), self.template, self.spec)
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        self.template = np.zeros(mujoco.mj_stateSize(mj_model, spec))
+        mujoco.mj_getState(mj_model, mujoco.MjData(mj_model), self.template, spec)
         self.threads = threads or cores()
         self.lock, self.pool = threading.Lock(), {}
 
@@ -232,6 +232,11 @@ def native_jacobians(
     return jac
 
 
+def _stack(*leaves) -> np.ndarray:
+    """One leaf of a pytree stacked over a new leading axis, as NumPy."""
+    return np.stack([np.asarray(a) for a in leaves])
+
+
 class NativeResult(NamedTuple):
     """One seed on native MuJoCo, laid out like :class:`pgsd_jax.learning.learn.Result`.
 
@@ -300,11 +305,10 @@ class NativeLoop:
             hist[t // H] = agent.theta
         if diverged_step >= 0:
             hist[diverged_step // H :] = [agent.theta] * (n_updates - diverged_step // H)
-        stack = lambda *leaves: np.stack([np.asarray(a) for a in leaves])  # noqa: E731
         return NativeResult(
             cost=cost,
             theta=jax.tree.map(np.asarray, agent.theta),
-            theta_hist=jax.tree.map(stack, *hist),
+            theta_hist=jax.tree.map(_stack, *hist),
             diverged=diverged_step >= 0,
             diverged_step=diverged_step,
             seconds=time.perf_counter() - start,
@@ -320,5 +324,4 @@ def run_native_seeds(problem: Problem, native: tuple, keys, n_updates: int, opti
     mj_model, bridge = native
     loop = NativeLoop(problem, mj_model, optimizer, bridge)
     runs = [loop.run(k, n_updates) for k in keys]
-    stack = lambda *leaves: np.stack([np.asarray(a) for a in leaves])  # noqa: E731
-    return {f: jax.tree.map(stack, *[getattr(r, f) for r in runs]) for f in NativeResult._fields}
+    return {f: jax.tree.map(_stack, *[getattr(r, f) for r in runs]) for f in NativeResult._fields}
