@@ -36,7 +36,7 @@ def test_grid_scores_equal_separate_runs_and_diverged_cells_are_out(tmp_path):
     path.write_text(CONFIG)
     cfg = config.load(path)
     # 1.0 * 2^j: 0.25 and 0.5 learn; 2^7 = 128 and 256 diverge on the linear system.
-    res = tune.tune(cfg, "pgsd", {}, seeds=2, factors=[-2, -1, 7, 8], extend=0, seed=5)
+    res = tune.tune(cfg, "pgsd", {}, seeds=2, factors=[-2, -1, 7, 8], extend=0, seed=5, validate=0)
     rows = {alpha: (score, bad) for alpha, _, score, bad, _ in res["rows"]}
     assert rows[128.0][1] > 0 and rows[256.0][1] > 0 and not np.isfinite(rows[128.0][0])
     # 4 step sizes, 4 filling the gap -1..7 (1.6 octaves apart), 4 refined below the cap, one
@@ -81,6 +81,66 @@ def test_choice_rules_keep_their_stated_margin_below_the_first_divergence():
     tried[2.0] = (4.0, 0.2, 0)
     assert tune.pick(tried) == 3.0  # nothing diverged: no edge, the lowest score wins
     assert tune.pick({0.0: (1.0, np.inf, 2)}) is None
+
+
+def test_region_rule_keeps_the_margin_inside_each_stable_run():
+    """The quadruped's pattern (measured, docs/usage/cli.md): a step too small to matter is
+    unstable by noise, a band of unstable steps lies below a stable region, and the region ends
+    in instability. "octaves" looks below the first unstable step only; "region" keeps the same
+    margin below the top of every stable run."""
+    bad_at = {-8.0, -3.0, -2.75, 1.5}
+    score = {
+        -8.0: 0.40,
+        -7.0: 0.39,
+        -6.0: 0.38,
+        -5.0: 0.37,
+        -4.0: 0.36,
+        -3.0: 0.30,
+        -2.75: 0.30,
+        -2.0: 0.31,
+        -1.0: 0.18,
+        0.0: 0.22,
+        1.0: 0.25,
+        1.5: 0.9,
+    }
+    tried = {j: (2.0**j, sc, int(j in bad_at)) for j, sc in score.items()}
+    assert tune.pick(tried, "octaves") is None  # the first step tried is unstable
+    # runs: [-7..-4] (ended by -3: allows -7..-5), [-2..1] (ended by 1.5: allows -2..0)
+    assert tune._allowed(tried, "region", 1.0) == [-7.0, -6.0, -5.0, -2.0, -1.0, 0.0]
+    assert tune.pick(tried, "region", 1.0) == -1.0
+    assert tune.pick(tried, "region", 2.5) == -2.0  # margin 2.5: -1 is too close to 1
+    assert tune.cap(tried, "region", 1.0, at=-6.0) == -5.0 and tune.cap(tried, "region") == 0.0
+    assert tune._edge(tried, "region", -1.0) == (1.0, 1.5)
+    # where instability only grows with the step, "region" is "octaves"
+    mono = {j: (2.0**j, 1.0 - 0.1 * j, int(j >= 2.0)) for j in np.arange(-3.0, 4.0)}
+    for margin in (0.0, 1.0, 2.0):
+        assert tune.pick(mono, "region", margin) == tune.pick(mono, "octaves", margin)
+        assert tune.cap(mono, "region", margin) == tune.cap(mono, "octaves", margin)
+
+
+def test_validation_backs_off_an_octave_until_every_fresh_seed_is_stable():
+    """validated() on a stand-in learner: validation seed 2 diverges at alpha >= 1.5 and ends
+    worse than alpha 0 at 0.75 <= alpha < 1.5, so from the choice 2.0 it backs off to the best
+    allowed step at least an octave lower (1.0: still unstable), then to 0.5 (stable)."""
+
+    def run(alphas, keys):
+        a = np.asarray(alphas)[:, None, None] * np.ones((1, len(keys), 3))
+        cost = 1.0 - 0.1 * a  # learning helps every seed ...
+        cost[:, 2] += np.where((a[:, 2] >= 0.75) & (a[:, 2] < 1.5), 0.5, 0.0)  # ... but seed 2
+        diverged = (np.asarray(alphas)[:, None] >= 1.5) & (np.arange(len(keys)) == 2)
+        return cost, diverged
+
+    tried = {j: (2.0**j, 1.0 - 0.1 * 2.0**j, 0) for j in (-2.0, -1.0, 0.0, 0.5, 1.0)}
+    tried[2.0] = (4.0, np.inf, 3)
+    keys = np.zeros((4, 2))
+    best, checks = tune.validated(tried, 1.0, run, keys)
+    assert best == -1.0
+    assert [(a, b) for a, b, _ in checks] == [(2.0, 1), (1.0, 1), (0.5, 0)]
+    assert checks[-1][2] == pytest.approx(1.0 - 0.05)
+    with pytest.raises(ValueError, match="validate: no step size survived"):
+        tune.validated({0.0: (1.0, 0.9, 0)}, 0.0, run, keys)
+    with pytest.raises(ValueError, match="validate: expected a number of validation seeds"):
+        tune.tune(None, "pgsd", {}, 5, [0, 1], 0, 0, validate=-1)
 
 
 # s_{t+1} = B u_t (A = 0), open-loop features that are constant (period 1: phi = (0, 1, 1)),
@@ -133,8 +193,11 @@ def test_tuned_step_is_the_stated_margin_below_the_closed_form_stability_limit(t
     # the tuner's divergences agree with the closed form, to the edge's 1/8 octave
     assert edge < limit < first_bad and first_bad / edge < 2**0.126
     # the choice: at most 2^-1 of the limit, and within the refinement's reach of it
-    assert res["rule"] == "octaves" and res["margin"] == 1.0
+    assert res["rule"] == "region" and res["margin"] == 1.0
     assert limit / 2 * 2**-0.25 < res["alpha"] <= limit / 2
+    # validated on 20 fresh seeds (the default) without backing off: half the limit is stable
+    ((alpha, unstable, _),) = res["validation"]
+    assert alpha == res["alpha"] and unstable == 0 and res["cost"]["calls"] >= 4
     # the older rule ("next") would allow steps up to a grid point (here 1/8 octave) below it
     tried = {np.log2(a): (a, sc, bad) for a, _, sc, bad, _ in res["rows"]}
     assert 0.85 * limit < 2.0 ** tune.cap(tried, "next") < limit

@@ -57,6 +57,8 @@ def test_tuned_cells_run_with_the_chosen_step_and_record_it(store):
         (entry,) = [e for e in sweep_report.entries(root) if e.hash == cell.hash]
         assert entry.keys["alpha"] == tuned["alpha"]  # tables and plots show the tuned step
         assert tuned["cost"]["seeds"] == 2 and tuned["cost"]["cells"] >= 7
+        # validated on 20 fresh seeds: the last step size tried there is the choice, stable
+        assert tuned["validation"][-1][0] == tuned["alpha"] and tuned["validation"][-1][1] == 0
         # the stored run is the learner at the tuned step size (a direct run, same seeds)
         chosen = dataclasses.replace(cell.config.method[method], alpha=tuned["alpha"])
         cfg = dataclasses.replace(cell.config, method={method: chosen})

@@ -2,8 +2,8 @@
 :mod:`pgsd_jax.experiments.tune`.
 
     pgsd tune [CONFIG] --method M [--grid NAME=V1,V2] [--seeds 5] [--steps T] [--factors -3..3]
-              [--extend 2] [--rule octaves] [--margin 1] [--worse-tol 0] [--seed S] [--set K=V]
-              [--write]
+              [--extend 2] [--rule region] [--margin 1] [--worse-tol 0] [--validate 20]
+              [--seed S] [--set K=V] [--write]
 
 Prints every cell, the choice and the tuning cost (cells x seeds x steps simulator steps, wall
 time).
@@ -44,12 +44,24 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--rule",
         choices=tune.RULES,
-        default="octaves",
-        help="choice rule: 'octaves' (at most 2^-margin times the largest stable step; "
-        "default), 'next' (one grid point below the first divergence), 'none'",
+        default="region",
+        help="choice rule: 'region' (at most 2^-margin times the top of the run of stable "
+        "steps it lies in; default), 'octaves' (the same below the first unstable step only), "
+        "'next' (one grid point below the first divergence), 'none'",
     )
     p.add_argument(
-        "--margin", type=float, default=1.0, help="the 'octaves' rule's margin (default 1)"
+        "--margin",
+        type=float,
+        default=1.0,
+        help="the 'octaves' and 'region' rules' margin in octaves (default 1)",
+    )
+    p.add_argument(
+        "--validate",
+        type=int,
+        default=20,
+        metavar="N",
+        help="run the choice on N fresh validation seeds and back off an octave while one is "
+        "unstable (default 20; 0: no validation)",
     )
     p.add_argument(
         "--worse-tol",
@@ -103,6 +115,7 @@ def run(args) -> int:
         rule=args.rule,
         margin=args.margin,
         worse_tol=args.worse_tol,
+        validate=args.validate,
     )
     print(
         f"{'alpha':>12} {'options':<28} {'mean cost':>11} unstable (diverged or worse than alpha 0"
@@ -122,6 +135,11 @@ def run(args) -> int:
             up_to = "no step size" if stable is None else f"{stable:.5g}"
             print(f"edge ({shown}): stable up to {up_to}, a seed unstable at {bad:.5g}")
     print(f"rule: {tune.describe_rule(res['rule'], res['margin'])}")
+    for alpha, bad, mean in res["validation"]:
+        print(
+            f"validation ({args.validate} seeds): alpha {alpha:.5g}: {bad} unstable, "
+            f"mean cost {mean:.4e}"
+        )
     c = res["cost"]
     print(
         f"tuning cost: {c['cells']} cells x {c['seeds']} seeds x {c['steps']} steps = "
@@ -135,10 +153,12 @@ def run(args) -> int:
             command += f" --worse-tol {args.worse_tol:g}"
         if args.seeds != 5:
             command += f" --seeds {args.seeds}"
-        if args.rule != "octaves" or args.margin != 1.0:
+        if args.rule != "region" or args.margin != 1.0:
             command += f" --rule {args.rule}" + (
-                f" --margin {args.margin:g}" if args.rule == "octaves" else ""
+                f" --margin {args.margin:g}" if args.rule in ("octaves", "region") else ""
             )
+        if args.validate != 20:
+            command += f" --validate {args.validate}"
         grid_text = "; ".join(f"{k} in {{{', '.join(map(str, v))}}}" for k, v in grid.items())
         text = (
             f"`{command}` chose these: the lowest mean cost over {cfg.steps} steps, averaged "
@@ -147,6 +167,14 @@ def run(args) -> int:
             f"{cfg.method[name].alpha:g} * 2^j, j = {min(factors)}..{max(factors)}, extended "
             f"at an edge, the edge of stability located, then refined in quarter octaves"
             + (f"; {grid_text}" if grid_text else "")
+            + (
+                f"; then run on {args.validate} validation seeds (root seed "
+                f"{seed + tune.TUNE_SEED_OFFSET}), "
+                "backing off an octave while one was unstable: "
+                + ", ".join(f"{a:.4g} ({b} unstable)" for a, b, _ in res["validation"])
+                if args.validate
+                else ""
+            )
             + f". Mean cost of the choice: {res['score']:.3e}. Tuning cost: "
             f"{res['cost']['sim_steps']:.3g} simulator steps, {res['cost']['wall_s']:.0f} s."
         )

@@ -82,10 +82,11 @@ class SweepOptions:
     """Tune each learning cell's step size before it runs, by ``pgsd tune``'s procedure with its
     defaults (pgsd_jax.experiments.tune: tune_seeds seeds from root seed seed + 1000, step sizes
     the cell's alpha * 2^j, j = -3..3, extended at an edge, the edge of stability located,
-    rule 'octaves' with margin 1, refined in quarter octaves), so every cell of a comparison
-    gets the same procedure; the cell then runs with the chosen step size, and its record holds
-    the choice and the tuning cost (``tune``; its config keeps the starting alpha, so the cell's
-    identity does not depend on the outcome; tables and plots show the tuned alpha)."""
+    rule 'region' with margin 1, refined in quarter octaves, validated on 20 fresh seeds), so
+    every cell of a comparison gets the same procedure; the cell then runs with the chosen step
+    size, and its record holds the choice, its validation and the tuning cost (``tune``; its
+    config keeps the starting alpha, so the cell's identity does not depend on the outcome;
+    tables and plots show the tuned alpha)."""
     tune_seeds: int = 5
     """Tuning seeds per cell when ``tune`` is on."""
 
@@ -438,6 +439,7 @@ def tuned_config(cfg: ExperimentConfig, method: str, seeds: int) -> tuple[Experi
         "stable_up_to": stable,
         "first_unstable": first_bad,
         "rule": tune_lib.describe_rule(res["rule"], res["margin"]),
+        "validation": [list(v) for v in res["validation"]],  # (alpha, unstable, mean cost)
         "cost": {k: float(v) for k, v in res["cost"].items()},
     }
     return cfg, record

@@ -17,13 +17,21 @@ cause any divergence issues". Here that is a grid search:
     edge     the gap between the largest step size stable on every tuning seed and the first
              diverged one is filled with as many step sizes, evenly in octaves (1/8 octave
              apart for 7): the edge of stability, located
-    stable   the choice rule (--rule, --margin; :func:`pick`). Default "octaves" with margin 1:
-             at most 2^-1 times the edge, so the chosen step keeps a stated factor from the
-             largest step every tuning seed survived (the final run has more seeds than the
-             tuning). "next" (the older rule): one grid point below the first divergence
+    stable   the choice rule (--rule, --margin; :func:`pick`). Default "region" with margin 1:
+             at most 2^-1 times the top of the run of stable step sizes it lies in, so the
+             chosen step keeps a stated factor from the largest step every tuning seed
+             survived. "octaves": the same below the first unstable step only (equal where
+             instability grows with the step; on the quadruped it does not, and "octaves"
+             chose a step that does nothing). "next" (the oldest rule): one grid point below
+             the first divergence
     refine   the same number of step sizes in quarter octaves around the best stable one,
              shifted down so that none exceeds the rule's cap
     choice   the lowest score among stable cells (after refining), over all option settings
+    validate the choice runs on --validate fresh seeds (default 20; root seed + 1000 past the
+             tuning root); while any is unstable, the best allowed step at least an octave
+             lower is tried instead (:func:`validated`). The arm's exact gradient needs it: 5 or
+             20 tuning seeds pick 7071, where 2 of 20 evaluation seeds diverge; 1 of 20
+             validation seeds does, and the backed-off 3535 diverges on none
     cost     cells x seeds x steps simulator steps and the wall time, returned and printed: a
              method that needs a bigger search is more expensive to use
 
@@ -114,7 +122,7 @@ def parse_grid(items) -> dict[str, list]:
     return grid
 
 
-RULES = ("octaves", "next", "none")
+RULES = ("octaves", "region", "next", "none")
 """Choice rules: which tried step sizes count as stable (see :func:`pick`)."""
 
 
@@ -126,9 +134,36 @@ def check_rule(rule: str, margin: float) -> None:
         raise ValueError(f"margin: expected a number of octaves >= 0, got {margin}")
 
 
-def _edge(tried: dict) -> tuple[float | None, float | None]:
-    """(largest exponent below the first diverged one, first diverged exponent); None where
-    there is none. tried: exponent -> (alpha, score, diverged seeds)."""
+def _runs(tried: dict) -> list[tuple[list[float], float | None]]:
+    """The stable runs: maximal sets of consecutive tried exponents stable on every tuning seed,
+    each with the unstable exponent just above it (None for a run at the top of the grid)."""
+    runs, current = [], []
+    for j in sorted(tried):
+        if tried[j][2] > 0:
+            if current:
+                runs.append((current, j))
+            current = []
+        else:
+            current.append(j)
+    if current:
+        runs.append((current, None))
+    return runs
+
+
+def _edge(tried: dict, rule: str = "octaves", at=None) -> tuple[float | None, float | None]:
+    """(largest stable exponent below the edge, the unstable exponent above it); None where
+    there is none. The edge is the first unstable exponent, or for rule "region" the one above
+    the stable run holding exponent ``at`` (default: the run with the lowest score).
+    tried: exponent -> (alpha, score, unstable seeds)."""
+    if rule == "region":
+        runs = _runs(tried)
+        if not runs:
+            return None, min(tried) if tried else None
+        if at is None:
+            members, bad = min(runs, key=lambda r: min(tried[j][1] for j in r[0]))
+        else:
+            members, bad = next(r for r in runs if any(abs(j - at) < 1e-9 for j in r[0]))
+        return members[-1], bad
     exps = sorted(tried)
     bad = [j for j in exps if tried[j][2] > 0]
     if not bad:
@@ -144,19 +179,38 @@ def describe_rule(rule: str, margin: float) -> str:
             f"at most 2^-{margin:g} times the largest step size stable on every tuning seed "
             "below the first one where a seed was unstable (diverged or worse than alpha 0)"
         )
+    if rule == "region":
+        return (
+            f"at most 2^-{margin:g} times the largest step size of its stable region (step sizes "
+            "in a row stable on every tuning seed, ended by one where a seed was unstable: "
+            "diverged or worse than alpha 0)"
+        )
     if rule == "next":
         return "below the smallest step size where a seed diverged, less the largest of those"
     return "below the smallest step size where a seed diverged"
 
 
-def cap(tried: dict, rule: str = "octaves", margin: float = 1.0) -> float:
-    """The largest exponent the rule allows (inf when no tuning seed diverged anywhere)."""
-    stable, first_bad = _edge(tried)
+def _allowed(tried: dict, rule: str, margin: float) -> list[float]:
+    """The exponents the rule counts as stable (:func:`pick`), ascending."""
+    if rule == "region":
+        ok = []
+        for members, bad in _runs(tried):
+            top = np.inf if bad is None else members[-1] - margin
+            ok += [j for j in members if j <= top + 1e-9]
+        return ok
+    limit = cap(tried, rule, margin)
+    return [j for j in sorted(tried) if j <= limit + 1e-9]
+
+
+def cap(tried: dict, rule: str = "octaves", margin: float = 1.0, at=None) -> float:
+    """The largest exponent the rule allows (inf when no tuning seed was unstable above it);
+    for "region", in the stable run holding ``at`` (default: the one with the lowest score)."""
+    stable, first_bad = _edge(tried, rule, at)
     if first_bad is None:
         return np.inf
     if stable is None:
         return -np.inf
-    if rule == "octaves":
+    if rule in ("octaves", "region"):
         return stable - margin
     if rule == "next":
         below = [j for j in sorted(tried) if j < first_bad]
@@ -167,19 +221,23 @@ def cap(tried: dict, rule: str = "octaves", margin: float = 1.0) -> float:
 def pick(tried: dict, rule: str = "octaves", margin: float = 1.0) -> float | None:
     """The exponent with the lowest score among those the rule counts as stable, or None.
 
-    tried: exponent -> (alpha, score, diverged seeds). Let e_d be the smallest exponent at which
-    any tuning seed diverged and e_s the largest tried below it (the edge). Stable is
+    tried: exponent -> (alpha, score, unstable seeds). Let e_d be the smallest exponent at which
+    any tuning seed was unstable and e_s the largest tried below it (the edge). Stable is
 
         "octaves"  j <= e_s - margin: at most 2^-margin times the largest step size that was
-                   stable on every tuning seed (the default, margin 1: half of it)
+                   stable on every tuning seed (margin 1: half of it)
+        "region"   the same inside every stable run (consecutive tried exponents stable on
+                   every seed, ended by an unstable one): j <= top of its run - margin. Equal
+                   to "octaves" where instability only grows with the step size; where it does
+                   not (the quadruped: a band of unstable steps below stable ones), the regions
+                   above the first unstable step count too
         "next"     j < e_s: below e_d, less the largest of those (one grid point of margin;
                    the rule before the margin was explicit)
         "none"     j <= e_s: anything below the first divergence
 
-    and every exponent when no seed diverged (then there is no edge to keep a margin from)."""
+    and every exponent of a run with no unstable one above it (no edge to keep a margin from)."""
     check_rule(rule, margin)
-    limit = cap(tried, rule, margin)
-    ok = [j for j in sorted(tried) if j <= limit + 1e-9]
+    ok = _allowed(tried, rule, margin)
     return min(ok, key=lambda j: tried[j][1]) if ok else None
 
 
@@ -192,14 +250,18 @@ def tune(
     extend: int,
     seed: int,
     progress_fn=None,
-    rule: str = "octaves",
+    rule: str = "region",
     margin: float = 1.0,
     worse_tol: float = 0.0,
+    validate: int = 20,
 ):
     """Run the grid for method ``name`` of ``cfg`` (module docstring). grid: option name ->
     values; factors: exponents j of alpha0 * 2^j (at least two); ``rule``, ``margin``: the
     choice rule (:func:`pick`); ``worse_tol``: how much worse than alpha 0 a seed may end
-    before it counts as unstable (:func:`scores`; default 0). ``progress_fn(line)``, if given,
+    before it counts as unstable (:func:`scores`; default 0). ``validate`` > 0 (default 20) runs
+    the choice on that many validation seeds (root ``seed + 1000``, disjoint from the tuning and the
+    evaluation seeds) and, while any of them is unstable, backs off to the best step size the
+    rule allows at least an octave lower (:func:`validated`). ``progress_fn(line)``, if given,
     gets a line of text after each option setting.
 
     Returns a dict: the choice ("alpha", "options", "score"), "rows": (alpha, options, score,
@@ -208,8 +270,12 @@ def tune(
     "grid", and "cost": {"cells", "seeds", "steps", "sim_steps" = cells * seeds * steps (the
     learner's executed simulator steps; an estimator that simulates extra windows per update,
     such as REINFORCE's K episodes or finite differences' replays, costs that many times
-    more), "wall_s" (compiles included), "calls" (compiled calls)}."""
+    more), "wall_s" (compiles included), "calls" (compiled calls)}, "validation": a list of
+    (alpha, unstable validation seeds, their mean cost) per step size validated (empty without
+    ``validate``; their simulator steps are in the cost)."""
     check_rule(rule, margin)
+    if isinstance(validate, bool) or not isinstance(validate, int | np.integer) or validate < 0:
+        raise ValueError(f"validate: expected a number of validation seeds >= 0, got {validate!r}")
     if not (np.isfinite(worse_tol) and worse_tol >= 0):
         raise ValueError(f"worse_tol: expected a fraction >= 0, got {worse_tol}")
     if isinstance(seeds, bool) or not isinstance(seeds, int | np.integer) or seeds < 1:
@@ -254,14 +320,17 @@ def tune(
 
         evaluate(factors)
         for _ in range(extend):  # bracket the optimum
-            best, exps = pick(tried, "none"), sorted(tried)
+            best, exps = (
+                pick(tried, *(("region", 0.0) if rule == "region" else ("none",))),
+                sorted(tried),
+            )
             if best is not None and best == exps[-1]:
                 evaluate([exps[-1] + i for i in range(1, width + 1)])
             elif best is None or best == exps[0]:  # best at the bottom, or all diverged
                 evaluate([exps[0] - i for i in range(width, 0, -1)])
             else:
                 break
-        stable, first_bad = _edge(tried)
+        stable, first_bad = _edge(tried, rule)
         if stable is not None and first_bad is not None and first_bad - stable > 0.13:
             # locate the edge: `width` step sizes evenly inside the gap (one compiled shape)
             evaluate(stable + (first_bad - stable) * np.arange(1, width + 1) / (width + 1))
@@ -269,12 +338,12 @@ def tune(
         if best is not None:  # refine around it in quarter octaves, not above the rule's cap
             block = best + fine
             if rule != "next":
-                block = block - max(0.0, block[-1] - cap(tried, rule, margin))
+                block = block - max(0.0, block[-1] - cap(tried, rule, margin, best))
             evaluate(block)
             best = pick(tried, rule, margin)
         for j in sorted(tried):
             rows.append(tried[j][:1] + (options,) + tried[j][1:] + (j == best,))
-        stable, first_bad = _edge(tried)
+        stable, first_bad = _edge(tried, rule, best)
         edges.append(
             (
                 options,
@@ -283,25 +352,32 @@ def tune(
             )
         )
         if best is not None:
-            best_rows.append((tried[best][0], options, tried[best][1]))
+            best_rows.append((tried[best][0], options, tried[best][1], best, tried, run))
         if progress_fn is not None:
             progress_fn(
                 f"[{name}] {format_options(dict(zip(names, combo, strict=True))) or 'alpha only'}: "
                 f"{len(tried)} step sizes x {seeds} seeds in {time.perf_counter() - start:.1f} s"
             )
-    cost = {
-        "cells": cells,
-        "seeds": seeds,
-        "steps": n_updates * problem.H,
-        "sim_steps": cells * seeds * n_updates * problem.H,
-        "wall_s": time.perf_counter() - begin,
-        "calls": calls,
-    }
     if not best_rows:
         raise ValueError(
             f"tune: every setting of {name} diverged on some seed; widen the grid (--factors)"
         )
-    alpha, options, score = min(best_rows, key=lambda r: r[2])
+    alpha, options, score, best, tried, run = min(best_rows, key=lambda r: r[2])
+    checks = []
+    if validate:
+        vkeys = jax.random.split(jax.random.PRNGKey(seed + TUNE_SEED_OFFSET), validate)
+        best, checks = validated(tried, best, run, vkeys, rule, margin, worse_tol)
+        alpha, score = tried[best][:2]
+        if progress_fn is not None:
+            progress_fn(f"[{name}] validated on {validate} seeds: {checks}")
+    cost = {
+        "cells": cells,
+        "seeds": seeds,
+        "steps": n_updates * problem.H,
+        "sim_steps": (cells * seeds + 2 * len(checks) * validate) * n_updates * problem.H,
+        "wall_s": time.perf_counter() - begin,
+        "calls": calls + len(checks),
+    }
     return {
         "alpha": alpha,
         "options": options,
@@ -312,7 +388,33 @@ def tune(
         "rule": rule,
         "margin": margin,
         "cost": cost,
+        "validation": checks,
     }
+
+
+def validated(tried, best, run, keys, rule="octaves", margin=1.0, worse_tol=0.0, tries=4):
+    """(exponent, checks): run the tried exponent ``best`` on the validation ``keys`` (with
+    alpha = 0 beside it, as in the grid); while a validation seed is unstable, back off to the
+    lowest-score exponent the rule allows at least one octave below, at most ``tries`` times.
+    ``run`` is the grid's compiled learner (alphas, keys) -> (cost, diverged). checks: (alpha,
+    unstable seeds, mean cost) per exponent run. ValueError when nothing survives: a choice
+    that the tuning seeds call stable and fresh seeds do not is not a choice."""
+    checks = []
+    for _ in range(tries):
+        alpha = tried[best][0]
+        cost, bad = jax.device_get(run(jnp.asarray([0.0, alpha]), keys))
+        _, n_bad = scores(cost[1:], bad[1:], cost[0], worse_tol)
+        checks.append((alpha, int(n_bad[0]), float(np.nanmean(cost[1]))))
+        if n_bad[0] == 0:
+            return best, checks
+        lower = [j for j in _allowed(tried, rule, margin) if j <= best - 1 + 1e-9]
+        if not lower:
+            break
+        best = min(lower, key=lambda j: tried[j][1])
+    raise ValueError(
+        f"validate: no step size survived every validation seed (tried {checks} as (alpha, "
+        f"unstable of {len(keys)}, mean cost)); extend the grid down (--factors)"
+    )
 
 
 def format_options(options: dict) -> str:
