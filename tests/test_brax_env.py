@@ -115,3 +115,51 @@ def test_reverse_mode_through_the_mjx_arm_matches_forward_mode(arm_problem):
     g_rev, d_fwd = both(theta)
     assert abs(float(d_fwd)) > 0
     np.testing.assert_allclose(jnp.sum(g_rev * v), d_fwd, rtol=1e-3)
+
+
+def _conformance_run(problem, steps: int, episode: int):
+    """Jitted: brax's EpisodeWrapper + AutoResetWrapper around the task's env, run for ``steps``
+    with a = theta0^T obs; and the learner's rollout of the same closed loop for ``episode``
+    steps. Returns (rewards, dones, obs, reset obs, learner's one-step costs)."""
+    from brax.envs.wrappers import training as wrappers
+
+    env = brax_env.make_env(problem=problem)
+    wrapped = wrappers.AutoResetWrapper(wrappers.EpisodeWrapper(env, episode, 1))
+    theta = problem.theta0
+
+    @jax.jit
+    def run(key):
+        def body(state, _):
+            nxt = wrapped.step(state, state.obs @ theta)
+            return nxt, (nxt.reward, nxt.done, nxt.obs)
+
+        first = wrapped.reset(key)
+        _, (rewards, dones, obs) = jax.lax.scan(body, first, None, length=steps)
+        x0 = problem.task.init(problem.params, jax.random.split(key)[0])
+        z = jnp.zeros(problem.task.m)
+        trace, _ = rollout(problem, theta, x0, jnp.int32(0), z, jax.random.PRNGKey(9), episode)
+        return rewards, dones, obs, first.obs, trace_costs(problem, trace)
+
+    return run(jax.random.PRNGKey(8))
+
+
+@pytest.mark.slow  # compiles every task's simulation (the car's and the quadruped's contacts)
+@pytest.mark.parametrize("task", ["arm", "car", "mjcf", "quadruped"])
+def test_every_task_conforms_to_brax_through_its_training_wrappers(task):
+    """brax's API on every shipped task, under the wrappers its trainers use: shapes; ``done``
+    only where the EpisodeWrapper ends an episode, then the AutoResetWrapper restarts from the
+    reset observation; reward = -(the learner's logged one-step cost) along the same closed
+    loop (noise off, so both execute the same steps; rollout's own cost, not the env's)."""
+    problem = tasks.default_problem(task)
+    problem = problem.replace(noise_std=jnp.zeros(problem.task.m))
+    episode = 2 if task == "quadruped" else 3  # a quadruped step is a whole jump
+    rewards, dones, obs, first_obs, costs = jax.device_get(
+        _conformance_run(problem, 2 * episode, episode)
+    )
+    k = problem.task.k
+    assert rewards.shape == dones.shape == (2 * episode,) and obs.shape == (2 * episode, k)
+    np.testing.assert_array_equal(dones, np.tile(np.r_[np.zeros(episode - 1), 1.0], 2))
+    np.testing.assert_allclose(obs[episode - 1], first_obs, rtol=1e-6, atol=1e-7)  # restarted
+    assert np.all(np.isfinite(costs)) and np.any(costs != 0)
+    np.testing.assert_allclose(-rewards[:episode], costs, rtol=2e-5, atol=1e-7)
+    np.testing.assert_allclose(-rewards[episode:], costs, rtol=2e-5, atol=1e-7)  # same again
