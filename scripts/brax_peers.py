@@ -251,6 +251,8 @@ def plot(out: Path) -> Path:
     import matplotlib.pyplot as plt
 
     r = files.load_npz(out / "results.npz")
+    summary = json.loads((out / "summary.json").read_text())
+    task, target_steps = summary.get("task", "arm"), summary.get("target_steps", 2000)
     names = [n for n in (*PROJECT, *BRAX) if f"{n}_cost" in r]
     fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.6), sharey=True)
     for n in names:
@@ -267,14 +269,16 @@ def plot(out: Path) -> Path:
         (b, "wall time (s) per learner, compile excluded"),
     ):
         ax.axhline(float(r["pd_cost"]), color="gray", ls="--", lw=1, label="initial PD")
-        ax.axhline(float(r["target"]), color="k", ls=":", lw=1, label="PGSD after 2000 steps")
+        ax.axhline(
+            float(r["target"]), color="k", ls=":", lw=1, label=f"PGSD after {target_steps} steps"
+        )
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel(xl)
         ax.grid(True, which="both", alpha=0.3)
     a.set_ylabel("mean one-step cost of an evaluation pass")
     a.legend(fontsize=7)
-    fig.suptitle("arm: PGSD and peers, same evaluation (95% CI over seeds)")
+    fig.suptitle(f"{task}: PGSD and peers, same evaluation (95% CI over seeds)")
     fig.tight_layout()
     fig.savefig(out / "brax_peers.png", dpi=120)
     plt.close(fig)
@@ -334,6 +338,11 @@ def main(argv=None) -> int:
         print(line, flush=True)
 
     only = args.only.split(",")
+    missing = [n for n in only if n in PROJECT and n.removesuffix("_long") not in cfg.method]
+    if missing:
+        raise SystemExit(
+            f"--only: {missing} have no [method.NAME] table in {args.config}; leave them out"
+        )
     t_script = time.perf_counter()
     results, summary = (
         {},
@@ -380,6 +389,7 @@ def main(argv=None) -> int:
         raise SystemExit("no PGSD curve: run with pgsd in --only first (it sets the target)")
     target = float(np.mean(results["pgsd_cost"][:, -1]))
     results["target"], summary["target"] = target, target
+    summary["task"], summary["target_steps"] = cfg.task, int(results["pgsd_steps"][-1])
 
     budgets = {
         "ars": args.ars_steps,
