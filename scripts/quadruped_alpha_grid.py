@@ -2,8 +2,9 @@
 
     python scripts/quadruped_alpha_grid.py [SEEDS] [TRIALS]
 
-Runs each of exact and finite_diff at alpha = 5e-5 and 5e-4 (configs/quadruped.toml has
-1.5e-4) for SEEDS seeds (default 5) x TRIALS trials (default 100) and prints the success rate
+Runs each of exact and finite_diff at alpha = 5e-5 and 5e-4 (configs/quadruped.toml had
+1.5e-4, set by hand; `pgsd tune` now chooses 2.4e-5 and 3.4e-5 there) for SEEDS seeds (default 5)
+x TRIALS trials (default 100) and prints the success rate
 per block of 20 trials and the failures before the first climb per seed (nan: never).
 """
 
