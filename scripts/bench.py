@@ -39,6 +39,10 @@ Each section prints its measurements and the ratios its issue targets. Sections:
           env-steps/s on JAX's default device at 1e3, 1e4, 1e5 seeds (--gpu-seeds) against native
           C on every core, and the largest seed count whose update fits in device memory
           (doubling up to --gpu-max-seeds). One short script: `python scripts/bench.py --only gpu`.
+    peers (named only: it needs brax) env-steps/s of brax's ARS, PPO (linear) and PPO (default
+          MLP) trainers on the arm and the car beside the PGSD learner's, one seed each, in one
+          run: brax's own ``training/sps`` of the last epoch for the trainers, a steady jitted
+          call for PGSD (docs/peers.md has the same rates from the full comparison).
     sweep the arm's PGSD learner at 1000 seeds sharded over 2 forced host devices against 1
           (a subprocess, since XLA flags precede jax's import); the result store's and the
           progress bar's overhead per cell as a percentage of the cell's compute.
@@ -648,6 +652,42 @@ def section_gpu(args) -> None:
         )
 
 
+def section_peers(args) -> None:
+    """brax's trainers' env-steps/s beside the PGSD learner's on the arm and the car (one seed
+    each, small budgets: a rate, not a result)."""
+    import jax
+
+    from pgsd_jax.interop import brax_trainers
+
+    print("== peers (one seed each; brax: training/sps of the last epoch; PGSD: steady call) ==")
+    runs = (  # name, config, budgets (ARS, PPO linear, PPO MLP)
+        ("arm", config.default_config_path(), (160_000, 102_400, 51_200)),
+        ("car", config.repo_root() / "configs" / "car.toml", (134_400, 102_400, 51_200)),
+    )
+    for name, path, (ars_n, ppo_n, mlp_n) in runs:
+        cfg = config.load(path, ('methods=["pgsd"]',))
+        problem = experiment.build_problem(cfg)
+        episode = experiment.eval_steps(cfg)
+        keys = jax.random.split(jax.random.PRNGKey(1), 4)
+        pgsd = benchmark.learner_rate(problem, cfg.method["pgsd"], 1, cfg.steps, repeats=2)
+        rates = {"pgsd": pgsd.steps_per_s}
+        # 4 training epochs: the first holds the compile, the last is steady
+        shared = dict(eval_keys=keys, episode_length=episode, num_evals=5)
+        trainers = (
+            ("ars", brax_trainers.run_ars, ars_n, dict(number_of_directions=8, top_directions=4)),
+            ("ppo linear", brax_trainers.run_ppo, ppo_n, dict(policy="linear", num_envs=64,
+                batch_size=64, num_minibatches=8, value_hidden=(64, 64))),
+            ("ppo mlp", brax_trainers.run_ppo, mlp_n, dict(policy="mlp", num_envs=64,
+                batch_size=64, num_minibatches=8)),
+        )  # fmt: skip
+        for label, train, n, kw in trainers:
+            run = train(problem, 0, n, **shared, **kw)
+            sps = [m["training/sps"] for m in run.metrics if "training/sps" in m]
+            rates[label] = float(sps[-1]) if sps else float("nan")
+        line = "  ".join(f"{k} {v:9,.0f} ({v / rates['pgsd']:5.2f}x)" for k, v in rates.items())
+        print(f"{name:>4} env-steps/s (ratio to PGSD's): {line}")
+
+
 SECTIONS = {
     "arm": section_arm,
     "baselines": section_baselines,
@@ -659,9 +699,9 @@ SECTIONS = {
     "mjcf": section_mjcf,
     "models": section_models,
 }
-# Named only: the gpu section is for a lent accelerator, the child sections run in the
-# processes section_mjcf starts.
-NAMED_SECTIONS = {"gpu": section_gpu}
+# Named only: the gpu section is for a lent accelerator, peers needs brax (the [peers] extra),
+# the child sections run in the processes section_mjcf starts.
+NAMED_SECTIONS = {"gpu": section_gpu, "peers": section_peers}
 CHILD_SECTIONS = {"mjcf_model": section_mjcf_model, "mjcf_chain": section_mjcf_chain}
 
 
