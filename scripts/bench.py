@@ -673,12 +673,12 @@ def section_peers(args) -> None:
         rates = {"pgsd": pgsd.steps_per_s}
         # 4 training epochs: the first holds the compile, the last is steady
         shared = dict(eval_keys=keys, episode_length=episode, num_evals=5)
+        ppo = brax_trainers.PPO_CPU  # the comparison's settings (scripts/brax_peers.py)
         trainers = (
-            ("ars", brax_trainers.run_ars, ars_n, dict(number_of_directions=8, top_directions=4)),
-            ("ppo linear", brax_trainers.run_ppo, ppo_n, dict(policy="linear", num_envs=64,
-                batch_size=64, num_minibatches=8, value_hidden=(64, 64))),
-            ("ppo mlp", brax_trainers.run_ppo, mlp_n, dict(policy="mlp", num_envs=64,
-                batch_size=64, num_minibatches=8)),
+            ("ars", brax_trainers.run_ars, ars_n, brax_trainers.ARS_DIRECTIONS),
+            ("ppo linear", brax_trainers.run_ppo, ppo_n,
+             dict(policy="linear", **ppo, **brax_trainers.PPO_LINEAR)),
+            ("ppo mlp", brax_trainers.run_ppo, mlp_n, dict(policy="mlp", **ppo)),
         )  # fmt: skip
         for label, train, n, kw in trainers:
             run = train(problem, 0, n, **shared, **kw)

@@ -66,9 +66,8 @@ LABELS = {
     "ppo_mlp_normal": "PPO (brax MLP, unsquashed)",
 }
 # PPO settings held fixed (not tuned): small batches for a CPU, brax's other defaults.
-PPO = dict(num_envs=64, batch_size=64, unroll_length=10, num_minibatches=8)
-PPO_LINEAR = dict(init_std=0.1, value_hidden=(64, 64))
-ARS = dict(number_of_directions=8, top_directions=4)
+PPO, PPO_LINEAR = brax_trainers.PPO_CPU, brax_trainers.PPO_LINEAR  # held fixed (not tuned)
+ARS = brax_trainers.ARS_DIRECTIONS
 
 
 def n_diverged(cost) -> int:

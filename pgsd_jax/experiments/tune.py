@@ -319,11 +319,10 @@ def tune(
                 tried.setdefault(e, (float(a), float(sc), int(bad)))
 
         evaluate(factors)
+        # the best stable cell so far: anywhere for "region", else below the first divergence
+        anywhere = ("region", 0.0) if rule == "region" else ("none", 0.0)
         for _ in range(extend):  # bracket the optimum
-            best, exps = (
-                pick(tried, *(("region", 0.0) if rule == "region" else ("none",))),
-                sorted(tried),
-            )
+            best, exps = pick(tried, *anywhere), sorted(tried)
             if best is not None and best == exps[-1]:
                 evaluate([exps[-1] + i for i in range(1, width + 1)])
             elif best is None or best == exps[0]:  # best at the bottom, or all diverged

@@ -55,6 +55,12 @@ from pgsd_jax.core.rollout import sample_noise
 from pgsd_jax.interop.brax_env import brax_jax_compat, env_class, make_env
 
 POLICIES = ("linear", "mlp", "mlp_normal")
+# The settings the comparison on docs/peers.md held fixed (not tuned), for scripts/brax_peers.py
+# and bench.py's peers section alike: small PPO batches for a CPU (brax's other defaults), the
+# linear PPO's exploration and critic, ARS's directions.
+PPO_CPU = dict(num_envs=64, batch_size=64, unroll_length=10, num_minibatches=8)
+PPO_LINEAR = dict(init_std=0.1, value_hidden=(64, 64))
+ARS_DIRECTIONS = dict(number_of_directions=8, top_directions=4)
 
 
 @functools.cache
