@@ -14,13 +14,11 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from types import SimpleNamespace
 
 import jax.numpy as jnp
 import numpy as np
-import optax
 
-from pgsd_jax import files, stats
+from pgsd_jax import estimators, files, stats
 from pgsd_jax.estimators import Estimator
 from pgsd_jax.estimators.exact import exact_gradient
 from pgsd_jax.experiments import config, experiment
@@ -53,13 +51,14 @@ def main(argv=None) -> int:
     def on_scaled_cost(problem, theta, trace, key):  # the learner still logs J_Q
         return exact_gradient(problem.replace(cost_params=scaled_cp), theta, trace)
 
+    # the exact gradient of the Q/D cost as an estimator of its own, through the public registry
+    estimators.register(
+        "exact_QoverD", lambda: Estimator("exact_QoverD", on_scaled_cost), replace=True
+    )
     runs = {"pgsd": cfg.method["pgsd"], "exact": cfg.method["exact"]}
     for s in [float(x) for x in args.scales.split(",")]:
         alpha = cfg.method["pgsd"].alpha * s
-        est = Estimator("exact_QoverD", on_scaled_cost)
-        runs[f"exact_QoverD_a{alpha:g}"] = SimpleNamespace(
-            alpha=alpha, make=lambda est=est, alpha=alpha: (est, optax.sgd(alpha))
-        )
+        runs[f"exact_QoverD_a{alpha:g}"] = config.MethodConfig("exact_QoverD", alpha=alpha)
     results, summary = {}, {}
     last = min(cfg.steps, experiment.eval_steps(cfg))
     for name, method in runs.items():

@@ -3,6 +3,10 @@ noise, any estimator list, Theorem 1's identity end to end."""
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -107,7 +111,7 @@ def test_compare_and_suggest_s_commands(tmp_path, capsys):
     path.write_text(
         'task = "linear"\nseeds = 2\nsteps = 40\nmethods = ["pgsd"]\n'
         f'[env]\nA = [[1.0, 0.0], [0.0, 1.0]]\nB = {[list(r) for r in B]}\nfeatures = "time"\n'
-        "[method.pgsd]\nalpha = 0.05\n"
+        "[method.pgsd]\nalpha = 0.05\n[method.exact]\nalpha = 0.05\n"
     )
     out = tmp_path / "cmp"
     rc = cli.main(["compare", str(path), "--out", str(out), "--every", "2", "--quiet"])
@@ -116,6 +120,21 @@ def test_compare_and_suggest_s_commands(tmp_path, capsys):
     assert set(estimators.names()) <= {str(x) for x in r["names"]}
     assert (out / "compare.md").read_text().startswith("# compare: linear")
     assert (out / "jacobians.png").stat().st_size > 0 and (out / "cosine.png").stat().st_size > 0
+    np.testing.assert_allclose(r["D"], D, rtol=1e-4)  # J = D S exactly here
+
+    # scripts/theorem1.py on that compare: with B = D S the exact gradient of the Q/D cost is
+    # PGSD's estimate, so its learner at PGSD's step retraces PGSD's curve, and at other steps not
+    script = config.repo_root() / "scripts" / "theorem1.py"
+    done = subprocess.run(
+        [sys.executable, str(script), str(path), "--compare", str(out), "--scales", "1,2"],
+        capture_output=True, text=True, cwd=tmp_path,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    runs = json.loads((out / "theorem1.json").read_text())["runs"]
+    same, other = runs["exact_QoverD_a0.05"], runs["exact_QoverD_a0.1"]
+    cost = runs["pgsd"]["mean_cost_all_steps"][0]
+    np.testing.assert_allclose(same["mean_cost_all_steps"][0], cost, rtol=1e-5)
+    assert abs(other["mean_cost_all_steps"][0] - cost) > 1e-3 * cost
 
     capsys.readouterr()
     for extra in ([], ["--perturb", "0.05"]):
