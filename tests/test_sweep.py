@@ -158,7 +158,7 @@ def test_the_shipped_sweep_files_expand(tmp_path):
     for path in sorted((ROOT / "configs" / "sweeps").glob("*.toml")):
         counts[path.stem] = len(sweep.load(path).cells)
     assert counts["linear_demo"] == 8
-    assert counts["arm_alpha"] == 8  # the step-size grid documented in configs/arm.toml
+    assert counts["arm_alpha"] == 8  # the hand-written step-size grid on the arm
     assert counts["paper_arm"] == 6  # the six methods of Figs. 4 and 5
     assert counts["paper_car"] == 2 and counts["paper_quadruped"] == 3
 
