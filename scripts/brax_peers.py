@@ -5,7 +5,7 @@
         [--ppo-steps N] [--mlp-steps N] [--ars-steps N] [--tune-seeds 1] [--tune-frac 1.0]
         [--ppo-lr 3e-4:0,2,4,6] [--mlp-lr 3e-4:0,2,4,6] [--ars-step 0.015:1,3,5]
         [--ars-noise 0.025,0.1] [--only pgsd,exact,reinforce,ars,ppo_linear,ppo_mlp,...]
-        [--out DIR] [--plot-only]
+        [--set KEY=VALUE ...] [--out DIR] [--plot-only]
 
 A run with --only a subset updates those methods of the earlier run in DIR (and reuses its
 tuning cells of the same budget); pgsd must be there (it sets the target).
@@ -309,6 +309,7 @@ def main(argv=None) -> int:
     p.add_argument("--ars-noise", default="0.025,0.1")
     p.add_argument("--only", default=",".join((*PROJECT, *BRAX)))
     p.add_argument("--out", default="runs/brax_peers")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override")
     p.add_argument("--plot-only", action="store_true")
     args = p.parse_args(argv)
     out = Path(args.out)
@@ -318,9 +319,7 @@ def main(argv=None) -> int:
     # Each brax call builds new closures: the persistent cache lets later runs reuse compiles.
     jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "pgsd-jax-xla"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    raw = config.load_raw(args.config)
-    raw.update(seeds=args.seeds)
-    cfg = config.from_dict(raw)
+    cfg = config.load(args.config, (f"seeds={args.seeds}", *args.set))
     problem = experiment.build_problem(cfg)
     episode = experiment.eval_steps(cfg)
     eval_keys = jax.random.split(jax.random.PRNGKey(cfg.seed + 1), args.eval_keys)
