@@ -11,7 +11,9 @@ import pytest
 from pgsd_jax import stats
 from pgsd_jax.experiments import experiment
 from pgsd_jax.experiments.tasks import native_model
-from pgsd_jax.interop.native import native_rollout, native_step, run_native_seeds
+from pgsd_jax.interop.native import _Pool, native_rollout, native_step, run_native_seeds
+
+MIN_STEPS_PER_THREAD = _Pool.MIN_STEPS_PER_THREAD
 
 
 @pytest.mark.slow
@@ -84,20 +86,27 @@ def test_native_step_is_mj_step_batched_and_records_the_states():
 
     mj_model = arm.load_native()
     rng = np.random.default_rng(0)
-    qpos, qvel, u = rng.normal(size=(3, 2)), rng.normal(size=(3, 2)), rng.normal(size=(3, 4, 2))
+    B = 40  # 40 x 4 steps: on the 2 threads' pool; its first 3 (12 steps): on the calling thread
+    qpos, qvel, u = rng.normal(size=(B, 2)), rng.normal(size=(B, 2)), rng.normal(size=(B, 4, 2))
+    assert B * 4 >= 2 * MIN_STEPS_PER_THREAD > 3 * 4
     with jax.enable_x64(True):  # float64 in and out: equal to mj_step to rounding
-        run = native_rollout(mj_model, threads=2, record=True)
-        q_traj, v_traj = jax.jit(jax.vmap(run))(qpos, qvel, u)
+        run = jax.jit(jax.vmap(native_rollout(mj_model, threads=2, record=True)))
+        q_traj, v_traj = run(qpos, qvel, u)
+        q_few, v_few = run(qpos[:3], qvel[:3], u[:3])
         step = native_step(mj_model, substeps=2, ctrl=lambda u: 2.0 * u, threads=1)
-        q2, v2 = jax.vmap(step)((qpos, qvel), u[:, 0])
+        q2, v2 = jax.vmap(step)((qpos[:3], qvel[:3]), u[:3, 0])
+    np.testing.assert_array_equal(q_few, q_traj[:3])
+    np.testing.assert_array_equal(v_few, v_traj[:3])
     data = mujoco.MjData(mj_model)
-    for i in range(3):
+    for i in range(B):
         data.qpos[:], data.qvel[:] = qpos[i], qvel[i]
         for j in range(4):
             data.ctrl[:] = u[i, j]
             mujoco.mj_step(mj_model, data)
             np.testing.assert_allclose(q_traj[i, j], data.qpos, rtol=0, atol=1e-12)
             np.testing.assert_allclose(v_traj[i, j], data.qvel, rtol=0, atol=1e-12)
+        if i >= 3:
+            continue
         data.qpos[:], data.qvel[:], data.ctrl[:] = qpos[i], qvel[i], 2.0 * u[i, 0]
         mujoco.mj_step(mj_model, data, nstep=2)
         np.testing.assert_allclose(q2[i], data.qpos, rtol=0, atol=1e-12)

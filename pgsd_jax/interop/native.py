@@ -23,8 +23,8 @@ controls, two physics steps per control step).
 ``jax.pure_callback`` into ``mujoco.rollout``, so that the jitted learner of
 :mod:`pgsd_jax.learning.learn` (and any model-free estimator) runs unchanged on native physics
 (``env.backend = "native"`` on the arm, the car and the quadruped). Under ``jax.vmap`` the
-callback receives every seed at once and steps them in one multi-threaded C call per control
-step (per jump on the quadruped).
+callback receives every seed at once and steps them in one C call per control step (per jump on
+the quadruped), multi-threaded when the call is large enough (:class:`_Pool`).
 """
 
 from __future__ import annotations
@@ -87,7 +87,15 @@ class _Pool:
 
     One ``mujoco.rollout`` thread pool and its MjData, made on the first call and used under a
     lock: callbacks may come from several XLA threads, and thread-local storage would die with
-    each callback's Python thread state (taking the pool with it)."""
+    each callback's Python thread state (taking the pool with it).
+
+    A call of fewer than ``MIN_STEPS_PER_THREAD`` physics steps per thread runs on the calling
+    thread alone: handing a few short rollouts to the pool costs more than it saves. Measured on
+    the car (2 cores): the PGSD learner's per-step call (10 seeds x 2 steps) 616 us per control
+    step on 1 thread against 743 us on 2; its exact learner's (10 seeds x 29 perturbations x 2
+    steps) 1.3x faster on 2 threads; the same at 100 seeds x 2 steps either way."""
+
+    MIN_STEPS_PER_THREAD = 64
 
     def __init__(self, mj_model, threads: int | None = None):
         self.model = mj_model
@@ -108,9 +116,14 @@ class _Pool:
             if not self.pool:
                 n = self.threads
                 self.pool["rollout"] = rollout.Rollout(nthread=n if n > 1 else 0)
+                self.pool["serial"] = rollout.Rollout(nthread=0)
                 self.pool["datas"] = [mujoco.MjData(self.model) for _ in range(n)]
-            self.pool["rollout"].rollout(
-                [self.model] * B, self.pool["datas"], state, control,
+            if B * T >= self.MIN_STEPS_PER_THREAD * self.threads:
+                runner, datas = self.pool["rollout"], self.pool["datas"]
+            else:
+                runner, datas = self.pool["serial"], self.pool["datas"][:1]
+            runner.rollout(
+                [self.model] * B, datas, state, control,
                 control_spec=mujoco.mjtState.mjSTATE_CTRL.value, skip_checks=True, nstep=T,
                 initial_warmstart=np.zeros((B, self.model.nv)), state=out,
                 sensordata=np.empty((B, T, 0)),
