@@ -182,6 +182,18 @@ def test_suggest_s_recovers_known_signs_from_exact_and_perturbed_jacobians():
         assert sug.warnings == []
 
 
+def test_suggest_s_with_one_control_takes_each_rows_sign():
+    # one control (the quadruped's): no second control to compare, every driven row its sign
+    B = np.array([[0.4], [-0.1], [0.0]])
+    problem = _system(np.eye(3), B, np.array([[1.0], [-1.0], [0.0]]))
+    theta, trace = _window(problem)
+    ds_du, _ = closed_loop_jacobians(problem, theta, trace)
+    sug = analysis.suggest_s(ds_du, rows=np.array([True, True, False]))
+    np.testing.assert_array_equal(sug.S, [[1.0], [-1.0], [0.0]])
+    np.testing.assert_array_equal(sug.ratio[:2], [0.0, 0.0])
+    assert np.isnan(sug.ratio[2])
+
+
 def test_suggest_s_warns_when_two_controls_are_equally_dominant_or_none_drives():
     B = np.array([[0.3, -0.3], [0.0, 0.2], [0.0, 0.0]])
     problem = _system(np.eye(3), B)

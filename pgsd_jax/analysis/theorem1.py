@@ -298,10 +298,11 @@ def suggest_s(
     j = np.argmax(a, axis=1)
     S = np.zeros((n, m))
     S[np.arange(n), j] = np.where(driven, np.sign(strength[np.arange(n), j]), 0.0)
-    srt = np.sort(a, axis=1)
-    ratio = np.where(driven, srt[:, -2] / np.where(driven, srt[:, -1], 1.0), np.nan)
-    if m == 1:
+    if m == 1:  # no second control to compete with the first
         ratio = np.where(driven, 0.0, np.nan)
+    else:
+        srt = np.sort(a, axis=1)
+        ratio = np.where(driven, srt[:, -2] / np.where(driven, srt[:, -1], 1.0), np.nan)
     agree = sign_agreement(J, S).agree.reshape(-1, n)
     defined = np.isfinite(agree).sum(axis=0)
     agreement = np.where(defined > 0, np.nansum(agree, axis=0) / np.maximum(defined, 1), np.nan)
