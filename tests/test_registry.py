@@ -16,7 +16,7 @@ import pgsd_jax
 from pgsd_jax import estimators
 from pgsd_jax.core.rollout import rollout
 from pgsd_jax.estimators import pgsd as pgsd_module
-from pgsd_jax.experiments import config
+from pgsd_jax.experiments import config, experiment
 from pgsd_jax.interop import brax_env as new_brax_env
 from pgsd_jax.learning import learn as new_learn
 
@@ -58,6 +58,27 @@ def test_a_registered_estimator_is_built_by_name_with_checked_options(linear_pro
         estimators.register("pgsd", halved, replace=True)
     with pytest.raises(ValueError, match="expected a callable factory"):
         estimators.register("x", 3)
+
+
+def test_replacing_a_registered_estimator_recompiles_the_learner(linear_problem):
+    # experiment.learn caches compiled learners by method; a name registered again with
+    # replace=True must run the new factory, not the learner compiled for the old one
+    def scaled(c):
+        base = pgsd_module.pgsd()
+        return lambda: base._replace(gradient=lambda *a: c * base.gradient(*a), window=None)
+
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    method = config.MethodConfig("scaled_test", alpha=0.05)
+    try:
+        estimators.register("scaled_test", scaled(1.0))
+        one, _ = experiment.learn(linear_problem, method, keys, 40)
+        estimators.register("scaled_test", scaled(0.0), replace=True)  # never moves theta
+        zero, _ = experiment.learn(linear_problem, method, keys, 40)
+    finally:
+        estimators.registry._added.pop("scaled_test", None)
+    theta0 = np.broadcast_to(linear_problem.theta0, zero.theta.shape)
+    np.testing.assert_array_equal(zero.theta, theta0)
+    assert np.abs(one.theta - theta0).max() > 1e-3
 
 
 def test_a_registered_task_is_loaded_by_name_and_checked():

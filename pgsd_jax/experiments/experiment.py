@@ -170,9 +170,12 @@ def _chunk(n_updates: int) -> int:
 
 
 def _method_key(method) -> tuple:
-    """A hashable key of a MethodConfig's values (its options dict is not hashable)."""
+    """A hashable key of a MethodConfig's values (its options dict is not hashable) and of the
+    estimator factory its name stands for now (an estimator registered again under the same
+    name with ``replace=True`` must not reuse the learner compiled for the old one)."""
     options = tuple(sorted((k, _hashable(v)) for k, v in method.options.items()))
-    return (method.name, method.alpha, method.optimizer, options, method.seed_batch)
+    factory = estimators.factory(method.name)
+    return (method.name, method.alpha, method.optimizer, options, method.seed_batch, factory)
 
 
 def _hashable(value):
@@ -214,7 +217,7 @@ def _jitted(key: tuple, n_updates: int, mesh):
     """(init, advance) jitted and vmapped over seeds, one pair per method config, run length
     and mesh, so that cells differing only in the Problem's arrays (S, Q, noise_std, ...) or
     in their keys reuse one compilation instead of retracing fresh closures."""
-    name, alpha, optimizer, options, seed_batch = key
+    name, alpha, optimizer, options, seed_batch, _ = key
     method = MethodConfig(name, alpha, optimizer, dict(options), seed_batch)
     estimator, optimizer = method.make()
     learner = make_learner(estimator, optimizer, n_updates)
