@@ -4,8 +4,7 @@ noise, any estimator list, Theorem 1's identity end to end."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
+import runpy
 
 import jax
 import jax.numpy as jnp
@@ -124,12 +123,11 @@ def test_compare_and_suggest_s_commands(tmp_path, capsys):
 
     # scripts/theorem1.py on that compare: with B = D S the exact gradient of the Q/D cost is
     # PGSD's estimate, so its learner at PGSD's step retraces PGSD's curve, and at other steps not
-    script = config.repo_root() / "scripts" / "theorem1.py"
-    done = subprocess.run(
-        [sys.executable, str(script), str(path), "--compare", str(out), "--scales", "1,2"],
-        capture_output=True, text=True, cwd=tmp_path,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stderr
+    script = runpy.run_path(str(config.repo_root() / "scripts" / "theorem1.py"))
+    try:  # in this process: a subprocess would pay JAX's start-up again
+        assert script["main"]([str(path), "--compare", str(out), "--scales", "1,2"]) == 0
+    finally:
+        estimators.registry._added.pop("exact_QoverD", None)  # the script registers it
     runs = json.loads((out / "theorem1.json").read_text())["runs"]
     same, other = runs["exact_QoverD_a0.05"], runs["exact_QoverD_a0.1"]
     cost = runs["pgsd"]["mean_cost_all_steps"][0]

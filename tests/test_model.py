@@ -246,7 +246,7 @@ def test_config_table_and_relative_xml(tmp_path):
     assert method.options["xml"] == str(tmp_path / "models" / "arm_copy.xml")
     assert method.options["scale"] == {"body_mass": 1.2}
     hash(_method_key(method))  # a table option still gives a hashable compile key
-    name, _, _, options, _ = _method_key(method)
+    name, _, _, options, _, _ = _method_key(method)
     estimators.make(name, **dict(options))  # the frozen pairs build the same estimator
 
 
