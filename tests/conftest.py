@@ -59,6 +59,16 @@ def arm_problem():
 
 
 @pytest.fixture(scope="session")
+def arm_jax_problem():
+    """The arm written in JAX (envs/arm/fast.py, env.backend = "jax"): the MJX arm's dynamics to
+    1e-5 (tests/test_arm.py checks it) at a fraction of the compile time, for tests whose subject
+    is not the physics backend."""
+    import envs.arm as arm
+
+    return arm.build(arm.Config(backend="jax"))
+
+
+@pytest.fixture(scope="session")
 def linear_problem():
     import envs.linear as linear
 
@@ -115,14 +125,17 @@ def algorithm1_gradient(S, Q_at, R_at, s, s_star, u, phi, t):
 
 ARM_METHODS = ["pgsd", "exact", "reinforce", "reinforce_noreset", "finite_diff", "lqr"]
 ARM_SEEDS, ARM_STEPS = 4, 300  # arm_pgsd's run, and the CLI run's (60 updates of H = 5)
+ARM_CLI_BACKEND = "jax"  # the CLI run's env.backend
 
 
 def _arm_cli(directory: Path):
-    """`pgsd run` of the MJX arm with every method, as a background job: ARM_SEEDS seeds,
-    ARM_STEPS steps (arm_pgsd's run: compiling dominates, and its PGSD can be compared bit for
-    bit), on one device, with this session's compilation cache (or none)."""
+    """`pgsd run` of the arm with every method, as a background job: ARM_SEEDS seeds, ARM_STEPS
+    steps, on one device, with this session's compilation cache (or none). The arm written in
+    JAX (env.backend = "jax"): what the run checks is the command and the methods, not the
+    physics backend, and compiling dominates (measured here, empty cache: 75 s on MJX, 17 s)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "PGSD_CACHE_DIR": _cache if CACHE else "off"}
     args = ["run", "--seeds", str(ARM_SEEDS), "--steps", str(ARM_STEPS), "--devices", "1"]
+    args += ["--set", f"env.backend={ARM_CLI_BACKEND}"]
     args += ["--methods", ",".join(ARM_METHODS), "--out", str(directory / "run"), "--quiet"]
     return [([sys.executable, "-m", "pgsd_jax.cli", *args], {"env": env, "cwd": ROOT})]
 
@@ -144,8 +157,8 @@ def arm_cli_run():
 @pytest.fixture(scope="session")
 def arm_pgsd(arm_problem):
     """PGSD on the MJX arm with configs/arm.toml's step size: ARM_SEEDS = 4 seeds, ARM_STEPS =
-    300 steps (60 updates), on the session's arm problem (so its compiled functions are shared,
-    with arm_cli_run's too). Returns (cfg, problem, Result as numpy arrays)."""
+    300 steps (60 updates), on the session's arm problem (so its compiled functions are shared).
+    Returns (cfg, problem, Result as numpy arrays)."""
     import envs.arm as arm
     from pgsd_jax.experiments import config, experiment
 

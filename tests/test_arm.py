@@ -9,11 +9,18 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from conftest import ARM_METHODS, ARM_SEEDS, ARM_STEPS, background, start_arm_cli
+from conftest import (
+    ARM_CLI_BACKEND,
+    ARM_METHODS,
+    ARM_SEEDS,
+    ARM_STEPS,
+    background,
+    start_arm_cli,
+)
 
 import envs.arm as arm
 from pgsd_jax import files
-from pgsd_jax.experiments import experiment
+from pgsd_jax.experiments import config, experiment
 
 
 def test_joint_reference_puts_the_hand_on_the_path_and_its_derivatives_are_consistent():
@@ -67,22 +74,28 @@ def test_a_short_pgsd_run_lowers_the_cost_below_the_pd_controller(arm_pgsd):
 
 @pytest.mark.slow
 @background(start_arm_cli)  # the run is a subprocess beside the other tests
-def test_pgsd_run_cli_writes_results_meta_and_figures(arm_cli_run, arm_pgsd):
+def test_pgsd_run_cli_writes_results_meta_and_figures(arm_cli_run, arm_jax_problem):
     out, printed = arm_cli_run  # one `pgsd run` with every method (tests/conftest.py)
-    seeds, steps = ARM_SEEDS, ARM_STEPS  # 4 seeds, 300 steps
+    seeds, steps = ARM_SEEDS, ARM_STEPS  # 4 seeds, 300 steps, env.backend = ARM_CLI_BACKEND
     results = files.load_npz(out / "results.npz")
     for m in ("pgsd", "exact"):
         assert results[f"{m}_cost"].shape == (seeds, steps)
         assert results[f"{m}_theta"].shape == (seeds, 7, 2)
         assert results[f"{m}_diverged"].shape == (seeds,)
         assert np.all(np.isfinite(results[f"{m}_cost"]))
-    # The command's PGSD is the library's learner on the same seeds: bit-identical.
-    _, _, learned = arm_pgsd
+    # The command's PGSD is the library's learner on the same arm and seeds: bit-identical.
+    raw = config.load_raw(config.default_config_path())
+    raw.update(seeds=seeds, steps=steps, methods=["pgsd"])
+    raw["env"]["backend"] = ARM_CLI_BACKEND
+    cfg = config.from_dict(raw)
+    problem = experiment.build_problem(cfg, arm_jax_problem)
+    learned, _ = experiment.learn(problem, cfg.method["pgsd"], experiment.seed_keys(cfg), steps)
     np.testing.assert_array_equal(results["pgsd_cost"], learned.cost)
     np.testing.assert_array_equal(results["pgsd_theta"], learned.theta)
     meta = json.loads((out / "meta.json").read_text())
     assert meta["config"]["seeds"] == seeds and meta["config"]["steps"] == steps
     assert meta["config"]["methods"] == ARM_METHODS
+    assert meta["config"]["env"]["backend"] == ARM_CLI_BACKEND  # the --set reached the config
     assert set(meta["wall_time_s"]) == set(ARM_METHODS)
     assert meta["versions"]["jax"] and meta["git_commit"]
     for png in ("curves.png", "trajectory.png"):

@@ -1,5 +1,7 @@
-"""The baselines on the MJX arm end to end: `pgsd run` with the exact gradient, REINFORCE, finite
-differences and LQR writes the core's result keys, the paper's Fig. 4 and 5 and summary.md."""
+"""The baselines on the arm end to end: `pgsd run` with the exact gradient, REINFORCE, finite
+differences and LQR writes the core's result keys, the paper's Fig. 4 and 5 and summary.md. (The
+run is on the arm written in JAX, tests/conftest.py's ARM_CLI_BACKEND: the MJX arm's dynamics,
+checked in tests/test_arm.py, compiled in a fraction of the time.)"""
 
 from __future__ import annotations
 

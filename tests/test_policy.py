@@ -91,8 +91,11 @@ def test_linear_policy_through_the_general_path_equals_the_linear_path(linear_pr
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["pgsd", "exact", "finite_diff", "reinforce"])
-def test_linear_policy_through_the_general_path_on_the_arm(arm_problem, name):
-    problem = arm_problem
+def test_linear_policy_through_the_general_path_on_the_arm(arm_jax_problem, name):
+    # The arm's dynamics through the estimators that re-simulate the window (exact, finite
+    # differences); written in JAX (the MJX arm's twin, tests/test_arm.py): the subject is the
+    # policy path, not the physics backend, and it compiles in a fraction of the time.
+    problem = arm_jax_problem
     general = with_policy(problem, general_linear(problem.task.k, problem.task.m), problem.theta0)
     x0 = problem.task.init(problem.params, jax.random.PRNGKey(0))
     zero = jnp.zeros(problem.task.m)
