@@ -35,8 +35,8 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-# JAX's persistent compilation cache for this pytest process (not for the subprocesses tests
-# start, which count compilations or set their own): most of the suite's time is XLA compiling
+# JAX's persistent compilation cache for this pytest process and the `pgsd` commands tests run
+# (subprocesses that count compilations call no `pgsd` command and set none): most of the suite's time is XLA compiling
 # the same programs run after run (MJX models above all), and a later run loads them instead.
 # Measured here (2 cores, 505 tests, quiet): the whole suite 531 s cold, 226 s warm;
 # `-m "not slow"` 144 s cold, 67 s warm (docs/developer.md has the latest figures).
@@ -45,6 +45,10 @@ import pytest  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 _cache = os.environ.get("PGSD_TEST_CACHE", str(ROOT / ".pytest_cache" / "jax"))
 CACHE = _cache.strip().lower() not in ("", "off", "0", "none")
+# The subprocesses tests start (docs pages, `pgsd` commands) and the commands tests run in this
+# process use the same cache, or none, never the user's (~/.cache/pgsd-jax): a cold suite is
+# cold throughout, and a run leaves nothing outside the repository.
+os.environ["PGSD_CACHE_DIR"] = _cache if CACHE else "off"
 if CACHE:
     jax.config.update("jax_compilation_cache_dir", _cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
@@ -133,7 +137,7 @@ def _arm_cli(directory: Path):
     steps, on one device, with this session's compilation cache (or none). The arm written in
     JAX (env.backend = "jax"): what the run checks is the command and the methods, not the
     physics backend, and compiling dominates (measured here, empty cache: 75 s on MJX, 17 s)."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "PGSD_CACHE_DIR": _cache if CACHE else "off"}
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
     args = ["run", "--seeds", str(ARM_SEEDS), "--steps", str(ARM_STEPS), "--devices", "1"]
     args += ["--set", f"env.backend={ARM_CLI_BACKEND}"]
     args += ["--methods", ",".join(ARM_METHODS), "--out", str(directory / "run"), "--quiet"]

@@ -152,7 +152,9 @@ def _store_arrays(root: Path) -> dict:
 def _sweep_env() -> dict:
     # One CPU device per process (the pgsd command would otherwise give each process one per
     # core), so that 'seeds' spans exactly the two processes' devices.
-    return {**os.environ, "PYTHONPATH": str(ROOT), "XLA_FLAGS": ONE_DEVICE, "PGSD_CACHE_DIR": "off"}
+    # The session's compilation cache (tests/conftest.py): the cells' programs are the one
+    # process's.
+    return {**os.environ, "PYTHONPATH": str(ROOT), "XLA_FLAGS": ONE_DEVICE}
 
 
 def _sweep_cmd(sweep_file: Path) -> list[str]:
