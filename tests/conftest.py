@@ -36,12 +36,12 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 # JAX's persistent compilation cache for this pytest process and the `pgsd` commands tests run
-# (subprocesses that count compilations call no `pgsd` command and set none): most of the suite's time is XLA compiling
-# the same programs run after run (MJX models above all), and a later run loads them instead.
-# Measured here (2 cores, 505 tests, quiet): the whole suite 531 s cold, 226 s warm;
-# `-m "not slow"` 144 s cold, 67 s warm (docs/developer.md has the latest figures).
+# (subprocesses that count compilations call no `pgsd` command and set none): most of the
+# suite's time is XLA compiling the same programs run after run (MJX models above all), and a
+# later run loads them instead (docs/developer.md has the figures, cold and warm).
 # PGSD_TEST_CACHE=off turns it off; PGSD_TEST_CACHE=DIR puts it elsewhere (default:
-# .pytest_cache/jax in the repository, ignored by git).
+# .pytest_cache/jax in the repository, ignored by git; an empty one at the start of a fresh
+# checkout, as in CI).
 ROOT = Path(__file__).resolve().parent.parent
 _cache = os.environ.get("PGSD_TEST_CACHE", str(ROOT / ".pytest_cache" / "jax"))
 CACHE = _cache.strip().lower() not in ("", "off", "0", "none")
@@ -321,22 +321,49 @@ def pytest_configure(config):
 # already runs tests, and a test reads its job when it runs.
 WORKER = os.environ.get("PYTEST_XDIST_WORKER")
 ARM_CLI_GROUP = "arm cli"
+# The groups workers take first, longest first (seconds measured in one cold run of the suite
+# here, two workers): a long group started last leaves the other core idle at the end (measured:
+# 36 s of one core at the end of a 426 s run). With --no-loadscope-reorder (pyproject's addopts)
+# xdist hands out the groups in this order, the other groups after them in file order. Only the
+# wall time depends on it.
+LONGEST_FIRST = [
+    "tests/test_brax_env.py",  # 87 s
+    "tests/test_car.py",  # 78
+    "tests/test_policy.py",  # 70 (37 s of it moved to the JAX arm since)
+    "tests/test_mjcf.py",  # 46
+    "tests/test_docs.py",  # 43
+    "tests/test_model.py",  # 42
+    "tests/test_shard.py",  # 31
+    "tests/test_compare.py",  # 28
+    "tests/test_store.py",  # 25
+    ARM_CLI_GROUP,  # 17 s of a subprocess
+    "tests/test_versus.py",  # 20
+    "tests/test_native.py",  # 19
+    "tests/test_quadruped.py",  # 15
+    "tests/test_exact.py",  # 13
+    "tests/test_learn.py",  # 12
+]
+
+
+def _group(item) -> str:
+    marker = item.get_closest_marker("background")
+    arm_cli = marker is not None and marker.args[0] is start_arm_cli
+    return ARM_CLI_GROUP if arm_cli else item.nodeid.split("::")[0]
 
 
 def pytest_collection_modifyitems(config, items):
-    """Tests that read a background job run last (in their order): their jobs have the whole
-    session to finish beside the other tests; under workers they run first instead. Every test
-    gets its file's xdist group (the arm CLI's readers share one)."""
-    late = {id(item) for item in items if item.get_closest_marker("background") is not None}
+    """In one process, tests that read a background job run last (in their order): their jobs
+    have the whole session to finish beside the other tests. Under workers, the groups in
+    LONGEST_FIRST go first. Every test gets its file's xdist group (the arm CLI's readers share
+    one)."""
     if WORKER is None:
+        late = {id(item) for item in items if item.get_closest_marker("background") is not None}
         items[:] = [i for i in items if id(i) not in late] + [i for i in items if id(i) in late]
-    else:  # the long subprocess groups first, so no worker is left with one at the end
-        items[:] = [i for i in items if id(i) in late] + [i for i in items if id(i) not in late]
+    else:
+        rank = {group: i for i, group in enumerate(LONGEST_FIRST)}
+        items.sort(key=lambda item: rank.get(_group(item), len(rank)))  # stable: file order kept
     for item in items:
-        marker = item.get_closest_marker("background")
-        arm_cli = marker is not None and marker.args[0] is start_arm_cli
-        group = ARM_CLI_GROUP if arm_cli else item.nodeid.split("::")[0]
-        item.add_marker(pytest.mark.xdist_group(group))
+        item.add_marker(pytest.mark.xdist_group(_group(item)))
 
 
 def pytest_collection_finish(session):
