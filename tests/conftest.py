@@ -21,6 +21,11 @@ if "xla_cpu_multi_thread_eigen" not in _flags:
 # against programs built with the same flags; benchmarks and scripts keep XLA's default.
 if "xla_backend_optimization_level" not in _flags:
     _flags = f"{_flags} --xla_backend_optimization_level=0"
+# XLA CPU's older (non-"fusion emitter") code generation compiles the MJX programs faster:
+# measured here, the car's forward-mode pass 17.4 -> 11.0 s to compile, the MJX arm's
+# every-method `pgsd run` 44 -> 30 s; results equal to float rounding.
+if "xla_cpu_use_fusion_emitters" not in _flags:
+    _flags = f"{_flags} --xla_cpu_use_fusion_emitters=false"
 os.environ["XLA_FLAGS"] = _flags
 
 import functools  # noqa: E402

@@ -284,9 +284,11 @@ def test_the_arm_through_the_generic_path_equals_the_arm_task(tmp_path):
         return trace
 
     ta, tg = (jax.jit(window)(p) for p in (a, g))
+    # Two programs of the same float32 physics: rounding over 300 steps (measured at most
+    # 1.2e-6 in a feature with the tests' XLA flags), against features of order 0.01-1.
     for field in ("s", "ref", "phi", "u"):
         np.testing.assert_allclose(
-            getattr(ta, field), getattr(tg, field), rtol=1e-5, atol=1e-6, err_msg=field
+            getattr(ta, field), getattr(tg, field), rtol=1e-5, atol=2e-6, err_msg=field
         )
     # PGSD learning: 40 updates of H = 5 from the same key, the arm's tuned step size.
     learner = make_learner(make_estimator("pgsd"), optax.sgd(11.8921), n_updates=40)
