@@ -21,7 +21,10 @@ Each section prints its measurements and the ratios its issue targets. Sections:
           update (after compiling), as ratios to PGSD, measured in one run; LQR's planning time.
     profile  per task, ns per env step of the simulator step alone, the closed loop, the
           executed windows (rollout with noise and trace) and each full learner, one device
-          (`--profile arm,car` to choose tasks): where the learners' time goes.
+          (`--profile arm,car` to choose tasks): where the learners' time goes. car_native
+          (the car on native MuJoCo C) adds its PGSD learner with the physics callback replaced
+          by one returning its input, then by a JAX no-op: the callback's cost and the JAX
+          work, the physics being the rest.
     policy  the arm's PGSD learner at 1000 seeds with the residual MLP policy (hidden 32x32,
           [policy] kind = "residual_mlp") against the linear policy: time per update and
           env-steps/s, and their ratio (seeds sharded over one host device per core).
@@ -413,6 +416,7 @@ PROFILE_RUNS = {  # task: (config, seeds, steps, methods)
     "arm": ("arm.toml", 1000, 500, ("pgsd", "exact")),
     "arm_jax": ("arm.toml", 1000, 500, ("pgsd", "exact")),
     "car": ("car.toml", 10, 250, ("pgsd", "exact")),
+    "car_native": ("car.toml", 10, 250, ("pgsd",)),  # env.backend = "native"
     "quadruped": ("quadruped.toml", 20, 10, ("pgsd", "exact", "finite_diff")),
 }
 
@@ -423,6 +427,7 @@ def _profile_task(name: str) -> str:
 
     import jax
     import jax.numpy as jnp
+    import numpy as np
 
     import envs.arm as arm
     from pgsd_jax.core.rollout import rollout
@@ -432,6 +437,8 @@ def _profile_task(name: str) -> str:
     cfg = config.load(config.repo_root() / "configs" / path)
     if name == "arm_jax":
         cfg = dataclasses.replace(cfg, env=arm.Config(backend="jax"))
+    if name.endswith("_native"):
+        cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, backend="native"))
     problem = experiment.build_problem(cfg)
     task, params, H = problem.task, problem.params, problem.H
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
@@ -466,6 +473,22 @@ def _profile_task(name: str) -> str:
     for method in methods:
         r = benchmark.learner_rate(problem, cfg.method[method], seeds, steps, repeats=2)
         rows.append((f"{method} learner", r.seconds))
+    if name.endswith("_native"):
+        # The native learner's time apart: the same learner with the physics callback replaced
+        # by one that returns its input (the callback's own cost), then by a JAX no-op (the
+        # learner's JAX work alone); the physics is the rest.
+        def echo(p, x, u):
+            return jax.pure_callback(
+                lambda x, u: jax.tree.map(np.asarray, x), x, x, u, vmap_method="broadcast_all"
+            )
+
+        def still(p, x, u):
+            return jax.tree.map(lambda a: a + 0 * jnp.sum(u), x)
+
+        for label, step in (("an identity callback", echo), ("a JAX no-op", still)):
+            other = problem.replace(task=task._replace(step=step))
+            r = benchmark.learner_rate(other, cfg.method[methods[0]], seeds, steps, repeats=2)
+            rows.append((f"{methods[0]} learner with {label} step", r.seconds))
     base = rows[0][1]
     line = ", ".join(f"{lab} {1e9 * t / (seeds * steps):,.0f}" for lab, t in rows)
     ratio = ", ".join(f"{lab} {t / base:.2f}x" for lab, t in rows[1:])
@@ -712,7 +735,7 @@ def main() -> None:
     )
     parser.add_argument(
         "--profile",
-        default="arm,arm_jax,car,quadruped",
+        default="arm,arm_jax,car,car_native,quadruped",
         help=f"tasks of the profile section, of {sorted(PROFILE_RUNS)}",
     )
     parser.add_argument("--model", help="the MJCF config of the mjcf_model child section")
