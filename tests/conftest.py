@@ -163,21 +163,27 @@ def arm_cli_run():
     return JOBS.dir("arm cli") / "run", proc.stdout
 
 
-@pytest.fixture(scope="session")
-def arm_pgsd(arm_problem):
-    """PGSD on the MJX arm with configs/arm.toml's step size: ARM_SEEDS = 4 seeds, ARM_STEPS =
-    300 steps (60 updates), on the session's arm problem (so its compiled functions are shared).
-    Returns (cfg, problem, Result as numpy arrays)."""
+def arm_pgsd_run(arm_problem, backend: str = "mjx"):
+    """PGSD on ``arm_problem`` (the arm on ``backend``) with configs/arm.toml's step size:
+    ARM_SEEDS seeds, ARM_STEPS steps. Returns (cfg, problem, Result as numpy arrays)."""
     import envs.arm as arm
     from pgsd_jax.experiments import config, experiment
 
     raw = config.load_raw(config.default_config_path())
     raw.update(seeds=ARM_SEEDS, steps=ARM_STEPS, methods=["pgsd"])
+    raw["env"]["backend"] = backend
     cfg = config.from_dict(raw)
-    assert cfg.env == arm.Config(), "configs/arm.toml's [env] is the default arm's"
+    assert cfg.env == arm.Config(backend=backend), "configs/arm.toml's [env] is the default arm's"
     problem = experiment.build_problem(cfg, arm_problem)  # the session's task and cost functions
     result, _ = experiment.learn(problem, cfg.method["pgsd"], experiment.seed_keys(cfg), cfg.steps)
     return cfg, problem, result
+
+
+@pytest.fixture(scope="session")
+def arm_pgsd(arm_problem):
+    """PGSD on the MJX arm (arm_pgsd_run): 4 seeds, 300 steps (60 updates), on the session's
+    arm problem (so its compiled functions are shared). Returns (cfg, problem, Result)."""
+    return arm_pgsd_run(arm_problem)
 
 
 # --- subprocesses started in the background -----------------------------------------------------

@@ -14,13 +14,14 @@ from conftest import (
     ARM_METHODS,
     ARM_SEEDS,
     ARM_STEPS,
+    arm_pgsd_run,
     background,
     start_arm_cli,
 )
 
 import envs.arm as arm
 from pgsd_jax import files
-from pgsd_jax.experiments import config, experiment
+from pgsd_jax.experiments import experiment
 
 
 def test_joint_reference_puts_the_hand_on_the_path_and_its_derivatives_are_consistent():
@@ -84,12 +85,7 @@ def test_pgsd_run_cli_writes_results_meta_and_figures(arm_cli_run, arm_jax_probl
         assert results[f"{m}_diverged"].shape == (seeds,)
         assert np.all(np.isfinite(results[f"{m}_cost"]))
     # The command's PGSD is the library's learner on the same arm and seeds: bit-identical.
-    raw = config.load_raw(config.default_config_path())
-    raw.update(seeds=seeds, steps=steps, methods=["pgsd"])
-    raw["env"]["backend"] = ARM_CLI_BACKEND
-    cfg = config.from_dict(raw)
-    problem = experiment.build_problem(cfg, arm_jax_problem)
-    learned, _ = experiment.learn(problem, cfg.method["pgsd"], experiment.seed_keys(cfg), steps)
+    _, _, learned = arm_pgsd_run(arm_jax_problem, ARM_CLI_BACKEND)
     np.testing.assert_array_equal(results["pgsd_cost"], learned.cost)
     np.testing.assert_array_equal(results["pgsd_theta"], learned.theta)
     meta = json.loads((out / "meta.json").read_text())
