@@ -22,7 +22,7 @@ import jax
 import numpy as np
 
 from pgsd_jax import files, stats
-from pgsd_jax.experiments import config, experiment
+from pgsd_jax.experiments import config, experiment, runtime
 from pgsd_jax.interop.apg import run_apg
 from pgsd_jax.learning.learn import make_learner
 
@@ -88,9 +88,9 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="runs/apg_vs_pgsd")
     args = p.parse_args(argv)
     out = Path(args.out)
-    # Each APG call builds new closures: the persistent cache lets later seeds reuse compiles.
-    jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "pgsd-jax-xla"))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    # Each APG call builds new closures: the persistent cache (the pgsd command's,
+    # PGSD_CACHE_DIR) lets later seeds reuse compiles.
+    runtime.use_cache(min_compile_s=1.0)
     raw = config.load_raw(args.config)
     raw.update(methods=["pgsd"], seeds=args.seeds, steps=args.steps)
     cfg = config.from_dict(raw)

@@ -49,7 +49,7 @@ import jax
 import numpy as np
 
 from pgsd_jax import files, stats
-from pgsd_jax.experiments import config, experiment, tune
+from pgsd_jax.experiments import config, experiment, runtime, tune
 from pgsd_jax.interop import brax_trainers
 from pgsd_jax.learning.learn import make_learner
 
@@ -316,9 +316,9 @@ def main(argv=None) -> int:
     if args.plot_only:
         print(f"wrote {plot(out)}")
         return 0
-    # Each brax call builds new closures: the persistent cache lets later runs reuse compiles.
-    jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "pgsd-jax-xla"))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    # Each brax call builds new closures: the persistent cache (the pgsd command's,
+    # PGSD_CACHE_DIR) lets later runs reuse compiles.
+    runtime.use_cache(min_compile_s=1.0)
     cfg = config.load(args.config, (f"seeds={args.seeds}", *args.set))
     problem = experiment.build_problem(cfg)
     episode = experiment.eval_steps(cfg)

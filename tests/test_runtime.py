@@ -9,6 +9,7 @@ import os
 import sys
 from pathlib import Path
 
+import jax
 from conftest import JOBS, background
 
 from pgsd_jax.experiments import runtime
@@ -22,9 +23,12 @@ def test_cache_dir_default_override_and_off(monkeypatch, tmp_path):
     assert runtime.cache_dir() == tmp_path / "pgsd-jax" / "jax"
     monkeypatch.setenv(runtime.CACHE_ENV, str(tmp_path / "elsewhere"))
     assert runtime.cache_dir() == tmp_path / "elsewhere"
+    before = jax.config.jax_compilation_cache_dir
     for off in ("off", "", "0", "none"):
         monkeypatch.setenv(runtime.CACHE_ENV, off)
         assert runtime.cache_dir() is None
+        assert runtime.use_cache() is None  # and JAX's cache setting is left alone
+        assert jax.config.jax_compilation_cache_dir == before
 
 
 SETUP = """

@@ -100,10 +100,19 @@ def setup(devices: int | None = None, cache: bool = True, xla_flags=()) -> None:
     os.environ["XLA_FLAGS"] = merged_flags(flags, (SINGLE_THREADED_EIGEN, *xla_flags))
     if "xla_force_host_platform_device_count" not in flags:
         jax.config.update("jax_num_cpu_devices", devices or cores())
-    path = cache_dir() if cache else None
+    if cache:
+        use_cache()
+
+
+def use_cache(min_compile_s: float = 0.1) -> Path | None:
+    """Turn on JAX's persistent compilation cache in :func:`cache_dir` (nothing when that is
+    off) for functions that took at least ``min_compile_s`` to compile, and return the
+    directory. The default caches what JAX's own 1 s would skip: the learner's chunks and
+    evaluation passes are several functions of 0.1-1 s each. Scripts that keep their own device
+    setup (brax's trainers split environments over the devices) call this alone."""
+    path = cache_dir()
     if path is not None:
         path.mkdir(parents=True, exist_ok=True)
         jax.config.update("jax_compilation_cache_dir", str(path))
-        # Cache everything that took a while to compile (the default skips < 1 s compiles;
-        # the learner's chunks and evaluation passes are several functions of 0.1-1 s each).
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_s)
+    return path
