@@ -25,12 +25,17 @@ TWO_DEVICES = "--xla_force_host_platform_device_count=2"
 ONE_DEVICE = "--xla_force_host_platform_device_count=1"
 
 
+def _with(devices: str) -> str:
+    """The tests' XLA flags (tests/conftest.py: opt level, emitters) and a device count."""
+    return f"{os.environ.get('XLA_FLAGS', '')} {devices}".strip()
+
+
 def _job(code: str, xla_flags: str = TWO_DEVICES):
     """A background job (tests/conftest.py) running ``code``, which writes OUT (out.json in the
     job's directory)."""
 
     def make(directory: Path):
-        env = {**os.environ, "PYTHONPATH": str(ROOT), "XLA_FLAGS": xla_flags}
+        env = {**os.environ, "PYTHONPATH": str(ROOT), "XLA_FLAGS": _with(xla_flags)}
         script = textwrap.dedent(code).replace("OUT", repr(str(directory / "out.json")))
         return [([sys.executable, "-c", script], {"env": env})]
 
@@ -154,7 +159,7 @@ def _sweep_env() -> dict:
     # core), so that 'seeds' spans exactly the two processes' devices.
     # The session's compilation cache (tests/conftest.py): the cells' programs are the one
     # process's.
-    return {**os.environ, "PYTHONPATH": str(ROOT), "XLA_FLAGS": ONE_DEVICE}
+    return {**os.environ, "PYTHONPATH": str(ROOT), "XLA_FLAGS": _with(ONE_DEVICE)}
 
 
 def _sweep_cmd(sweep_file: Path) -> list[str]:
