@@ -35,6 +35,10 @@ Each section prints its measurements and the ratios its issue targets. Sections:
           finite-difference Jacobians, then on MJX); then a hinge chain's
           vmapped MJX step at depths 2-10 with and without --xla_cpu_use_fusion_emitters=false
           (envs._mjx: why deep trees get that flag).
+    emitters  per paper task (arm, car, quadruped), each learner of its config at the bench
+          sizes, in fresh processes with and without --xla_cpu_use_fusion_emitters=false
+          (XLA CPU's older emitters), alternated (default, flag, then flag, default; --rounds):
+          compile s and env-steps/s of each, and the ratios flag/default. Which tasks gain.
     models  time per update of PGSD, exact and the approximate-model gradient (scaled masses
           at the trace and along a model replay; the linearised arm) on the arm (20 seeds) and
           the car (10 seeds), as ratios to PGSD.
@@ -615,6 +619,54 @@ def section_mjcf_chain(args) -> None:
         print(f"{benchmark.best_of(many, 2) / reps * 1e3:.3f}")
 
 
+EMITTER_RUNS = {  # task: (config, ((seeds, steps), ...)); the learners are the config's methods
+    "arm": ("arm.toml", ((20, 2000), (1000, 500))),
+    "car": ("car.toml", ((10, 500),)),
+    "quadruped": ("quadruped.toml", ((20, 10),)),
+}
+
+
+def section_emitters(args) -> None:
+    """Each task's learners with and without NO_FUSION_EMITTERS, each run in a fresh process
+    (an XLA flag precedes jax's start), alternated so that the machine's drift falls on both."""
+    from envs import _mjx
+
+    flag = (_mjx.NO_FUSION_EMITTERS,)
+    print(f"== emitters (one process per run; learners sharded as under `pgsd run`; {flag[0]}) ==")
+    for task in args.emitters.split(","):
+        if task not in EMITTER_RUNS:
+            sys.exit(f"bench: unknown task {task!r}; expected some of {sorted(EMITTER_RUNS)}")
+        runs = {(): [], flag: []}
+        for r in range(args.rounds):
+            for flags in ((), flag) if r % 2 == 0 else (flag, ()):
+                out = _child(["--only", "emitters_task", "--model", task], flags)
+                runs[flags].append([line.split() for line in out.splitlines()])
+        print(f"-- {task} (rounds: {args.rounds}; default -> flag, means over rounds)")
+        for i, row in enumerate(runs[()][0]):
+            (r0, c0), (r1, c1) = (_mean_row(runs[f], i) for f in ((), flag))
+            print(
+                f"{' '.join(row[:2]):>20}: {r0:12,.1f} -> {r1:12,.1f} env-steps/s "
+                f"({r1 / r0:.2f}x), compile {c0:5.1f} -> {c1:5.1f} s ({c1 / c0:.2f}x)"
+            )
+
+
+def _mean_row(runs, i: int) -> tuple[float, float]:
+    """(rate, compile s) of line ``i`` averaged over ``runs`` (each a list of split lines)."""
+    return tuple(sum(float(run[i][col]) for run in runs) / len(runs) for col in (2, 3))
+
+
+def section_emitters_task(args) -> None:
+    """One EMITTER_RUNS task (``--model``), in a process section_emitters starts: a line
+    ``method seeds=N rate compile_s`` per learner and size."""
+    path, sizes = EMITTER_RUNS[args.model]
+    cfg = config.load(config.repo_root() / "configs" / path)
+    problem, mesh = experiment.build_problem(cfg), _mesh()
+    for seeds, steps in sizes:
+        for name in cfg.methods:
+            r = benchmark.learner_rate(problem, cfg.method[name], seeds, steps, 2, mesh=mesh)
+            print(f"{name} seeds={seeds} {r.steps_per_s:.3f} {r.compile_s:.3f}", flush=True)
+
+
 def _if_fits(fn, *args):
     """fn(*args), or None if the device ran out of memory (anything else is raised)."""
     try:
@@ -721,11 +773,16 @@ SECTIONS = {
     "policy": section_policy,
     "mjcf": section_mjcf,
     "models": section_models,
+    "emitters": section_emitters,
 }
 # Named only: the gpu section is for a lent accelerator, peers needs brax (the [peers] extra),
-# the child sections run in the processes section_mjcf starts.
+# the child sections run in the processes section_mjcf and section_emitters start.
 NAMED_SECTIONS = {"gpu": section_gpu, "peers": section_peers}
-CHILD_SECTIONS = {"mjcf_model": section_mjcf_model, "mjcf_chain": section_mjcf_chain}
+CHILD_SECTIONS = {
+    "mjcf_model": section_mjcf_model,
+    "mjcf_chain": section_mjcf_chain,
+    "emitters_task": section_emitters_task,
+}
 
 
 def main() -> None:
@@ -738,7 +795,13 @@ def main() -> None:
         default="arm,arm_jax,car,car_native,quadruped",
         help=f"tasks of the profile section, of {sorted(PROFILE_RUNS)}",
     )
-    parser.add_argument("--model", help="the MJCF config of the mjcf_model child section")
+    parser.add_argument("--model", help="the config of the mjcf_model, emitters_task children")
+    parser.add_argument(
+        "--emitters", default="arm,car,quadruped", help="tasks of the emitters section"
+    )
+    parser.add_argument(
+        "--rounds", type=int, default=2, help="emitters: runs per setting, alternated"
+    )
     parser.add_argument(
         "--gpu-seeds", default="1000,10000,100000", help="seed counts of the gpu section"
     )
