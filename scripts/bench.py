@@ -431,10 +431,10 @@ def _profile_task(name: str) -> str:
 
     import jax
     import jax.numpy as jnp
-    import numpy as np
 
     import envs.arm as arm
     from pgsd_jax.core.rollout import rollout
+    from pgsd_jax.interop import native
     from pgsd_jax.learning.learn import window_keys
 
     path, seeds, steps, methods = PROFILE_RUNS[name]
@@ -481,10 +481,13 @@ def _profile_task(name: str) -> str:
         # The native learner's time apart: the same learner with the physics callback replaced
         # by one that returns its input (the callback's own cost), then by a JAX no-op (the
         # learner's JAX work alone); the physics is the rest.
-        def echo(p, x, u):
-            return jax.pure_callback(
-                lambda x, u: jax.tree.map(np.asarray, x), x, x, u, vmap_method="broadcast_all"
+        def echo(p, x, u):  # the native step's own callback (host_call), returning x
+            flat = jnp.concatenate([x[0], x[1], 0 * u])
+            n = x[0].shape[-1] + x[1].shape[-1]
+            out = native.host_call(
+                lambda a: a[..., :n], jax.ShapeDtypeStruct((n,), flat.dtype), flat
             )
+            return out[..., : x[0].shape[-1]], out[..., x[0].shape[-1] :]
 
         def still(p, x, u):
             return jax.tree.map(lambda a: a + 0 * jnp.sum(u), x)

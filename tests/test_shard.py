@@ -98,6 +98,27 @@ a = experiment.evaluate_seeds(problem, theta, experiment.eval_keys(cfg), 20)
 mesh = shard.seed_mesh(2)
 b = experiment.evaluate_seeds(problem, theta, experiment.eval_keys(cfg), 20, mesh)
 out["linear evaluate"] = all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+# Native MuJoCo's step is a host callback XLA cannot split: each device must call it with its
+# own seeds (5 seeds padded to 6: 3 per call), not with all of them on every device.
+from pgsd_jax.interop import native
+
+batches, pool_call = [], native._Pool.__call__
+native._Pool.__call__ = lambda pool, x, c: batches.append(len(x)) or pool_call(pool, x, c)
+cfg = config.load(config.default_config_path(),
+                  ("env.backend=native", 'methods=["pgsd"]', "seeds=5", "steps=40"))
+problem = experiment.build_problem(cfg)
+for d in (None, 2):
+    mesh = None if d is None else shard.seed_mesh(d)
+    batches.clear()
+    got, _ = experiment.learn(
+        problem, cfg.method["pgsd"], experiment.seed_keys(cfg), cfg.steps, mesh=mesh
+    )
+    theta = np.broadcast_to(problem.theta0, (cfg.seeds,) + problem.theta0.shape)
+    cost, _ = experiment.evaluate_seeds(problem, theta, experiment.eval_keys(cfg), 20, mesh)
+    out[f"native arm {d}"] = {
+        "leaves": [np.asarray(x).tolist() for x in jax.tree.leaves(got)],
+        "cost": cost.tolist(), "batches": sorted(set(batches)), "calls": len(batches),
+    }
 json.dump(out, open(OUT, "w"))
 """
 
@@ -110,6 +131,12 @@ def test_seeds_sharded_over_two_devices_are_bit_identical_to_one_device():
     assert out.pop("linear evaluate")
     for d in ("None", "2"):
         assert out.pop(f"linear seed_batch {d}") < 1e-6, d
+    one, two = out.pop("native arm None"), out.pop("native arm 2")
+    assert one["batches"] == [5] and two["batches"] == [3], (one["batches"], two["batches"])
+    # as many calls per device as one device makes in all (each device steps its own seeds)
+    assert two["calls"] == 2 * one["calls"] > 0
+    assert two["leaves"] == one["leaves"] and two["cost"] == one["cost"]
+    assert np.isfinite(one["cost"]).all()
     assert sorted(out) == ["linear exact 2", "linear pgsd 2"]
     for key, r in out.items():
         # 5 seeds on 2 devices are padded to 6; the padding is dropped.

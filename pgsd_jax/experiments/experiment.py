@@ -190,12 +190,19 @@ def over_seeds(fn, seed_batch: int | None = None, mesh=None):
     """fn(per-seed value, problem, *static) over a leading seed axis of its first argument:
     ``jax.vmap`` of every seed at once, or with ``seed_batch``, ``jax.lax.map`` in vmapped
     batches of that many seeds (the same values, less batched work at a time); with a mesh as
-    well, each device maps over its own seeds (``jax.shard_map``)."""
+    well, each device maps over its own seeds (``jax.shard_map``). The seeds are independent,
+    so the split is written out rather than left to XLA's partitioner, which cannot split a
+    host callback (native MuJoCo's step, :func:`pgsd_jax.interop.native.host_call`) and would
+    run it on every device with every seed."""
     if seed_batch is None:
-        return lambda xs, problem, *static: jax.vmap(lambda x: fn(x, problem, *static))(xs)
 
-    def mapped(xs, problem, *static):
-        return jax.lax.map(lambda x: fn(x, problem, *static), xs, batch_size=seed_batch)
+        def mapped(xs, problem, *static):
+            return jax.vmap(lambda x: fn(x, problem, *static))(xs)
+
+    else:
+
+        def mapped(xs, problem, *static):
+            return jax.lax.map(lambda x: fn(x, problem, *static), xs, batch_size=seed_batch)
 
     if mesh is None:
         return mapped
@@ -436,8 +443,23 @@ def evaluate_seeds(problem: Problem, theta, keys, steps: int, mesh=None):
         cost, s = jax.device_get(evaluate_steps(problem, theta, keys, steps))
     else:
         args = shard.put(mesh, (theta, keys))
-        cost, s = shard.get(evaluate_steps(shard.replicate(mesh, problem), *args, steps), len(keys))
+        out = _evaluate_sharded(shard.replicate(mesh, problem), *args, steps, mesh)
+        cost, s = shard.get(out, len(keys))
     return np.mean(cost, axis=-1), s
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4))
+def _evaluate_sharded(problem: Problem, theta, keys, steps: int, mesh):
+    """:func:`evaluate_steps` with each device running its own seeds (``jax.shard_map``, as
+    :func:`over_seeds`)."""
+    spec = shard.seed_sharding(mesh).spec
+    return jax.shard_map(
+        lambda p, th, k: evaluate_steps(p, th, k, steps),
+        mesh=mesh,
+        in_specs=(jax.sharding.PartitionSpec(), spec, spec),
+        out_specs=spec,
+        check_vma=False,
+    )(problem, theta, keys)
 
 
 def eval_keys(cfg: ExperimentConfig) -> jax.Array:

@@ -30,6 +30,7 @@ the quadruped), multi-threaded when the call is large enough (:class:`_Pool`).
 from __future__ import annotations
 
 import copy
+import functools
 import threading
 import time
 from collections.abc import Callable
@@ -39,6 +40,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from jax.experimental.buffer_callback import buffer_callback
 from mujoco import rollout
 
 from pgsd_jax._checks import cores
@@ -65,6 +67,28 @@ def _put_qpos_qvel(data, x) -> None:
 QPOS_QVEL = Bridge(lambda data: (data.qpos.copy(), data.qvel.copy()), _put_qpos_qvel)
 
 
+def host_call(host: Callable, out: jax.ShapeDtypeStruct, packed: jax.Array) -> jax.Array:
+    """``host(packed as NumPy) -> NumPy`` of ``out``'s shape, called from jitted code; under
+    ``jax.vmap`` once for all seeds (the batch axes lead, ``vmap_method="broadcast_all"``).
+
+    On the CPU a ``buffer_callback`` (jax.experimental): XLA's own buffers reach ``host`` as
+    NumPy views and the result is written into the output buffer in place, where
+    ``jax.pure_callback`` wraps each argument in a ``jax.Array`` and copies the result back.
+    Measured here (jax 0.10.2, a 10 x 30 float32 identity in a 2000-step ``fori_loop``): 8 us
+    per call against 79 us. Its price: XLA does not know how to split it over devices, so under
+    a seed-sharded ``jax.jit`` every device would run the whole batch; the learners shard the
+    seeds with ``jax.shard_map`` (:func:`pgsd_jax.experiments.experiment.over_seeds`), where
+    each device calls it on its own seeds. Elsewhere than the CPU, ``jax.pure_callback``."""
+    if jax.default_backend() != "cpu":  # jax.Arrays arrive there: no JAX inside the callback
+        wrapped = lambda packed: host(np.asarray(packed))  # noqa: E731
+        return jax.pure_callback(wrapped, out, packed, vmap_method="broadcast_all")
+
+    def fill(ctx, result, packed):
+        np.asarray(result)[...] = host(np.asarray(packed))
+
+    return buffer_callback(fill, out, vmap_method="broadcast_all")(packed)
+
+
 def _checked(mj_model):
     """A copy of mj_model for callbacks: no auto-reset, (qpos, qvel) its whole state."""
     # An unstable step gives NaN states as in MJX (so the learner flags the seed diverged)
@@ -86,14 +110,18 @@ class _Pool:
     from blank data).
 
     One ``mujoco.rollout`` thread pool and its MjData, made on the first call and used under a
-    lock: callbacks may come from several XLA threads, and thread-local storage would die with
-    each callback's Python thread state (taking the pool with it).
+    lock: callbacks may come from several XLA threads (one per device when the seeds are
+    sharded), and thread-local storage would die with each callback's Python thread state
+    (taking the pool with it).
 
     A call of fewer than ``MIN_STEPS_PER_THREAD`` physics steps per thread runs on the calling
     thread alone: handing a few short rollouts to the pool costs more than it saves. Measured on
     the car (2 cores): the PGSD learner's per-step call (10 seeds x 2 steps) 616 us per control
     step on 1 thread against 743 us on 2; its exact learner's (10 seeds x 29 perturbations x 2
-    steps) 1.3x faster on 2 threads; the same at 100 seeds x 2 steps either way."""
+    steps) 1.3x faster on 2 threads; the same at 100 seeds x 2 steps either way. Such calls take
+    a serial runner and MjData of their own from a free list, so that two devices' callbacks
+    step at once (``mujoco.rollout`` releases the GIL: two 5-seed car rollouts in two threads
+    took 116 ms against 100 ms for one)."""
 
     MIN_STEPS_PER_THREAD = 64
 
@@ -103,7 +131,7 @@ class _Pool:
         self.template = np.zeros(mujoco.mj_stateSize(mj_model, spec))
         mujoco.mj_getState(mj_model, mujoco.MjData(mj_model), self.template, spec)
         self.threads = threads or cores()
-        self.lock, self.pool = threading.Lock(), {}
+        self.lock, self.pool, self.free = threading.Lock(), {}, []
 
     def __call__(self, x: np.ndarray, control: np.ndarray) -> np.ndarray:
         nx = self.model.nq + self.model.nv
@@ -112,23 +140,33 @@ class _Pool:
         state[:, 1 : 1 + nx] = x
         control = np.ascontiguousarray(control, np.float64)
         out = np.empty((B, T, len(self.template)))
+        run = functools.partial(self._run, state=state, control=control, out=out, B=B, T=T)
+        if B * T >= self.MIN_STEPS_PER_THREAD * self.threads:
+            with self.lock:
+                if not self.pool:
+                    n = self.threads
+                    self.pool["rollout"] = rollout.Rollout(nthread=n if n > 1 else 0)
+                    self.pool["datas"] = [mujoco.MjData(self.model) for _ in range(n)]
+                run(self.pool["rollout"], self.pool["datas"])
+            return out
         with self.lock:
-            if not self.pool:
-                n = self.threads
-                self.pool["rollout"] = rollout.Rollout(nthread=n if n > 1 else 0)
-                self.pool["serial"] = rollout.Rollout(nthread=0)
-                self.pool["datas"] = [mujoco.MjData(self.model) for _ in range(n)]
-            if B * T >= self.MIN_STEPS_PER_THREAD * self.threads:
-                runner, datas = self.pool["rollout"], self.pool["datas"]
-            else:
-                runner, datas = self.pool["serial"], self.pool["datas"][:1]
-            runner.rollout(
-                [self.model] * B, datas, state, control,
-                control_spec=mujoco.mjtState.mjSTATE_CTRL.value, skip_checks=True, nstep=T,
-                initial_warmstart=np.zeros((B, self.model.nv)), state=out,
-                sensordata=np.empty((B, T, 0)),
-            )  # fmt: skip
+            slot = self.free.pop() if self.free else None
+        if slot is None:
+            slot = (rollout.Rollout(nthread=0), [mujoco.MjData(self.model)])
+        try:
+            run(*slot)
+        finally:
+            with self.lock:
+                self.free.append(slot)
         return out
+
+    def _run(self, runner, datas, state, control, out, B: int, T: int) -> None:
+        runner.rollout(
+            [self.model] * B, datas, state, control,
+            control_spec=mujoco.mjtState.mjSTATE_CTRL.value, skip_checks=True, nstep=T,
+            initial_warmstart=np.zeros((B, self.model.nv)), state=out,
+            sensordata=np.empty((B, T, 0)),
+        )  # fmt: skip
 
 
 def native_rollout(mj_model, threads: int | None = None, record: bool = False) -> Callable:
@@ -148,7 +186,6 @@ def native_rollout(mj_model, threads: int | None = None, record: bool = False) -
     pool = _Pool(mj_model, threads)
 
     def host(packed):  # packed (..., nq + nv + T nu): one argument, one transfer
-        packed = np.asarray(packed)  # it arrives as a jax array: no jax operations in here
         batch, flat = packed.shape[:-1], packed.reshape(-1, packed.shape[-1])
         B, T = flat.shape[0], (flat.shape[1] - nq - nv) // nu
         out = pool(flat[:, : nq + nv], flat[:, nq + nv :].reshape(B, T, nu))
@@ -158,9 +195,7 @@ def native_rollout(mj_model, threads: int | None = None, record: bool = False) -
     def run(qpos, qvel, ctrl):
         packed = jnp.concatenate([qpos, qvel, ctrl.ravel().astype(qpos.dtype)])
         shape = (ctrl.shape[0], nq + nv) if record else (nq + nv,)
-        out = jax.pure_callback(
-            host, jax.ShapeDtypeStruct(shape, qpos.dtype), packed, vmap_method="broadcast_all"
-        )
+        out = host_call(host, jax.ShapeDtypeStruct(shape, qpos.dtype), packed)
         return out[..., :nq], out[..., nq:]
 
     return run
@@ -216,7 +251,6 @@ def native_jacobians(
     moves = np.concatenate([np.zeros((1, ni))] + [s * eps * np.eye(ni) for s in signs])
 
     def host(packed):  # packed (..., n_x + nu): the state and the actuator controls
-        packed = np.asarray(packed)
         batch, flat = packed.shape[:-1], packed.reshape(-1, ni).astype(np.float64)
         inputs = (flat[:, None, :] + moves[None]).reshape(-1, ni)  # (B (1 + P), ni)
         control = np.repeat(inputs[:, None, nx:], substeps, axis=1)
@@ -233,11 +267,8 @@ def native_jacobians(
         act = (lambda v: v) if ctrl is None else ctrl
         xf = jnp.concatenate([x[0], x[1]])
         c = act(u).astype(xf.dtype)
-        out = jax.pure_callback(
-            host,
-            jax.ShapeDtypeStruct((nx + ni * nx,), xf.dtype),
-            jnp.concatenate([xf, c]),
-            vmap_method="broadcast_all",
+        out = host_call(
+            host, jax.ShapeDtypeStruct((nx + ni * nx,), xf.dtype), jnp.concatenate([xf, c])
         )
         J = out[nx:].reshape(ni, nx)
         return out[:nx], J[:nx].T, J[nx:].T @ jax.jacfwd(act)(u).astype(xf.dtype)
