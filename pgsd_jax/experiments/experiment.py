@@ -191,9 +191,11 @@ def over_seeds(fn, seed_batch: int | None = None, mesh=None):
     ``jax.vmap`` of every seed at once, or with ``seed_batch``, ``jax.lax.map`` in vmapped
     batches of that many seeds (the same values, less batched work at a time); with a mesh as
     well, each device maps over its own seeds (``jax.shard_map``). The seeds are independent,
-    so the split is written out rather than left to XLA's partitioner, which cannot split a
-    host callback (native MuJoCo's step, :func:`pgsd_jax.interop.native.host_call`) and would
-    run it on every device with every seed."""
+    so the split is written out rather than left to XLA's partitioner, which made the MJX car's
+    PGSD learner 2.4x slower on two devices (and slower than on one; docs/performance.md) and
+    cannot split a host callback (native MuJoCo's step,
+    :func:`pgsd_jax.interop.native.host_call`): it would run it on every device with every
+    seed."""
     if seed_batch is None:
 
         def mapped(xs, problem, *static):

@@ -9,6 +9,11 @@ of D. The padding seeds repeat the last seed's inputs and are dropped from every
     out = jitted_vmapped_fn(keys, problem)  # runs per device; jit keeps the seed sharding
     out = get(out, N)                       # numpy arrays of the N real seeds
 
+The learners map over their own seeds on each device with ``jax.shard_map``
+(:func:`pgsd_jax.experiments.experiment.over_seeds`): left to XLA's partitioner, a vmapped MJX
+learner with a contact solver ran slower on two devices than on one (docs/performance.md), and
+a host callback would run every seed on every device.
+
 ``put`` builds global arrays with ``jax.make_array_from_callback``, so the same code runs on one
 process (all local devices) and on several under ``jax.distributed`` (every process passes the
 same host values and holds its own shards); ``get`` gathers across processes where needed.
