@@ -11,8 +11,9 @@ of D. The padding seeds repeat the last seed's inputs and are dropped from every
 
 The learners map over their own seeds on each device with ``jax.shard_map``
 (:func:`pgsd_jax.experiments.experiment.over_seeds`): left to XLA's partitioner, a vmapped MJX
-learner with a contact solver ran slower on two devices than on one (docs/performance.md), and
-a host callback would run every seed on every device.
+learner with a contact solver ran slower on two devices than on one (its solver loop's
+condition became an all-reduce over the devices: docs/performance.md), and a host callback
+would run every seed on every device.
 
 ``put`` builds global arrays with ``jax.make_array_from_callback``, so the same code runs on one
 process (all local devices) and on several under ``jax.distributed`` (every process passes the
