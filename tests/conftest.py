@@ -40,6 +40,8 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+from pgsd_jax.experiments import runtime  # noqa: E402
+
 # JAX's persistent compilation cache for this pytest process and the `pgsd` commands tests run
 # (subprocesses that count compilations call no `pgsd` command and set none): most of the
 # suite's time is XLA compiling the same programs run after run (MJX models above all), and a
@@ -55,8 +57,7 @@ CACHE = _cache.strip().lower() not in ("", "off", "0", "none")
 # cold throughout, and a run leaves nothing outside the repository.
 os.environ["PGSD_CACHE_DIR"] = _cache if CACHE else "off"
 if CACHE:
-    jax.config.update("jax_compilation_cache_dir", _cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    runtime.use_cache(min_compile_s=0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 

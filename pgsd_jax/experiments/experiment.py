@@ -342,21 +342,23 @@ def control(problem: Problem, method: MethodConfig, keys, steps: int, progress=N
     return result, time.perf_counter() - start, controller, gains
 
 
+def _evaluate_one(x, problem: Problem, steps: int):
+    """One seed's evaluation run: x = (theta (k, m), key) -> (costs (steps,), states)."""
+    theta, key = x
+    k_init, k_noise = jax.random.split(key)
+    x0 = problem.task.init(problem.params, k_init)
+    zero = jnp.zeros((), jnp.int32)
+    trace, _ = rollout(problem, theta, x0, zero, jnp.zeros(problem.task.m), k_noise, steps)
+    return trace_costs(problem, trace), trace.s
+
+
 @functools.partial(jax.jit, static_argnums=3)
 def evaluate_steps(problem: Problem, theta, keys, steps: int):
     """Run fixed parameters for ``steps`` steps from each seed's start (no learning).
 
     theta: (seeds, k, m). Returns (one-step costs (seeds, steps), states (seeds, steps+1, n)).
     """
-
-    def one(key, theta):
-        k_init, k_noise = jax.random.split(key)
-        x0 = problem.task.init(problem.params, k_init)
-        zero = jnp.zeros((), jnp.int32)
-        trace, _ = rollout(problem, theta, x0, zero, jnp.zeros(problem.task.m), k_noise, steps)
-        return trace_costs(problem, trace), trace.s
-
-    return jax.vmap(one)(keys, theta)
+    return over_seeds(_evaluate_one)((theta, keys), problem, steps)
 
 
 def evaluate(problem: Problem, theta, keys, steps: int):
@@ -452,16 +454,8 @@ def evaluate_seeds(problem: Problem, theta, keys, steps: int, mesh=None):
 
 @functools.partial(jax.jit, static_argnums=(3, 4))
 def _evaluate_sharded(problem: Problem, theta, keys, steps: int, mesh):
-    """:func:`evaluate_steps` with each device running its own seeds (``jax.shard_map``, as
-    :func:`over_seeds`)."""
-    spec = shard.seed_sharding(mesh).spec
-    return jax.shard_map(
-        lambda p, th, k: evaluate_steps(p, th, k, steps),
-        mesh=mesh,
-        in_specs=(jax.sharding.PartitionSpec(), spec, spec),
-        out_specs=spec,
-        check_vma=False,
-    )(problem, theta, keys)
+    """:func:`evaluate_steps` with each device running its own seeds (:func:`over_seeds`)."""
+    return over_seeds(_evaluate_one, mesh=mesh)((theta, keys), problem, steps)
 
 
 def eval_keys(cfg: ExperimentConfig) -> jax.Array:

@@ -30,7 +30,6 @@ the quadruped), multi-threaded when the call is large enough (:class:`_Pool`).
 from __future__ import annotations
 
 import copy
-import functools
 import threading
 import time
 from collections.abc import Callable
@@ -140,27 +139,27 @@ class _Pool:
         state[:, 1 : 1 + nx] = x
         control = np.ascontiguousarray(control, np.float64)
         out = np.empty((B, T, len(self.template)))
-        run = functools.partial(self._run, state=state, control=control, out=out, B=B, T=T)
         if B * T >= self.MIN_STEPS_PER_THREAD * self.threads:
             with self.lock:
                 if not self.pool:
                     n = self.threads
                     self.pool["rollout"] = rollout.Rollout(nthread=n if n > 1 else 0)
                     self.pool["datas"] = [mujoco.MjData(self.model) for _ in range(n)]
-                run(self.pool["rollout"], self.pool["datas"])
+                self._run(self.pool["rollout"], self.pool["datas"], state, control, out)
             return out
         with self.lock:
             slot = self.free.pop() if self.free else None
         if slot is None:
             slot = (rollout.Rollout(nthread=0), [mujoco.MjData(self.model)])
         try:
-            run(*slot)
+            self._run(*slot, state, control, out)
         finally:
             with self.lock:
                 self.free.append(slot)
         return out
 
-    def _run(self, runner, datas, state, control, out, B: int, T: int) -> None:
+    def _run(self, runner, datas, state, control, out) -> None:
+        B, T = control.shape[:2]
         runner.rollout(
             [self.model] * B, datas, state, control,
             control_spec=mujoco.mjtState.mjSTATE_CTRL.value, skip_checks=True, nstep=T,
