@@ -3,6 +3,8 @@ as PGSD with H = 1 and the l1 cost, bad input, and the climb counting of the sum
 
 from __future__ import annotations
 
+import copy
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -28,75 +30,141 @@ def problem():
 @pytest.fixture(scope="module")
 def sweep(problem):
     """Jumps from START for every u of U_GRID (one compile of the MJX jump), with their
-    trajectories: (outcome, peak, foot, nose, qpos (12, T, 7))."""
+    trajectories: (outcome, peak, foot, bumpers, qpos (12, T, 7))."""
     sim = jax.jit(jax.vmap(lambda s, u: quadruped.simulate(problem.params, s, u, True), (None, 0)))
     out = sim(jnp.asarray(START), jnp.asarray(U_GRID, jnp.float32))
     return jax.tree.map(np.asarray, out)
 
 
-def _geometry(model, qpos):
-    """(front foot centre, nose centre) in the x-z plane from native MuJoCo's own kinematics of
-    the MJCF (mj_kinematics), and the step's riser x and tread height from the model."""
+def _native_label(model, qpos, pitch_max, flip):
+    """The outcome from native MuJoCo's own collision detection, not from the code under test:
+    the model's foot and torso spheres get a contact margin of CONTACT_TOL, so mj_forward lists
+    a contact for a sphere within that distance of a surface. Success: a contact of the front
+    foot with the step's top face (normal vertical), no deeper than CONTACT_TOL, and none of the
+    nose or rear sphere with the step. Also returns (foot, nose) centres (x, z)."""
     import mujoco
 
+    model = copy.deepcopy(model)
+    for name in ("front_foot", "nose", "rear"):
+        model.geom_margin[model.geom(name).id] = jump.CONTACT_TOL
     data = mujoco.MjData(model)
     data.qpos[:] = qpos
-    mujoco.mj_kinematics(model, data)
-    foot = data.geom_xpos[model.geom("front_foot").id][[0, 2]].copy()
+    mujoco.mj_forward(model, data)
+    step = model.geom("step").id
+    foot_id, torso = model.geom("front_foot").id, {model.geom(n).id for n in ("nose", "rear")}
+    foot_on = torso_on = False
+    for c in data.contact[: data.ncon]:
+        pair = {int(c.geom1), int(c.geom2)}
+        if step not in pair:
+            continue
+        if foot_id in pair and abs(c.frame[2]) > 0.9 and c.dist >= -jump.CONTACT_TOL:
+            foot_on = True
+        torso_on |= bool(pair & torso)
+    foot = data.geom_xpos[foot_id][[0, 2]].copy()
     nose = data.geom_xpos[model.geom("nose").id][[0, 2]].copy()
-    g = model.geom("step").id
-    riser = model.geom_pos[g][0] - model.geom_size[g][0]
-    tread = model.geom_pos[g][2] + model.geom_size[g][2]
-    return foot, nose, riser, tread
-
-
-def _outcome_by_hand(pitch_max, foot, nose, riser, tread, flip):
-    """The documented rule: flipped when the pitch ever exceeded the threshold; else success
-    when the front foot ends on the tread (past the riser, its bottom at tread height or
-    above, within half a radius) and the torso's front is above the tread; else not cleared."""
     if pitch_max > flip:
-        return jump.FLIPPED
-    on_tread = foot[0] > riser and foot[1] > tread + 0.5 * jump.FOOT_R and nose[1] > tread
-    return jump.SUCCESS if on_tread else jump.NOT_CLEARED
+        return jump.FLIPPED, foot, nose
+    return (jump.SUCCESS if foot_on and not torso_on else jump.NOT_CLEARED), foot, nose
 
 
 @pytest.mark.slow
-def test_the_outcomes_follow_from_the_geometry_and_pitch_of_each_trajectory(sweep):
+def test_the_outcomes_follow_from_native_contacts_and_the_pitch_of_each_trajectory(sweep):
     """Each jump's label from its own trajectory, without the code under test: the pitch read
-    off the recorded qpos, the front foot and nose placed by native MuJoCo's kinematics at the
-    state the last step starts from (where MJX's last step reads them)."""
-    outcome, peak, foot, nose, qpos = sweep
+    off the recorded qpos, the contacts found by native MuJoCo's collision detection at the
+    state the last step starts from (where MJX's last step reads the geometry)."""
+    outcome, peak, foot, bumpers, qpos = sweep
     cfg = quadruped.Config()
     model = quadruped.load_native(cfg)
     start_pitch = 0.0  # the stance is level
     for i, u in enumerate(U_GRID):
         pitch_max = max(start_pitch, qpos[i, :, jump.Q_PITCH].max())
         np.testing.assert_allclose(peak[i], pitch_max, rtol=0, atol=1e-6, err_msg=u)
-        foot_i, nose_i, riser, tread = _geometry(model, qpos[i, -2])
+        expected, foot_i, nose_i = _native_label(model, qpos[i, -2], pitch_max, cfg.flip_pitch)
         np.testing.assert_allclose(foot[i], foot_i, atol=1e-5, err_msg=u)
-        np.testing.assert_allclose(nose[i], nose_i, atol=1e-5, err_msg=u)
-        expected = _outcome_by_hand(pitch_max, foot_i, nose_i, riser, tread, cfg.flip_pitch)
+        np.testing.assert_allclose(bumpers[i, 0], nose_i, atol=1e-5, err_msg=u)
         assert int(outcome[i]) == expected, (u, int(outcome[i]), expected, foot_i, nose_i)
+    assert {int(o) for o in outcome} == {jump.SUCCESS, jump.NOT_CLEARED, jump.FLIPPED}
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="classify() counts any front-foot height above the tread as 'on the tread': both "
-    "successes from START (u = 7 and 8 cm) end with the foot 6.5-6.9 cm above the tread and "
-    "the nose sphere resting on it (z = tread + its 2 cm radius), i.e. the torso's front landed "
-    "on the step, not the foot",
-)
 def test_a_success_ends_with_the_front_foot_standing_on_the_tread(sweep):
-    """The documented success: the front foot ends on the tread (envs/quadruped/jump.py: 'the
-    front foot stands on the tread'), i.e. its centre one radius above the tread surface."""
-    outcome, qpos = sweep[0], sweep[4]
-    model = quadruped.load_native(quadruped.Config())
+    """The documented success: the front foot ends on the tread, its centre one radius above
+    the tread surface (within the solver's resting penetration), the nose clear of it."""
+    outcome, foot, bumpers = sweep[0], sweep[2], sweep[3]
+    cfg = quadruped.Config()
+    tread = cfg.step_height
     ok = np.flatnonzero(outcome == jump.SUCCESS)
     assert ok.size
     for i in ok:
-        foot, _, _, tread = _geometry(model, qpos[i, -2])
-        assert abs(foot[1] - (tread + jump.FOOT_R)) < 0.005, (U_GRID[i], foot, tread)
+        assert abs(foot[i, 1] - (tread + jump.FOOT_R)) < 0.003, (U_GRID[i], foot[i])
+        assert bumpers[i, 0, 1] - jump.BUMPER_R > tread + 0.01, (U_GRID[i], bumpers[i])
+
+
+def _pose(pitch, body=None, nose=None, foot=None, hind_foot=(0.0, jump.FOOT_R)):
+    """qpos (7,) with the torso at ``body`` (or its nose sphere's centre at ``nose``) pitched by
+    ``pitch``, the front foot's centre at ``foot`` and the hind foot's at ``hind_foot`` (x, z),
+    placed by the legs' inverse kinematics."""
+    d = np.array([np.cos(pitch), np.sin(pitch)])
+    body = np.asarray(body, float) if body is not None else np.asarray(nose) - 0.15 * d
+    legs = []
+    for hip_x, target, sign in ((-jump.HIP_X, hind_foot, -1.0), (jump.HIP_X, foot, 1.0)):
+        hip = body + hip_x * d
+        rel = np.asarray(jump.rot(-pitch, jnp.asarray(np.asarray(target) - hip)))
+        legs.extend(float(a) for a in jump.leg_ik(jnp.asarray(rel), sign))
+    return np.array([body[0], body[1], pitch, *legs])
+
+
+def test_classify_against_native_contacts_on_hand_built_end_states():
+    """End states built by hand (inverse kinematics of the legs), each labelled by native
+    MuJoCo's collision detection (_native_label) and by classify from the same geometry; they
+    must agree and give the expected outcome. Among them the state the old rule passed: the
+    front foot hovering 6.5 cm above the tread and the nose resting on it."""
+    cfg = quadruped.Config()
+    model = quadruped.load_native(cfg)
+    riser, tread, r = jump.STANCE + cfg.step_gap, cfg.step_height, jump.FOOT_R
+    rest = tread + r - 0.0005  # resting: half a millimetre of penetration
+    cases = {
+        "foot on the tread": (_pose(0.45, body=(0.25, 0.2), foot=(0.38, rest)), jump.SUCCESS),
+        "foot on the tread, small pitch": (
+            _pose(0.1, body=(0.27, 0.19), foot=(0.36, rest), hind_foot=(0.16, r)),
+            jump.SUCCESS,
+        ),
+        "foot hovering, nose resting": (
+            _pose(-0.12, nose=(0.35, tread + jump.BUMPER_R - 0.0005), foot=(0.47, rest + 0.065)),
+            jump.NOT_CLEARED,
+        ),
+        "foot and nose on the tread": (
+            _pose(-0.05, nose=(0.33, tread + jump.BUMPER_R - 0.0005), foot=(0.43, rest)),
+            jump.NOT_CLEARED,
+        ),
+        "foot 1 cm above the tread": (
+            _pose(0.45, body=(0.25, 0.2), foot=(0.38, rest + 0.01)),
+            jump.NOT_CLEARED,
+        ),
+        "foot on the floor before the riser": (
+            _pose(-0.2, body=(0.12, 0.13), foot=(0.25, r - 0.0005)),
+            jump.NOT_CLEARED,
+        ),
+        "foot against the riser": (
+            _pose(0.2, body=(0.17, 0.16), foot=(riser - r + 0.0005, 0.06)),
+            jump.NOT_CLEARED,
+        ),
+    }
+    geoms = [model.geom(n).id for n in ("front_foot", "nose", "rear")]
+    import mujoco
+
+    data = mujoco.MjData(model)
+    for name, (q, expected) in cases.items():
+        label, foot, _ = _native_label(model, q, 0.3, cfg.flip_pitch)
+        assert label == expected, name
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        foot_g, nose_g, rear_g = (data.geom_xpos[g][[0, 2]] for g in geoms)
+        np.testing.assert_allclose(foot_g, foot, atol=1e-9)
+        got = jump.classify(0.3, foot_g, np.stack([nose_g, rear_g]), riser, tread, cfg.flip_pitch)
+        assert int(got) == expected, name
+        # Any pitch beyond the threshold is a flip, wherever the foot ends.
+        assert int(jump.classify(1.5, foot_g, np.stack([nose_g, rear_g]), riser, tread, 1.2)) == 2
 
 
 @pytest.mark.slow
@@ -119,20 +187,6 @@ def test_peak_pitch_grows_with_the_shift_until_the_robot_flips(sweep):
     first_flip = int(np.flatnonzero(outcome == jump.FLIPPED)[0])
     assert first_flip >= 4
     assert np.all(np.diff(peak[: first_flip + 1]) > 0), peak
-
-
-def test_classify_on_constructed_end_states():
-    riser, tread, flip = 0.28, 0.12, 1.2
-    on_step, nose_up = jnp.array([0.35, 0.135]), jnp.array([0.3, 0.25])
-    assert jump.classify(0.7, on_step, nose_up, riser, tread, flip) == jump.SUCCESS
-    # The foot planted on the floor before the riser, or against the riser: did not clear.
-    floor, riser_face = jnp.array([0.26, 0.012]), jnp.array([0.27, 0.06])
-    assert jump.classify(0.2, floor, nose_up, riser, tread, flip) == jump.NOT_CLEARED
-    assert jump.classify(0.5, riser_face, nose_up, riser, tread, flip) == jump.NOT_CLEARED
-    # The foot on the tread but the torso's front below it (fell forward onto the step).
-    assert jump.classify(0.1, on_step, jnp.array([0.3, 0.1]), riser, tread, flip) == 1
-    # Any pitch beyond the threshold is a flip, wherever the foot ends.
-    assert jump.classify(1.5, on_step, nose_up, riser, tread, flip) == jump.FLIPPED
 
 
 def test_stance_puts_the_feet_on_the_floor_with_feet_at_rest():
@@ -260,19 +314,14 @@ def test_the_native_backend_jumps_as_mj_step_does_and_is_read_like_mjx():
         data.ctrl[:] = c
         mujoco.mj_step(mj_model, data)
         pitch.append(data.qpos[jump.Q_PITCH])
-    mujoco.mj_kinematics(mj_model, data)  # the state the last step starts from
-    foot = data.geom_xpos[mj_model.geom("front_foot").id][[0, 2]].copy()
-    nose = data.geom_xpos[mj_model.geom("nose").id][[0, 2]].copy()
+    before_last = data.qpos.copy()  # the state the last step starts from
     data.ctrl[:] = ctrl[-1]
     mujoco.mj_step(mj_model, data)
     pitch.append(data.qpos[jump.Q_PITCH])
     np.testing.assert_allclose(result.qpos[-1], data.qpos, atol=1e-9)
     np.testing.assert_allclose(result.peak, max(pitch), atol=1e-9)
+    expected, foot, nose = _native_label(mj_model, before_last, max(pitch), cfg.flip_pitch)
     np.testing.assert_allclose(result.foot, foot, atol=1e-9)
-    np.testing.assert_allclose(result.nose, nose, atol=1e-9)
-    g = mj_model.geom("step").id
-    riser = mj_model.geom_pos[g][0] - mj_model.geom_size[g][0]
-    tread = mj_model.geom_pos[g][2] + mj_model.geom_size[g][2]
-    expected = _outcome_by_hand(max(pitch), foot, nose, riser, tread, cfg.flip_pitch)
+    np.testing.assert_allclose(result.bumpers[0], nose, atol=1e-9)
     assert int(result.outcome) == expected
     assert quadruped.build(cfg).task is quadruped.native_task(cfg)  # backend picks the task

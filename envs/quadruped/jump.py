@@ -18,7 +18,16 @@ the torso centre b0 ahead of the hind foot and a control u:
     end    t_shift + t_jump       the outcome is read
 
 Outcome: FLIPPED when the pitch ever exceeds flip_pitch; otherwise SUCCESS when the front foot
-ends on the step's tread (past the riser, at tread height), else NOT_CLEARED.
+ends resting on the step's tread and the torso does not, else NOT_CLEARED. Resting is read from
+the geometry at the end (MJX's contact data holds every candidate pair, active or not):
+
+    foot on the tread   x_foot > riser  and  |z_foot - FOOT_R - tread| <= CONTACT_TOL
+    torso on the tread  for a bumper sphere (nose, rear) past the riser,
+                        z - BUMPER_R - tread <= CONTACT_TOL
+
+CONTACT_TOL (4 mm, a third of the foot's radius) covers the solver's resting penetration (at
+most 2.8 mm on the successes of a 2,280-jump survey on native MuJoCo); a foot hovering above
+the tread, or a torso resting its nose on the tread, is not a success.
 """
 
 from __future__ import annotations
@@ -31,6 +40,8 @@ import jax.numpy as jnp
 L = 0.09  # thigh and shin length (m), quadruped.xml
 HIP_X = 0.12  # hips at +-HIP_X from the torso centre (m)
 FOOT_R = 0.012  # foot sphere radius (m)
+BUMPER_R = 0.02  # radius of the torso's end spheres, nose and rear (m)
+CONTACT_TOL = 0.004  # a sphere within this of the tread surface rests on it (m)
 STANCE = 2 * HIP_X  # hind foot at x = 0, front foot at x = STANCE at the start (m)
 
 SUCCESS, NOT_CLEARED, FLIPPED = 0, 1, 2
@@ -125,14 +136,19 @@ def targets(script: Script, b0, u, times):
     return jax.vmap(at)(times)
 
 
-def classify(pitch_max, foot_end, nose_end, step_x, step_h, flip_pitch):
+def classify(pitch_max, foot_end, bumpers_end, step_x, step_h, flip_pitch):
     """Outcome of a jump: FLIPPED, SUCCESS or NOT_CLEARED (int32).
 
-    pitch_max: () the largest pitch reached; foot_end, nose_end: (2,) front foot centre and
-    torso front end at the end; step_x: riser position; step_h: tread height. Success: the front
-    foot stands on the tread and the front of the torso is above it."""
-    on_tread = (foot_end[0] > step_x) & (foot_end[1] > step_h + 0.5 * FOOT_R)
-    on_tread = on_tread & (nose_end[1] > step_h)
+    pitch_max: () the largest pitch reached; foot_end: (2,) front foot centre (x, z) at the
+    end; bumpers_end: (2, 2) the torso's nose and rear sphere centres at the end; step_x: the
+    riser's x; step_h: tread height. Success: the front foot rests on the tread (its centre past
+    the riser, its bottom within CONTACT_TOL of the tread surface) and neither end of the torso
+    does (module docstring)."""
+    foot_on = (foot_end[0] > step_x) & (jnp.abs(foot_end[1] - FOOT_R - step_h) <= CONTACT_TOL)
+    bumpers_end = jnp.asarray(bumpers_end)
+    torso_on = jnp.any(
+        (bumpers_end[:, 0] > step_x) & (bumpers_end[:, 1] - BUMPER_R - step_h <= CONTACT_TOL)
+    )
     return jnp.where(
-        pitch_max > flip_pitch, FLIPPED, jnp.where(on_tread, SUCCESS, NOT_CLEARED)
+        pitch_max > flip_pitch, FLIPPED, jnp.where(foot_on & ~torso_on, SUCCESS, NOT_CLEARED)
     ).astype(jnp.int32)

@@ -23,6 +23,7 @@ from pgsd_jax.interop.native import native_rollout
 
 XML = Path(__file__).with_name("quadruped.xml")
 BACKENDS = ("mjx", "native")
+LEG_JOINTS = ("hind_hip", "hind_knee", "front_hip", "front_knee")
 TREAD = 0.5  # depth of the step's tread (m); longer than the robot, so each jump starts on flat
 
 
@@ -73,8 +74,11 @@ class Config:
     """Front (hip, knee) targets of the push-off, rad."""
     tuck: tuple[float, float] = (2.0291, 2.0846)
     """Front (hip, knee) folded up, rad."""
-    reach: tuple[float, float] = (1.6509, 0.8074)
-    """Front (hip, knee) reaching onto the step, rad."""
+    reach: tuple[float, float] = (0.1747, 1.0401)
+    """Front (hip, knee) reaching onto the step, rad: the foot 10 cm ahead of and 12 cm below
+    the hip in the torso's frame (``jump.leg_ik((0.10, -0.12), +1)``), so that it comes down
+    on the tread. (The earlier (1.6509, 0.8074) held the foot 7.7 cm above the hip: its
+    "successes" were the torso's nose landing on the tread, the foot hovering.)"""
     servo_kp: float = 80.0
     """Position servo stiffness, N m / rad."""
     servo_kv: float = 1.5
@@ -153,7 +157,7 @@ class Params(NamedTuple):
     """model/data0: MJX model and blank data; script: the jump's timing and targets;
     times: (T,) physics step times of one trial; ranges: (2, 2) rows shift_range, speed_range;
     center, scale: (2,) feature centres and scales; step: (2,) riser x and tread height;
-    flip_pitch, pitch_target: (); ids: (3,) geom ids of front foot, nose, hind foot."""
+    flip_pitch, pitch_target: (); ids: (3,) geom ids of the front foot, the nose and the rear."""
 
     model: object
     data0: object
@@ -185,13 +189,14 @@ class Trial(NamedTuple):
 
 
 class Jump(NamedTuple):
-    """One simulated jump: outcome () int, peak pitch (), front foot and nose at the end (2,),
-    and the trajectory qpos (T, 7) when recorded (else None)."""
+    """One simulated jump: outcome () int, peak pitch (), the front foot (2,) and the torso's
+    nose and rear (2, 2) at the end, (x, z) each, and the trajectory qpos (T, 7) when recorded
+    (else None)."""
 
     outcome: jax.Array
     peak: jax.Array
     foot: jax.Array
-    nose: jax.Array
+    bumpers: jax.Array
     qpos: jax.Array | None
 
 
@@ -213,11 +218,12 @@ def simulate(params: Params, start, u, record: bool = False) -> Jump:
 
 
 def _judge(params: Params, peak, geom_xpos, traj) -> Jump:
-    foot_id, nose_id, _ = params.ids
-    foot, nose = geom_xpos[foot_id][::2], geom_xpos[nose_id][::2]
+    foot_id, nose_id, rear_id = params.ids
+    foot = geom_xpos[foot_id][::2]
+    bumpers = jnp.stack([geom_xpos[nose_id][::2], geom_xpos[rear_id][::2]])
     riser, tread = params.step[0], params.step[1]
-    outcome = jump.classify(peak, foot, nose, riser, tread, params.flip_pitch)
-    return Jump(outcome, peak, foot, nose, traj)
+    outcome = jump.classify(peak, foot, bumpers, riser, tread, params.flip_pitch)
+    return Jump(outcome, peak, foot, bumpers, traj)
 
 
 def simulate_native(params: Params, start, u, run, record: bool = False) -> Jump:
@@ -317,21 +323,29 @@ def native_task(cfg: Config) -> Task:
 
 
 def load_native(cfg: Config):
-    """The native MuJoCo model with the config's step, servos and solver settings."""
+    """The native MuJoCo model with the config's step, servos and solver settings, compiled
+    from the MJCF edited as a spec (``mujoco.MjSpec``), so that the quantities MuJoCo derives
+    at compile time follow the edits: resizing the step in a compiled model left its bounding
+    box (``geom_aabb``) at the MJCF's 8 cm, and native MuJoCo's collision pass then found no
+    contact on the top 4 cm of a 12 cm step (a foot or nose on the tread fell through it;
+    MJX, which does not read the box, did not)."""
 
-    model = mujoco.MjModel.from_xml_path(str(XML))
-    g = model.geom("step").id
+    spec = mujoco.MjSpec.from_file(str(XML))
+    step = spec.geom("step")
     riser = jump.STANCE + cfg.step_gap
-    model.geom_size[g] = [TREAD / 2, 0.15, cfg.step_height / 2]
-    model.geom_pos[g] = [riser + TREAD / 2, 0.0, cfg.step_height / 2]
-    model.actuator_gainprm[:, 0] = cfg.servo_kp
-    model.actuator_biasprm[:, 1] = -cfg.servo_kp
-    model.actuator_biasprm[:, 2] = -cfg.servo_kv
-    model.actuator_forcerange[:] = [-cfg.servo_force, cfg.servo_force]
-    model.dof_damping[3:] = cfg.joint_damping  # the 4 leg joints (the root joints have none)
-    model.opt.iterations = cfg.iterations
-    model.opt.ls_iterations = cfg.ls_iterations
-    return model
+    step.size = [TREAD / 2, 0.15, cfg.step_height / 2]
+    step.pos = [riser + TREAD / 2, 0.0, cfg.step_height / 2]
+    for actuator in spec.actuators:
+        actuator.gainprm[0] = cfg.servo_kp
+        actuator.biasprm[1] = -cfg.servo_kp
+        actuator.biasprm[2] = -cfg.servo_kv
+        actuator.forcerange = [-cfg.servo_force, cfg.servo_force]
+    for joint in spec.joints:
+        if joint.name in LEG_JOINTS:
+            joint.damping = [cfg.joint_damping, 0.0, 0.0]  # the linear coefficient
+    spec.option.iterations = cfg.iterations
+    spec.option.ls_iterations = cfg.ls_iterations
+    return spec.compile()
 
 
 def make_params(cfg: Config) -> Params:
@@ -341,7 +355,7 @@ def make_params(cfg: Config) -> Params:
     dt = float(native.opt.timestep)
     n = int(round((cfg.t_shift + cfg.t_jump) / dt))
     f = float_dtype()
-    ids = tuple(native.geom(name).id for name in ("front_foot", "nose", "hind_foot"))
+    ids = tuple(native.geom(name).id for name in ("front_foot", "nose", "rear"))
     return Params(
         model=model,
         data0=_mjx.mjx().make_data(model),

@@ -49,6 +49,15 @@ def resolve_config(args):
     return path, config.from_dict(raw)
 
 
+def check_out_dir(path, flag: str = "--out") -> Path:
+    """``path`` as an output directory (created later by the writer); ValueError naming the
+    flag when it exists and is not a directory."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{flag}: {path} is a file; expected a directory to write into")
+    return path
+
+
 def err(line: str) -> None:
     """One line on stderr."""
     print(line, file=sys.stderr, flush=True)

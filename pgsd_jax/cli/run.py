@@ -16,7 +16,13 @@ import jax
 import numpy as np
 
 from pgsd_jax import stats
-from pgsd_jax.cli.common import Progress, add_config_arguments, err, resolve_config
+from pgsd_jax.cli.common import (
+    Progress,
+    add_config_arguments,
+    check_out_dir,
+    err,
+    resolve_config,
+)
 from pgsd_jax.experiments import experiment, shard, tasks
 from pgsd_jax.plotting import curves
 
@@ -77,7 +83,7 @@ def run_mesh(devices: int | None):
 
 def run(args) -> int:
     path, cfg = resolve_config(args)
-    out = Path(args.out) if args.out else Path("runs") / path.stem
+    out = check_out_dir(args.out if args.out else Path("runs") / path.stem)
     start = time.perf_counter()
     # Native MuJoCo's callback already steps all seeds on every core, from one device.
     mesh = run_mesh(1 if cfg.native and args.devices is None else args.devices)

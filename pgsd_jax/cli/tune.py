@@ -3,7 +3,7 @@
 
     pgsd tune [CONFIG] --method M [--grid NAME=V1,V2] [--seeds 5] [--steps T] [--factors -3..3]
               [--extend 2] [--rule region] [--margin 1] [--worse-tol 0] [--validate 20]
-              [--seed S] [--set K=V] [--write]
+              [--seed S] [--set K=V] [--write] [--out DIR]
 
 Prints every cell, the choice and the tuning cost (cells x seeds x steps simulator steps, wall
 time).
@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import textwrap
 
-from pgsd_jax import estimators
-from pgsd_jax.cli.common import err, resolve_config
-from pgsd_jax.experiments import config, tune
+from pgsd_jax import estimators, files
+from pgsd_jax.cli.common import check_out_dir, err, resolve_config
+from pgsd_jax.experiments import config, provenance, tune
 
 
 def add_parser(sub) -> None:
@@ -75,6 +75,12 @@ def add_parser(sub) -> None:
         "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key"
     )
     p.add_argument("--write", action="store_true", help="write the choice into the config file")
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        help="write the whole grid to DIR/tune.json (every step size: per-seed mean and final "
+        "costs, stability; the choice, the rule, the cost, provenance), for `pgsd plot --tune`",
+    )
     p.set_defaults(handler=run)
 
 
@@ -100,6 +106,7 @@ def run(args) -> int:
             f"bracket anything), got {args.factors!r}"
         )
     tune.check_rule(args.rule, args.margin)
+    out = check_out_dir(args.out) if args.out else None
     grid = tune.parse_grid(args.grid)
     estimators.make(name, **(cfg.method[name].options | {k: v[0] for k, v in grid.items()}))
     seed = cfg.seed + tune.TUNE_SEED_OFFSET if args.seed is None else args.seed
@@ -146,6 +153,15 @@ def run(args) -> int:
         f"{c['sim_steps']:.4g} simulator steps, {c['wall_s']:.1f} s wall ({c['calls']} compiled "
         "calls, compiles included)"
     )
+    if out is not None:
+        record = {k: v for k, v in res.items() if k not in ("rows", "edges")}
+        record["edges"] = [
+            {"options": o, "stable_to": a, "unstable_at": b} for o, a, b in res["edges"]
+        ]
+        record["seeds"], record["seed"], record["steps"] = args.seeds, seed, cfg.steps
+        record["provenance"] = provenance.stamp(config=cfg.to_dict())
+        files.save_json(out / "tune.json", record)
+        print(f"wrote {out / 'tune.json'}")
     if args.write:
         command = f"pgsd tune {path} --method {name}" + "".join(f" --grid {g}" for g in args.grid)
         command += "".join(f" --set {item}" for item in args.set)  # e.g. the backend it ran on

@@ -22,10 +22,7 @@ entry) and they see the learners' noise.
 from __future__ import annotations
 
 import functools
-import platform
-import subprocess
 import time
-from importlib import metadata
 from pathlib import Path
 
 import jax
@@ -38,13 +35,8 @@ from pgsd_jax._checks import check_array
 from pgsd_jax.core import policy as policy_lib
 from pgsd_jax.core.problem import Problem, make_problem
 from pgsd_jax.core.rollout import rollout, sample_noise, trace_costs
-from pgsd_jax.experiments import shard
-from pgsd_jax.experiments.config import (
-    ExperimentConfig,
-    MethodConfig,
-    is_controller,
-    repo_root,
-)
+from pgsd_jax.experiments import provenance, shard
+from pgsd_jax.experiments.config import ExperimentConfig, MethodConfig, is_controller
 from pgsd_jax.learning import controllers
 from pgsd_jax.learning.learn import Result, finish, make_learner
 
@@ -397,38 +389,6 @@ def positions(problem: Problem, s):
     return np.asarray(_positions(problem, flat)).reshape(*s.shape[:-1], 2)
 
 
-def versions() -> dict:
-    out = {"python": platform.python_version()}
-    for pkg in ("pgsd-jax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "optax", "numpy", "scipy"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = None
-    return out
-
-
-def git_commit() -> str:
-    """HEAD of the checkout, with '+dirty' when the work tree has changes; 'unknown' outside."""
-    try:
-        root = repo_root()
-        head = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "HEAD"],
-            capture_output=True,
-            text=True,
-            check=True,
-            timeout=10,
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-        ).stdout.strip()
-        return head + ("+dirty" if dirty else "")
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
 def eval_steps(cfg: ExperimentConfig) -> int:
     """Steps of the evaluation run: the task config's ``eval_steps`` where it has one, else one
     pass of the task's path (``period``), else min(steps, 500)."""
@@ -561,8 +521,8 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, mesh=None, progress_f
     problem = build_problem(cfg)
     meta = {
         "config": cfg.to_dict(),
-        "versions": versions(),
-        "git_commit": git_commit(),
+        "versions": provenance.versions(),
+        "git_commit": provenance.git_commit(),
         "devices": [str(d) for d in (jax.devices() if mesh is None else mesh.devices.flat)],
         "wall_time_s": {},
         "diverged_seeds": {},

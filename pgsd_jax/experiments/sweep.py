@@ -57,7 +57,7 @@ from jax.experimental import multihost_utils
 import envs
 from pgsd_jax import estimators, files
 from pgsd_jax.core.problem import Problem
-from pgsd_jax.experiments import config, experiment, shard
+from pgsd_jax.experiments import config, experiment, provenance, shard
 from pgsd_jax.experiments import tune as tune_lib
 from pgsd_jax.experiments.config import ExperimentConfig, ProblemConfig
 from pgsd_jax.experiments.store import Store, config_hash, done_record
@@ -488,7 +488,7 @@ def run(
         mesh = mesh or shard.seed_mesh()
     summary = Summary(total=len(sweep.cells), skipped=int(finished.sum()))
     bar = progress if (progress is not None and rank == 0) else _Silent()
-    stamp = {"versions": experiment.versions(), "git_commit": experiment.git_commit()}
+    stamp = {"versions": provenance.versions(), "git_commit": provenance.git_commit()}
     in_flight = None
     try:
         for j, (cell, writes) in enumerate(mine):

@@ -48,6 +48,7 @@ import itertools
 import re
 import time
 import tomllib
+import warnings
 from pathlib import Path
 
 import jax
@@ -103,6 +104,39 @@ def scores(cost, diverged, reference=None, worse_tol: float = 0.0):
     with np.errstate(invalid="ignore"):
         score = np.where(n_bad > 0, np.inf, cost.mean(axis=(1, 2)))
     return score, n_bad
+
+
+FINAL_FRACTION = 0.1
+"""A seed's final cost: its mean one-step cost over the last tenth of the run."""
+
+
+def seed_costs(cost, diverged, worse_tol: float = 0.0) -> list[dict]:
+    """Per step size (A,), the seeds' numbers: {"mean": (S,) mean one-step cost over the run,
+    "final": (S,) over its last FINAL_FRACTION, "unstable": (S,) bool, as :func:`scores` counts
+    them against row 0 (alpha = 0)}; NaN (a diverged seed) as None, for JSON.
+
+    cost: (A, S, T) with alpha = 0 in row 0; diverged: (A, S)."""
+    cost = np.asarray(cost, np.float64)
+    tail = max(1, int(round(cost.shape[2] * FINAL_FRACTION)))
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a diverged seed's all-NaN tail
+        mean, final = cost.mean(axis=2), np.nanmean(cost[:, :, -tail:], axis=2)
+        worse = mean > (1.0 + worse_tol) * mean[0]
+    unstable = np.asarray(diverged, bool) | worse
+    unstable[0] = np.asarray(diverged, bool)[0]
+    return [
+        {
+            "mean": [_finite(v) for v in mean[a]],
+            "final": [_finite(v) for v in np.where(np.asarray(diverged)[a], np.nan, final[a])],
+            "unstable": [bool(v) for v in unstable[a]],
+        }
+        for a in range(cost.shape[0])
+    ]
+
+
+def _finite(v) -> float | None:
+    v = float(v)
+    return v if np.isfinite(v) else None
 
 
 def parse_grid(items) -> dict[str, list]:
@@ -298,7 +332,7 @@ def tune(
     keys = jax.random.split(jax.random.PRNGKey(seed), seeds)
     width = len(factors)
     fine = np.asarray([(i - (width - 1) / 2) / 4 for i in range(width)])  # quarter octaves
-    rows, best_rows, edges = [], [], []
+    rows, best_rows, edges, grid_cells = [], [], [], []
     names = list(grid)
     begin, cells, calls = time.perf_counter(), 0, 0
     for combo in itertools.product(*(grid[k] for k in names)):
@@ -306,8 +340,10 @@ def tune(
         start = time.perf_counter()
         run = grid_learner(problem, method, options, n_updates)
         tried: dict[float, tuple] = {}
+        per_seed: dict[float, dict] = {}
+        reference: dict = {}
 
-        def evaluate(exps, run=run, tried=tried):
+        def evaluate(exps, run=run, tried=tried, per_seed=per_seed, reference=reference):
             nonlocal cells, calls
             exps = [float(e) for e in exps]
             alphas = method.alpha * 2.0 ** np.asarray(exps, np.float64)
@@ -315,8 +351,11 @@ def tune(
             cost, bad = jax.device_get(run(jnp.asarray(np.r_[0.0, alphas]), keys))
             score, n_bad = scores(cost[1:], bad[1:], cost[0], worse_tol)
             cells, calls = cells + len(exps), calls + 1
-            for e, a, sc, bad in zip(exps, alphas, score, n_bad, strict=True):
+            seeds_of = seed_costs(cost, bad, worse_tol)
+            reference.setdefault("seeds", seeds_of[0])
+            for i, (e, a, sc, bad) in enumerate(zip(exps, alphas, score, n_bad, strict=True)):
                 tried.setdefault(e, (float(a), float(sc), int(bad)))
+                per_seed.setdefault(e, seeds_of[i + 1])
 
         evaluate(factors)
         # the best stable cell so far: anywhere for "region", else below the first divergence
@@ -342,6 +381,17 @@ def tune(
             best = pick(tried, rule, margin)
         for j in sorted(tried):
             rows.append(tried[j][:1] + (options,) + tried[j][1:] + (j == best,))
+        grid_cells.append(
+            {
+                "options": options,
+                "reference": reference["seeds"],
+                "cells": [
+                    {"alpha": tried[j][0], "exponent": j, "score": _finite(tried[j][1]),
+                     "unstable": tried[j][2], **per_seed[j]}
+                    for j in sorted(tried)
+                ],
+            }
+        )  # fmt: skip
         stable, first_bad = _edge(tried, rule, best)
         edges.append(
             (
@@ -377,11 +427,16 @@ def tune(
         "wall_s": time.perf_counter() - begin,
         "calls": calls + len(checks),
     }
+    for setting in grid_cells:
+        for cell in setting["cells"]:
+            cell["chosen"] = setting["options"] == options and cell["alpha"] == alpha
     return {
+        "method": name,
         "alpha": alpha,
         "options": options,
         "score": score,
         "rows": rows,
+        "cells": grid_cells,
         "edges": edges,
         "grid": grid,
         "rule": rule,
