@@ -4,7 +4,7 @@ own plots from a finished run), ``load_native(config)`` and ``native_bridge(conf
 MuJoCo; see :mod:`pgsd_jax.interop.native`).
 
     envs.names()                      # ['arm', 'car', 'linear', 'quadruped', ...]
-    envs.load("arm")                  # the module envs.arm
+    envs.load("arm")                  # the module pgsd_jax.envs.arm
     envs.register("mine", my_module)  # or a dotted path: envs.register("mine", "pkg.task")
 
 Only the experiments layer (configs, sweeps, the CLI) looks tasks up by name; a task itself takes
@@ -17,11 +17,11 @@ import importlib
 from types import ModuleType
 
 _BUILT_IN = {
-    "arm": "envs.arm",
-    "car": "envs.car",
-    "linear": "envs.linear",
-    "mjcf": "envs.mjcf",
-    "quadruped": "envs.quadruped",
+    "arm": "pgsd_jax.envs.arm",
+    "car": "pgsd_jax.envs.car",
+    "linear": "pgsd_jax.envs.linear",
+    "mjcf": "pgsd_jax.envs.mjcf",
+    "quadruped": "pgsd_jax.envs.quadruped",
 }
 _added: dict[str, ModuleType | str] = {}
 

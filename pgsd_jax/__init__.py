@@ -8,12 +8,9 @@ The library in layers, each importing only from those before it (``lint-imports`
     learning/      the online learner (one jitted scan, vmapped over seeds), LQR, controllers
     analysis/      Theorem 1, same-trace comparisons, suggest-S, robustness to S
     interop/       trace API and ask/tell for your own system, native MuJoCo, Gymnasium, brax
-    envs           (top-level package) the tasks: arm, car, quadruped, linear; envs.register()
+    envs/          the tasks: arm, car, quadruped, linear, any MJCF; pgsd_jax.envs.register()
     experiments/   configs and validation, running, tuning, sweeps, the store, sharding
     cli/           the ``pgsd`` command (the only layer that prints)
-
-The other top-level modules (``costs.py``, ``learn.py``, ...) are deprecated aliases of the 0.1
-module paths (:mod:`pgsd_jax._deprecated`), removed in 0.3.
 """
 
 from importlib import metadata as _metadata

@@ -34,7 +34,7 @@ Each section prints its measurements and the ratios its issue targets. Sections:
           learner's time per step as a ratio to PGSD's (at 20 seeds, on native C with its
           finite-difference Jacobians, then on MJX); then a hinge chain's
           vmapped MJX step at depths 2-10 with and without --xla_cpu_use_fusion_emitters=false
-          (envs._mjx: why deep trees get that flag).
+          (pgsd_jax.envs._mjx: why deep trees get that flag).
     emitters  per paper task (arm, car, quadruped), each learner of its config at the bench
           sizes, in fresh processes with and without --xla_cpu_use_fusion_emitters=false
           (XLA CPU's older emitters), alternated (default, flag, then flag, default; --rounds):
@@ -96,8 +96,7 @@ def section_arm(args) -> None:
     import dataclasses
 
     import jax
-
-    import envs.arm as arm
+    import pgsd_jax.envs.arm as arm
 
     cfg = config.load(config.default_config_path())
     problem = experiment.build_problem(cfg)
@@ -155,7 +154,7 @@ def section_arm(args) -> None:
 def section_car(args) -> None:
     import os
 
-    import envs.car as car
+    import pgsd_jax.envs.car as car
 
     path = config.repo_root() / "configs" / "car.toml"
     cfg = config.load(path)
@@ -209,10 +208,9 @@ def section_quadruped(args) -> None:
     import jax.numpy as jnp
     import mujoco
     import numpy as np
+    import pgsd_jax.envs.quadruped as quadruped
     from mujoco import rollout
-
-    import envs.quadruped as quadruped
-    from envs.quadruped import jump
+    from pgsd_jax.envs.quadruped import jump
 
     path = config.repo_root() / "configs" / "quadruped.toml"
     cfg = config.load(path)
@@ -431,8 +429,8 @@ def _profile_task(name: str) -> str:
 
     import jax
     import jax.numpy as jnp
+    import pgsd_jax.envs.arm as arm
 
-    import envs.arm as arm
     from pgsd_jax.core.rollout import rollout
     from pgsd_jax.interop import native
     from pgsd_jax.learning.learn import window_keys
@@ -533,8 +531,9 @@ def _child(argv: list[str], flags: tuple[str, ...] = ()) -> str:
 
 
 def section_mjcf(args) -> None:
-    import envs.mjcf as mjcf
-    from envs import _mjx
+    import pgsd_jax.envs.mjcf as mjcf
+    from pgsd_jax.envs import _mjx
+
     from pgsd_jax.experiments import tasks
 
     print("== mjcf (the generic task; learners on one device per core, seeds sharded) ==")
@@ -553,7 +552,7 @@ def section_mjcf(args) -> None:
 
 def section_mjcf_model(args) -> None:
     """One MJCF config (``--model``), in the process section_mjcf starts for it."""
-    import envs.mjcf as mjcf
+    import pgsd_jax.envs.mjcf as mjcf
 
     cfg = config.load(config.repo_root() / "configs" / f"{args.model}.toml")
     mesh = _mesh()
@@ -594,8 +593,7 @@ def section_mjcf_chain(args) -> None:
     """ms per vmapped (20) MJX step of a hinge chain at each CHAIN_DEPTHS, one per line."""
     import jax
     import mujoco
-
-    from envs import _mjx
+    from pgsd_jax.envs import _mjx
 
     mjx = _mjx.mjx()
     for n in CHAIN_DEPTHS:
@@ -632,7 +630,7 @@ EMITTER_RUNS = {  # task: (config, ((seeds, steps), ...)); the learners are the 
 def section_emitters(args) -> None:
     """Each task's learners with and without NO_FUSION_EMITTERS, each run in a fresh process
     (an XLA flag precedes jax's start), alternated so that the machine's drift falls on both."""
-    from envs import _mjx
+    from pgsd_jax.envs import _mjx
 
     flag = (_mjx.NO_FUSION_EMITTERS,)
     print(f"== emitters (one process per run; learners sharded as under `pgsd run`; {flag[0]}) ==")

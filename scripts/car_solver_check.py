@@ -16,8 +16,7 @@ import dataclasses
 
 import mujoco
 import numpy as np
-
-import envs.car as car
+import pgsd_jax.envs.car as car
 
 
 def drive(cfg: car.Config, iterations: int, ls_iterations: int, tolerance: float,

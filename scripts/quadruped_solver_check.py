@@ -13,9 +13,8 @@ import dataclasses
 import sys
 
 import numpy as np
-
-import envs.quadruped as quadruped
-from envs.quadruped.plots import replay_native
+import pgsd_jax.envs.quadruped as quadruped
+from pgsd_jax.envs.quadruped.plots import replay_native
 
 
 def main() -> None:

@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-import envs
+from pgsd_jax import envs
 from pgsd_jax.cli.sweep import Bar
 from pgsd_jax.experiments import runtime, sweep
 from pgsd_jax.experiments import sweep_report as report

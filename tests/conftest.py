@@ -63,7 +63,7 @@ if CACHE:
 
 @pytest.fixture(scope="session")
 def arm_problem():
-    import envs.arm as arm
+    import pgsd_jax.envs.arm as arm
 
     return arm.build(arm.Config())
 
@@ -73,14 +73,14 @@ def arm_jax_problem():
     """The arm written in JAX (envs/arm/fast.py, env.backend = "jax"): the MJX arm's dynamics to
     1e-5 (tests/test_arm.py checks it) at a fraction of the compile time, for tests whose subject
     is not the physics backend."""
-    import envs.arm as arm
+    import pgsd_jax.envs.arm as arm
 
     return arm.build(arm.Config(backend="jax"))
 
 
 @pytest.fixture(scope="session")
 def linear_problem():
-    import envs.linear as linear
+    import pgsd_jax.envs.linear as linear
 
     return linear.build(linear.Config())
 
@@ -167,7 +167,8 @@ def arm_cli_run():
 def arm_pgsd_run(arm_problem, backend: str = "mjx"):
     """PGSD on ``arm_problem`` (the arm on ``backend``) with configs/arm.toml's step size:
     ARM_SEEDS seeds, ARM_STEPS steps. Returns (cfg, problem, Result as numpy arrays)."""
-    import envs.arm as arm
+    import pgsd_jax.envs.arm as arm
+
     from pgsd_jax.experiments import config, experiment
 
     raw = config.load_raw(config.default_config_path())

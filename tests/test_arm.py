@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+import pgsd_jax.envs.arm as arm
 import pytest
 from conftest import (
     ARM_CLI_BACKEND,
@@ -19,7 +20,6 @@ from conftest import (
     start_arm_cli,
 )
 
-import envs.arm as arm
 from pgsd_jax import files
 from pgsd_jax.experiments import experiment
 

@@ -31,7 +31,7 @@ def test_the_default_config_is_the_arm_file_and_equals_the_built_in_defaults():
     cfg = config.load(config.default_config_path())
     assert cfg.task == "arm" and cfg.seeds == 20 and cfg.steps == 2000
     assert cfg.methods == ("pgsd", "exact")
-    import envs.arm as arm
+    import pgsd_jax.envs.arm as arm
 
     # Every [env] value written in the file is the dataclass default (no drift between them).
     assert cfg.env == arm.Config()
@@ -163,7 +163,7 @@ def _env_field_cases():
     fixed-length tuple, a list of the wrong length (a ragged matrix for a bare ``tuple``)."""
     import typing
 
-    import envs
+    from pgsd_jax import envs
 
     cases = []
     for task, path in TASK_CONFIGS.items():

@@ -83,7 +83,7 @@ def _check(problem, steps_before: int, key: int, modes=("per_step", "replay"), f
 
 
 def test_exact_gradient_matches_finite_differences_on_the_linear_system():
-    import envs.linear as linear
+    import pgsd_jax.envs.linear as linear
 
     with jax.enable_x64(True):
         problem = linear.build(linear.Config())
@@ -96,7 +96,7 @@ def test_exact_gradient_matches_finite_differences_on_the_linear_system():
 
 @pytest.mark.slow
 def test_exact_gradient_matches_finite_differences_through_the_mjx_arm():
-    import envs.arm as arm
+    import pgsd_jax.envs.arm as arm
 
     with jax.enable_x64(True):
         problem = arm.build(arm.Config())

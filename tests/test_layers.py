@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import ast
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 
@@ -53,7 +54,7 @@ def _function_imports(path: Path) -> list[tuple[int, str]]:
 
 def test_imports_inside_functions_say_why():
     unexplained = []
-    for package in ("pgsd_jax", "envs"):
+    for package in ("pgsd_jax", "envs"):  # envs/ is installed as pgsd_jax.envs
         for path in sorted((ROOT / package).rglob("*.py")):
             lines = path.read_text().splitlines()
             for lineno, text in _function_imports(path):
@@ -76,7 +77,8 @@ def _import_everything(directory):
     # No side effects at import: no matplotlib backend forced, no JAX backend initialised.
     code = (
         "import matplotlib, sys; before = matplotlib.get_backend.__module__;"
-        "import pgsd_jax, pgsd_jax.cli, envs.arm, envs.car, envs.quadruped, envs.linear;"
+        "import pgsd_jax, pgsd_jax.cli, pgsd_jax.envs.arm, pgsd_jax.envs.car;"
+        "import pgsd_jax.envs.quadruped, pgsd_jax.envs.linear;"
         "from pgsd_jax.experiments import experiment, sweep, tune;"
         "from jax._src import xla_bridge;"
         "assert not xla_bridge.backends_are_initialized(), 'a JAX backend was created';"
@@ -91,3 +93,16 @@ def _import_everything(directory):
 def test_importing_the_library_sets_no_backend_and_creates_no_device():
     (run,) = JOBS.result("import side effects", _import_everything)
     assert run.returncode == 0, run.stderr[-3000:]
+
+
+def test_the_tasks_install_inside_the_package_namespace(tmp_path):
+    """Outside the repository (no envs/ folder on sys.path) the tasks are pgsd_jax.envs and
+    nothing installs a top-level `envs` that would collide with another distribution's."""
+    code = (
+        "import importlib.util, pgsd_jax.envs.arm as arm;"
+        "assert importlib.util.find_spec('envs') is None, 'a top-level envs is importable';"
+        "print(arm.__name__)"
+    )
+    run = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.split()[-1] == "pgsd_jax.envs.arm"

@@ -9,11 +9,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import pgsd_jax.envs.arm as arm
+import pgsd_jax.envs.mjcf as mjcf
 import pytest
+from pgsd_jax.envs import _mjx
 
-import envs.arm as arm
-import envs.mjcf as mjcf
-from envs import _mjx
 from pgsd_jax import cli, make_estimator, make_learner
 from pgsd_jax.core.rollout import replay_cost, rollout
 from pgsd_jax.estimators.exact import exact_gradient
@@ -173,8 +173,8 @@ def test_relative_paths_in_a_config_are_relative_to_its_folder(tmp_path, monkeyp
     with pytest.raises(ValueError, match="env.xml: no such file 'model.xml'"):
         experiment_config.load("robot/exp.toml", ("env.xml=model.xml",))
     # PKG:REL paths stay as they are
-    cfg = experiment_config.load("robot/exp.toml", ('env.xml="envs:arm/arm.xml"',))
-    assert cfg.env.xml == "envs:arm/arm.xml"
+    cfg = experiment_config.load("robot/exp.toml", ('env.xml="pgsd_jax.envs:arm/arm.xml"',))
+    assert cfg.env.xml == "pgsd_jax.envs:arm/arm.xml"
     # A sweep: its base config's paths relative to that config, axis paths to the sweep's folder
     (folder / "other").mkdir()
     _write(folder / "other", THREE.replace('<position name="p1" joint="j1" kp="5"/>', ""))
@@ -252,7 +252,7 @@ def _arm_through_mjcf(tmp_path, **changes):
     q = arm.inverse_kinematics(arm.hand_path(acfg, np.arange(P) / P)).T  # (P, 2) float64
     np.save(tmp_path / "arm_q.npy", q)
     cfg = mjcf.Config(
-        xml="envs:arm/arm.xml",
+        xml="pgsd_jax.envs:arm/arm.xml",
         reference=str(tmp_path / "arm_q.npy"),
         feature_scale=acfg.feature_scale,
         constant_feature=False,

@@ -13,10 +13,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import pgsd_jax.envs.arm as arm
 import pytest
 from conftest import JOBS, background
 
-import envs.arm as arm
 from pgsd_jax import estimators
 from pgsd_jax.core import mjx_model
 from pgsd_jax.core.rollout import rollout
@@ -216,7 +216,7 @@ def traced_window(est, problem):
 
 
 def test_linearized_needs_full_state():
-    import envs.car as car
+    import pgsd_jax.envs.car as car
 
     problem = car.build(car.Config())
     est = estimators.make("model", kind="linearized")
@@ -318,8 +318,8 @@ def test_a_model_the_task_ships_is_differentiated_by_name(linear_case, arm_probl
 
 
 def test_car_bicycle_step_closed_form():
-    from envs.car import bicycle
-    from envs.car.pose import car_pose
+    from pgsd_jax.envs.car import bicycle
+    from pgsd_jax.envs.car.pose import car_pose
 
     c = bicycle.CONSTANTS
     psi, v, dt = 0.7, 1.8, 0.02

@@ -14,11 +14,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import pgsd_jax.envs.linear as linear
 import pytest
 from conftest import algorithm1_gradient, random_trace
 from jax.flatten_util import ravel_pytree
 
-import envs.linear as linear
 from pgsd_jax import estimators
 from pgsd_jax.core import costs
 from pgsd_jax.core import policy as P

@@ -9,10 +9,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import pgsd_jax.envs.quadruped as quadruped
 import pytest
+from pgsd_jax.envs.quadruped import jump, report
 
-import envs.quadruped as quadruped
-from envs.quadruped import jump, report
 from pgsd_jax import estimators
 from pgsd_jax.core import costs
 from pgsd_jax.core.rollout import Trace

@@ -4,21 +4,18 @@
 from __future__ import annotations
 
 import importlib
-import warnings
+import importlib.util
 
 import jax
 import numpy as np
+import pgsd_jax.envs.linear as linear
 import pytest
 
-import envs
-import envs.linear as linear
 import pgsd_jax
-from pgsd_jax import estimators
+from pgsd_jax import envs, estimators
 from pgsd_jax.core.rollout import rollout
 from pgsd_jax.estimators import pgsd as pgsd_module
 from pgsd_jax.experiments import config, experiment
-from pgsd_jax.interop import brax_env as new_brax_env
-from pgsd_jax.learning import learn as new_learn
 
 
 def test_a_registered_estimator_is_built_by_name_with_checked_options(linear_problem):
@@ -88,7 +85,7 @@ def test_a_registered_task_is_loaded_by_name_and_checked():
         assert envs.load("linear_copy_test") is linear
         cfg = config.from_dict({"task": "linear_copy_test", "methods": ["lqr"]})
         assert cfg.env == linear.Config()
-        envs.register("dotted_test", "envs.linear")  # imported on first load
+        envs.register("dotted_test", "pgsd_jax.envs.linear")  # imported on first load
         assert envs.load("dotted_test") is linear
     finally:
         envs._added.pop("linear_copy_test", None)
@@ -102,23 +99,15 @@ def test_a_registered_task_is_loaded_by_name_and_checked():
 
 
 @pytest.mark.parametrize(
-    ("old", "name", "new"),
-    [
-        ("pgsd_jax.learn", "init_state", new_learn.init_state),
-        ("pgsd_jax.brax_env", "make_env", new_brax_env.make_env),
-        ("pgsd_jax.costs", "quadratic", pgsd_jax.costs.quadratic),
-    ],
+    "old", ["pgsd_jax.learn", "pgsd_jax.brax_env", "pgsd_jax.costs", "pgsd_jax.native", "envs"]
 )
-def test_old_module_paths_forward_with_a_deprecation_warning(old, name, new):
-    module = importlib.import_module(old)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        assert getattr(module, name) is new
-    assert any(
-        issubclass(w.category, DeprecationWarning) and "moved to" in str(w.message) for w in caught
-    )
-    with pytest.raises(AttributeError):
-        module.__no_such_name__  # noqa: B018
+def test_the_old_module_paths_are_gone(old):
+    """The 0.1 aliases went in 0.3 (CHANGELOG.md), and the tasks are pgsd_jax.envs, not a
+    top-level envs (outside the repository: tests/test_layers.py)."""
+    if old == "envs" and importlib.util.find_spec("envs") is not None:
+        pytest.skip("the repository root is on sys.path: its envs/ folder is importable here")
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module(old)
 
 
 def test_the_public_face_lists_what_it_exports():

@@ -26,9 +26,9 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from pgsd_jax.envs import _mjx
+from pgsd_jax.envs.arm import fast
 
-from envs import _mjx
-from envs.arm import fast
 from pgsd_jax._checks import check_positive, float_dtype
 from pgsd_jax.core import costs
 from pgsd_jax.core.policy import pd_theta

@@ -34,10 +34,10 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from pgsd_jax.envs import _mjx
+from pgsd_jax.envs.mjcf import model as mjcf_model
+from pgsd_jax.envs.mjcf.model import load_mujoco, resolve, structural_S, structure
 
-from envs import _mjx
-from envs.mjcf import model as mjcf_model
-from envs.mjcf.model import load_mujoco, resolve, structural_S, structure
 from pgsd_jax._checks import check_positive, float_dtype
 from pgsd_jax.core import costs
 from pgsd_jax.core.problem import Problem, Task, make_problem

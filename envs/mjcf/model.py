@@ -161,7 +161,7 @@ def joint_inertia(mj_model, qpos: np.ndarray, st: Structure) -> np.ndarray:
 
 
 def spectral_derivatives(q: np.ndarray, dt: float):
-    """(dq, ddq) of a periodic sampled path q (P, nj) at step dt, by FFT (as envs.arm)."""
+    """(dq, ddq) of a periodic sampled path q (P, nj) at step dt, by FFT (as pgsd_jax.envs.arm)."""
     P = q.shape[0]
     omega = 2 * np.pi * np.fft.rfftfreq(P, d=dt)
     Qf = np.fft.rfft(q, axis=0)

@@ -31,8 +31,8 @@ sign(e) dp/du phi (the l1 error of the failed jumps, through the contact simulat
 
 from pathlib import Path
 
-from envs.quadruped import report, survey
-from envs.quadruped.task import (
+from pgsd_jax.envs.quadruped import report, survey
+from pgsd_jax.envs.quadruped.task import (
     BACKENDS,
     TASK,
     TREAD,
@@ -52,6 +52,7 @@ from envs.quadruped.task import (
     simulate_native,
     start_features,
 )
+
 from pgsd_jax import files
 
 __all__ = [

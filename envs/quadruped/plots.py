@@ -13,9 +13,9 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import mujoco
 import numpy as np
+from pgsd_jax.envs.quadruped import jump
+from pgsd_jax.envs.quadruped import task as quadruped
 
-from envs.quadruped import jump
-from envs.quadruped import task as quadruped
 from pgsd_jax import stats
 
 BIN = 10

@@ -23,9 +23,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from pgsd_jax.envs.quadruped import jump, plots
+from pgsd_jax.envs.quadruped import survey as sv
 
-from envs.quadruped import jump, plots
-from envs.quadruped import survey as sv
 from pgsd_jax import files, stats
 
 WINDOW = 20

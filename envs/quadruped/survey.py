@@ -18,8 +18,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+from pgsd_jax.envs.quadruped import task as quadruped
 
-from envs.quadruped import task as quadruped
 from pgsd_jax import files
 
 

@@ -13,9 +13,9 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from pgsd_jax.envs import _mjx
+from pgsd_jax.envs.quadruped import jump
 
-from envs import _mjx
-from envs.quadruped import jump
 from pgsd_jax._checks import check_positive, float_dtype
 from pgsd_jax.core import costs
 from pgsd_jax.core.problem import Problem, Task, make_problem

@@ -31,8 +31,7 @@ from typing import Any
 
 import optax
 
-import envs
-from pgsd_jax import estimators, files
+from pgsd_jax import envs, estimators, files
 from pgsd_jax._checks import check_fields, check_finite, check_positive, check_type
 from pgsd_jax.core import policy as policy_lib
 from pgsd_jax.learning import controllers

@@ -29,8 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import envs
-from pgsd_jax import estimators, files
+from pgsd_jax import envs, estimators, files
 from pgsd_jax._checks import check_array
 from pgsd_jax.core import policy as policy_lib
 from pgsd_jax.core.problem import Problem, make_problem

@@ -23,8 +23,7 @@ import time
 import jax
 import numpy as np
 
-import envs
-from pgsd_jax import stats
+from pgsd_jax import envs, stats
 from pgsd_jax.analysis import compare as compare_lib
 from pgsd_jax.analysis import suggest_s as lib
 from pgsd_jax.analysis import theorem1

@@ -54,8 +54,7 @@ import jax
 import numpy as np
 from jax.experimental import multihost_utils
 
-import envs
-from pgsd_jax import estimators, files
+from pgsd_jax import envs, estimators, files
 from pgsd_jax.core.problem import Problem
 from pgsd_jax.experiments import config, experiment, provenance, shard
 from pgsd_jax.experiments import tune as tune_lib

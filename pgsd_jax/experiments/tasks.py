@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import functools
 
-import envs
+from pgsd_jax import envs
 from pgsd_jax.interop import brax_env as brax_lib
 from pgsd_jax.interop.native import QPOS_QVEL
 

@@ -40,7 +40,7 @@ OBSERVATIONS = ("features", "state")
 @functools.cache
 def brax_modules():
     """(brax.envs, brax.envs.base). brax imports MJX, which prints "Failed to import warp";
-    swallow it as envs._mjx does."""
+    swallow it as pgsd_jax.envs._mjx does."""
     with contextlib.redirect_stdout(io.StringIO()):
         # deferred import: brax is an optional dependency (the [peers] extra)
         import brax.envs as brax_envs

@@ -1,0 +1,79 @@
+"""The ``pgsd`` command: one module per subcommand, each with ``add_parser(sub)`` and
+``run(args)``. The CLI is imported by nothing else in the package; it is the only layer that
+prints or picks a matplotlib backend (Agg, unless ``MPLBACKEND`` names one).
+
+    pgsd run [CONFIG] ...          learn with each method of a config        (cli/run.py)
+    pgsd tune CONFIG --method M    step sizes by a grid procedure             (cli/tune.py)
+    pgsd compare [CONFIG] ...      every estimator against the exact gradient (cli/compare.py)
+    pgsd suggest-s [CONFIG] ...    a sign matrix from Jacobians or probes     (cli/suggest_s.py)
+    pgsd sweep SWEEP.toml ...      grids of cells into a resumable store      (cli/sweep.py)
+    pgsd table DIR, pgsd plot DIR  a store's summary table and curves         (cli/table.py,
+    plot.py)
+
+Bad input is reported as ``pgsd: error: <field>: expected ..., got ...`` with exit status 2
+before anything is compiled.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+import matplotlib
+
+from pgsd_jax.cli import compare, plot, run, suggest_s, sweep, table, tune
+from pgsd_jax.cli.common import resolve_config
+from pgsd_jax.experiments import runtime, tasks
+from pgsd_jax.experiments import sweep as sweep_lib
+
+COMMANDS = (run, tune, compare, suggest_s, sweep, table, plot)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``pgsd`` argument parser with every subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="pgsd", description="Policy search via the signed derivative (Kolter & Ng, 2009)."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    for command in COMMANDS:
+        command.add_parser(sub)
+    return parser
+
+
+def task_xla_flags(args) -> tuple[str, ...]:
+    """The XLA flags the command's tasks ask for (:func:`pgsd_jax.experiments.tasks.xla_flags`),
+    read from its config or sweep before JAX starts. Reads files and MuJoCo models only; a
+    config that does not load asks for none (the command itself then reports the error)."""
+    try:
+        if hasattr(args, "config"):
+            _, cfg = resolve_config(args)
+            return tasks.xla_flags(cfg.task, cfg.env)
+        if hasattr(args, "sweep"):
+            cells = sweep_lib.load(args.sweep, tuple(args.set)).cells
+            flags = (tasks.xla_flags(c.config.task, c.config.env) for c in cells)
+            return tuple(dict.fromkeys(f for fs in flags for f in fs))
+    except ValueError:
+        pass
+    return ()
+
+
+def main(argv=None, configure: bool = False) -> int:
+    """Parse ``argv`` and run its command. ``configure`` (the console command) first sets the
+    process-wide JAX settings of :mod:`pgsd_jax.experiments.runtime`: one host device per core
+    (or ``--devices``) and the persistent compilation cache."""
+    args = build_parser().parse_args(argv)
+    if "MPLBACKEND" not in os.environ:
+        matplotlib.use("Agg")  # figures go to files; a user's MPLBACKEND is honoured
+    try:
+        if configure:
+            runtime.setup(getattr(args, "devices", None), xla_flags=task_xla_flags(args))
+        return args.handler(args)
+    except ValueError as error:
+        print(f"pgsd: error: {error}", file=sys.stderr)
+        return 2
+
+
+def console() -> None:
+    """The ``pgsd`` console command (and ``python -m pgsd_jax.cli``)."""
+    sys.exit(main(configure=True))

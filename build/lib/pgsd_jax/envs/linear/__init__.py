@@ -1,0 +1,141 @@
+"""A small linear system: s_{t+1} = A s_t + B (u_t + w_t). Fast to compile, known in closed form.
+
+It keeps unit tests quick and is where claims can be checked exactly: its Jacobians are
+products of A and B, LQR solves it in closed form, and with A = I and state-free features its
+closed-loop Jacobians d s_t'/d u_t are exactly B for every t' > t (the paper's Theorem 1 with
+E = 0 when B = D S).
+
+    state s = the n numbers of x; reference s*_t = amplitude * sin(2 pi t / period + 2 pi i / n)
+    features "tracking": (s - s*_t, s*_t, 1)               k = 2n + 1
+             "time":     (sin 2 pi t/P, cos 2 pi t/P, 1)   k = 3 (open loop: no state feedback)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pgsd_jax._checks import check_positive, float_dtype
+from pgsd_jax.core import costs
+from pgsd_jax.core.problem import Problem, Task, make_problem
+
+FEATURES = ("tracking", "time")
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """The linear system's settings (the [env] table)."""
+
+    A: tuple = ((0.95, 0.05), (0.0, 0.95))
+    """State matrix, (n, n)."""
+    B: tuple = ((0.1, 0.01), (0.02, 0.1))
+    """Control matrix, (n, m)."""
+    features: str = "tracking"
+    """'tracking' (deviation, reference, constant) or 'time' (open-loop sin, cos, constant)."""
+    period: int = 100
+    """Steps per period of the reference."""
+    amplitude: float = 1.0
+    """Amplitude of the sinusoidal reference."""
+    noise_std: float = 0.05
+    """Standard deviation of the noise on each control."""
+    gain: float = 1.0
+    """Initial proportional gain: theta0 maps the deviation to u = -gain * S^T (s - s*)."""
+
+    def __post_init__(self):
+
+        arrays = {}
+        for name in ("A", "B"):
+            value = getattr(self, name)
+            try:
+                arrays[name] = np.asarray(value, float)
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"env.{name}: expected a matrix (rows of equal length), got {value!r}"
+                ) from None
+            if not np.all(np.isfinite(arrays[name])):
+                raise ValueError(f"env.{name}: expected finite entries, got {value!r}")
+        A, B = arrays["A"], arrays["B"]
+        if A.ndim != 2 or A.shape[0] != A.shape[1]:
+            raise ValueError(f"env.A: expected a square (n, n) matrix, got shape {A.shape}")
+        if B.ndim != 2 or B.shape[0] != A.shape[0]:
+            raise ValueError(f"env.B: expected shape ({A.shape[0]}, m), got {B.shape}")
+        if self.features not in FEATURES:
+            raise ValueError(f"env.features: expected one of {FEATURES}, got {self.features!r}")
+        check_positive("env.period", self.period, integer=True)
+        if self.noise_std < 0:
+            raise ValueError(f"env.noise_std: expected >= 0, got {self.noise_std}")
+
+
+class Params(NamedTuple):
+    """A (n, n), B (n, m), amplitude (), phase (n,)."""
+
+    A: jax.Array
+    B: jax.Array
+    amplitude: jax.Array
+    phase: jax.Array
+
+
+@functools.cache
+def make_task(n: int, m: int, features: str, period: int) -> Task:
+    """The linear Task for n states, m controls, the features and the reference's period
+    (cached: one Task, hence one compiled program, per combination)."""
+    k = 2 * n + 1 if features == "tracking" else 3
+
+    def reference(params, t):
+        return params.amplitude * jnp.sin(2 * jnp.pi * t / period + params.phase)
+
+    def init(params, key):
+        return reference(params, 0)
+
+    def step(params, x, u):
+        return params.A @ x + params.B @ u
+
+    def observe(params, x, t):
+        return x
+
+    def phi(params, s, t):
+        if features == "time":
+            a = 2 * jnp.pi * t / period
+            return jnp.stack([jnp.sin(a), jnp.cos(a), jnp.ones(())])
+        ref = reference(params, t)
+        return jnp.concatenate([s - ref, ref, jnp.ones(1)])
+
+    def position(params, s, t):
+        return s[:2] if n >= 2 else jnp.stack([t * 1.0, s[0]])
+
+    return Task("linear", n, m, k, init, step, observe, reference, phi, position)
+
+
+def build(cfg: Config) -> Problem:
+    """The linear Problem: quadratic cost on the state deviation, H = 5, S = sign of B's
+    largest entry per row."""
+    A = jnp.asarray(cfg.A, float_dtype())
+    B = jnp.asarray(cfg.B, float_dtype())
+    n, m = B.shape
+    task = make_task(n, m, cfg.features, cfg.period)
+    Bn = np.asarray(cfg.B, float)
+    S = np.zeros((n, m), np.float32)
+    S[np.arange(n), np.abs(Bn).argmax(1)] = np.sign(Bn[np.arange(n), np.abs(Bn).argmax(1)])
+    theta0 = np.zeros((task.k, m), np.float32)
+    if cfg.features == "tracking":
+        theta0[:n] = -cfg.gain * S
+    f = float_dtype()
+    params = Params(
+        A, B, jnp.asarray(cfg.amplitude, f), jnp.asarray(2 * np.pi * np.arange(n) / n, f)
+    )
+    return make_problem(
+        task,
+        costs.quadratic(),
+        H=5,
+        params=params,
+        cost_params={"Q": jnp.ones(n, f), "R": jnp.full(m, 0.01, f)},
+        S=S,
+        theta0=theta0,
+        noise_std=cfg.noise_std,
+        diverge_cost=1e4,
+    )

@@ -1,0 +1,84 @@
+"""How informative is the exact gradient through the contact simulation? Measured on saved trials.
+
+For a sample of the trials a run executed (start state and u from results.npz), with the
+trial's cost J(u) = |e(u)| (the l1 pitch error, :mod:`envs.quadruped`):
+
+    exact   dJ/du = sign(e) de/du by forward mode (one tangent) through the whole jump in MJX
+    secant  (J(u + h) - J(u - h)) / (2 h), the same jump replayed (common random numbers)
+    pgsd    sign(e) (S = +1)
+
+On a failed trial the gradient is *informative* when it is finite, nonzero and has the sign
+that fixes the outcome, the sign of e (gradient descent on u then shifts more after a jump
+that did not clear and less after a flip), as PGSD's does by construction. On a success J = 0
+around u, and every estimate should be 0.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from pgsd_jax.envs.quadruped import task as quadruped
+
+from pgsd_jax import files
+
+
+def jump_cost(params, start, u):
+    """J = |e| of one jump (MJX). start (2,), u () -> ()."""
+
+    result = quadruped.simulate(params, start, u)
+    return jnp.abs(quadruped.signed_error(params, result.outcome, result.peak))
+
+
+def gradients(params, starts, us, h: float):
+    """Per trial (N,): (e, exact dJ/du, secant slope over [u-h, u+h]). starts (N, 2), us (N,)."""
+
+    def one(start, u):
+        def e_of(u):
+            r = quadruped.simulate(params, start, u)
+            return quadruped.signed_error(params, r.outcome, r.peak)
+
+        e, de = jax.jvp(e_of, (u,), (jnp.ones_like(u),))
+        exact = jnp.sign(e) * de
+        secant = (jump_cost(params, start, u + h) - jump_cost(params, start, u - h)) / (2 * h)
+        return e, exact, secant
+
+    return jax.jit(jax.vmap(one))(starts, us)
+
+
+def run(out, problem, results: dict, method: str = "pgsd", trials: int = 10, h: float = 0.005):
+    """Survey the first ``trials`` trials of every seed of ``method``; write gradients.npz."""
+
+    starts = np.asarray(results[f"{method}_start"])[:, :trials].reshape(-1, 2)
+    us = np.asarray(results[f"{method}_u"])[:, :trials].reshape(-1)
+    e, exact, secant = (np.asarray(a) for a in gradients(problem.params, starts, us, h))
+    files.save_npz(out / "gradients.npz", {"e": e, "exact": exact, "secant": secant, "h": h,
+                                           "u": us, "start": starts})  # fmt: skip
+    return e, exact, secant
+
+
+def describe(g: dict) -> str:
+    """A paragraph of counts from gradients.npz."""
+    e, exact, secant = (np.asarray(g[k], float) for k in ("e", "exact", "secant"))
+    fail = e != 0
+    n, nf = e.size, int(fail.sum())
+    finite = np.isfinite(exact)
+    right = finite & (exact != 0) & (np.sign(exact) == np.sign(e))
+    sec_right = np.isfinite(secant) & (secant != 0) & (np.sign(secant) == np.sign(e))
+    mag = np.abs(exact[fail & finite])
+    lines = [
+        f"{n} trials replayed (the first trials of every seed, as executed), {nf} of them "
+        f"failures. Forward-mode dJ/du through the whole jump:",
+        f"- finite on {int(finite.sum())} of {n} trials;",
+        f"- on failures, informative (finite, nonzero, the sign that fixes the outcome) on "
+        f"{int(right[fail].sum())} of {nf}; zero on {int((exact[fail] == 0).sum())}, "
+        f"the wrong sign on {int((finite & fail & (exact != 0) & ~right).sum())};",
+        f"- |dJ/du| on failures: median {np.median(mag) if mag.size else np.nan:.3g}, "
+        f"max {mag.max() if mag.size else np.nan:.3g} rad/m;",
+        f"- the secant over u +- {float(g['h'])} m has the right sign on "
+        f"{int(sec_right[fail].sum())} of {nf} failures; PGSD's sign(e) is right on all "
+        f"{nf} by construction;",
+        f"- on successes (J = 0) the exact derivative is 0 on "
+        f"{int((exact[~fail] == 0).sum())} of {n - nf}.",
+    ]
+    return "\n".join(lines) + "\n"

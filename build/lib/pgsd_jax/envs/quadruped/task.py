@@ -1,0 +1,386 @@
+"""The quadruped jump task: Config, the MJX and native jump simulation, the Task and its
+Problem. The maths and the model are described in the package docstring (envs/quadruped).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from pgsd_jax.envs import _mjx
+from pgsd_jax.envs.quadruped import jump
+
+from pgsd_jax._checks import check_positive, float_dtype
+from pgsd_jax.core import costs
+from pgsd_jax.core.problem import Problem, Task, make_problem
+from pgsd_jax.interop.native import native_rollout
+
+XML = Path(__file__).with_name("quadruped.xml")
+BACKENDS = ("mjx", "native")
+LEG_JOINTS = ("hind_hip", "hind_knee", "front_hip", "front_knee")
+TREAD = 0.5  # depth of the step's tread (m); longer than the robot, so each jump starts on flat
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """The quadruped's settings (the [env] table of a quadruped config)."""
+
+    step_height: float = 0.12
+    """Height of each step, m (the torso's ground clearance is 0.135 m)."""
+    step_gap: float = 0.04
+    """Distance from the front foot to the riser at the start, m."""
+    height: float = 0.16
+    """Height of the torso centre in the start stance and during the shift, m."""
+    shift_range: tuple[float, float] = (0.08, 0.16)
+    """Range of the torso centre's start position ahead of the hind feet, m (uniform)."""
+    speed_range: tuple[float, float] = (0.0, 0.2)
+    """Range of the start's forward velocity, m/s (uniform)."""
+    flip_pitch: float = 1.2
+    """A jump whose pitch exceeds this (rad) flipped backward."""
+    pitch_target: float = 0.5
+    """p*, the pitch the l1 cost measures the error from (rad); used by the exact gradient."""
+    hand_shift: float = 0.03
+    """The hand-coded policy theta0: this fixed shift (m) whatever the state."""
+    feature_center: tuple[float, float] = (0.13, 0.1)
+    """c: centres of the COM-shift (m) and velocity (m/s) features."""
+    feature_scale: tuple[float, float] = (0.03, 0.1)
+    """a: scales of the COM-shift (m) and velocity (m/s) features (order-one features)."""
+    eval_steps: int = 20
+    """Trials of each fixed-theta evaluation run of ``pgsd run``."""
+    survey_trials: int = 10
+    """``pgsd run`` replays this many first trials of each PGSD seed to measure the exact
+    gradient through contact (gradients.npz); 0 skips it."""
+    t_shift: float = 0.3
+    """Duration of the weight shift, s."""
+    t_kick: float = 0.0564
+    """Duration of the front legs' push-off that starts the lift, s."""
+    t_lift: float = 0.2076
+    """Duration of each front-leg move (fold up, reach), s."""
+    t_push: float = 0.1723
+    """Duration of the hind legs' push, s."""
+    t_reach: float = 0.2412
+    """Time from the lift to the start of the front legs' reach, s."""
+    t_jump: float = 0.7
+    """Time from the lift to the end of the trial (the outcome is read then), s."""
+    push: tuple[float, float] = (0.0324, -0.5299)
+    """Hind (hip, knee) targets of the push, rad."""
+    kick: tuple[float, float] = (-0.8397, -0.1707)
+    """Front (hip, knee) targets of the push-off, rad."""
+    tuck: tuple[float, float] = (2.0291, 2.0846)
+    """Front (hip, knee) folded up, rad."""
+    reach: tuple[float, float] = (0.1747, 1.0401)
+    """Front (hip, knee) reaching onto the step, rad: the foot 10 cm ahead of and 12 cm below
+    the hip in the torso's frame (``jump.leg_ik((0.10, -0.12), +1)``), so that it comes down
+    on the tread. (The earlier (1.6509, 0.8074) held the foot 7.7 cm above the hip: its
+    "successes" were the torso's nose landing on the tread, the foot hovering.)"""
+    servo_kp: float = 80.0
+    """Position servo stiffness, N m / rad."""
+    servo_kv: float = 1.5
+    """Position servo damping, N m s / rad."""
+    servo_force: float = 3.6
+    """Servo torque limit, N m (per sagittal leg, i.e. per pair of legs)."""
+    joint_damping: float = 0.18
+    """Viscous damping of the leg joints, N m s / rad (the geared motors' drag: with it the
+    legs cannot throw the body off the ground)."""
+    iterations: int = 4
+    """Constraint solver iterations (MuJoCo opt.iterations)."""
+    ls_iterations: int = 8
+    """Line-search iterations (MuJoCo opt.ls_iterations)."""
+    backend: str = "mjx"
+    """Physics of the jumps: 'mjx' (MuJoCo MJX, the default) or 'native' (MuJoCo C through a
+    callback, :func:`simulate_native`, the same model and solver settings: model-free methods
+    only). The two do not jump alike here (MJX's implicitfast integrator differs from native
+    MuJoCo's: peak pitch a median 0.015 rad apart), so their results are not interchangeable."""
+
+    def __post_init__(self):
+
+        for name in (
+            "step_height", "step_gap", "height", "flip_pitch", "pitch_target", "t_shift",
+            "t_kick", "t_lift", "t_push", "t_reach", "t_jump", "servo_kp", "servo_force",
+        ):  # fmt: skip
+            check_positive(f"env.{name}", getattr(self, name))
+        for name in ("eval_steps", "iterations", "ls_iterations"):
+            check_positive(f"env.{name}", getattr(self, name), integer=True)
+        if self.backend not in BACKENDS:
+            raise ValueError(f"env.backend: expected one of {BACKENDS}, got {self.backend!r}")
+        if not isinstance(self.survey_trials, int) or self.survey_trials < 0:
+            raise ValueError(
+                f"env.survey_trials: expected an integer >= 0, got {self.survey_trials!r}"
+            )
+        for name in ("shift_range", "speed_range"):
+            lo, hi = _pair(name, getattr(self, name))
+            if not lo <= hi:
+                raise ValueError(f"env.{name}: expected [low, high] with low <= high, got {lo, hi}")
+        for name in ("push", "kick", "tuck", "reach", "feature_center"):
+            _pair(name, getattr(self, name))
+        for i, a in enumerate(_pair("feature_scale", self.feature_scale)):
+            check_positive(f"env.feature_scale[{i}]", a)
+        for name in ("servo_kv", "joint_damping"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"env.{name}: expected >= 0, got {getattr(self, name)}")
+        if self.hand_shift < 0:
+            raise ValueError(f"env.hand_shift: expected >= 0, got {self.hand_shift}")
+        if self.height + 0.025 > 2 * jump.L + jump.FOOT_R:
+            raise ValueError(f"env.height: expected < {2 * jump.L:.3f} m, got {self.height}")
+
+    @property
+    def script(self) -> jump.Script:
+        return jump.Script(
+            t_shift=self.t_shift,
+            t_kick=self.t_kick,
+            t_lift=self.t_lift,
+            t_push=self.t_push,
+            t_reach=self.t_reach,
+            t_jump=self.t_jump,
+            height=self.height,
+            push_hip=self.push[0],
+            push_knee=self.push[1],
+            kick=tuple(self.kick),
+            tuck=tuple(self.tuck),
+            reach=tuple(self.reach),
+        )
+
+
+def _pair(name, value) -> tuple[float, float]:
+    if np.shape(value) != (2,):
+        raise ValueError(f"env.{name}: expected 2 numbers, got {value!r}")
+    return float(value[0]), float(value[1])
+
+
+class Params(NamedTuple):
+    """model/data0: MJX model and blank data; script: the jump's timing and targets;
+    times: (T,) physics step times of one trial; ranges: (2, 2) rows shift_range, speed_range;
+    center, scale: (2,) feature centres and scales; step: (2,) riser x and tread height;
+    flip_pitch, pitch_target: (); ids: (3,) geom ids of the front foot, the nose and the rear."""
+
+    model: object
+    data0: object
+    script: jump.Script
+    times: jax.Array
+    ranges: jax.Array
+    center: jax.Array
+    scale: jax.Array
+    step: jax.Array
+    flip_pitch: jax.Array
+    pitch_target: jax.Array
+    ids: tuple
+
+
+class Trial(NamedTuple):
+    """The task state between trials: the next trial's start (b0, v0) and its features
+    feat = (COM shift, forward velocity); the PRNG key that draws later starts; and the last
+    trial's signed pitch error e, outcome (-1 before any), peak pitch, start, features and u."""
+
+    start: jax.Array
+    feat: jax.Array
+    key: jax.Array
+    e: jax.Array
+    outcome: jax.Array
+    peak: jax.Array
+    last_start: jax.Array
+    last_feat: jax.Array
+    last_u: jax.Array
+
+
+class Jump(NamedTuple):
+    """One simulated jump: outcome () int, peak pitch (), the front foot (2,) and the torso's
+    nose and rear (2, 2) at the end, (x, z) each, and the trajectory qpos (T, 7) when recorded
+    (else None)."""
+
+    outcome: jax.Array
+    peak: jax.Array
+    foot: jax.Array
+    bumpers: jax.Array
+    qpos: jax.Array | None
+
+
+def simulate(params: Params, start, u, record: bool = False) -> Jump:
+    """Simulate one jump from start = (b0, v0) (2,) with the backward shift u () in MJX."""
+    mjx = _mjx.mjx()
+    b0, v0 = start[0], start[1]
+    qpos, qvel = jump.stance(b0, v0, params.script.height)
+    ctrl = jump.targets(params.script, b0, u, params.times)
+    data = params.data0.replace(qpos=qpos, qvel=qvel, ctrl=ctrl[0])
+
+    def body(carry, c):
+        data, peak = carry
+        data = mjx.step(params.model, data.replace(ctrl=c))
+        return (data, jnp.maximum(peak, data.qpos[jump.Q_PITCH])), data.qpos if record else None
+
+    (data, peak), traj = jax.lax.scan(body, (data, qpos[jump.Q_PITCH]), ctrl)
+    return _judge(params, peak, data.geom_xpos, traj)
+
+
+def _judge(params: Params, peak, geom_xpos, traj) -> Jump:
+    foot_id, nose_id, rear_id = params.ids
+    foot = geom_xpos[foot_id][::2]
+    bumpers = jnp.stack([geom_xpos[nose_id][::2], geom_xpos[rear_id][::2]])
+    riser, tread = params.step[0], params.step[1]
+    outcome = jump.classify(peak, foot, bumpers, riser, tread, params.flip_pitch)
+    return Jump(outcome, peak, foot, bumpers, traj)
+
+
+def simulate_native(params: Params, start, u, run, record: bool = False) -> Jump:
+    """:func:`simulate` on native MuJoCo C: ``run`` is a recording
+    :func:`pgsd_jax.interop.native.native_rollout` of the same model, which steps the whole jump in
+    one
+    C call (all seeds at once under vmap). Read like MJX's: the peak over the states after
+    each step, the feet where the last step's kinematics put them (before its integration)."""
+    mjx = _mjx.mjx()
+    qpos, qvel = jump.stance(start[0], start[1], params.script.height)
+    traj, _ = run(qpos, qvel, jump.targets(params.script, start[0], u, params.times))
+    peak = jnp.maximum(qpos[jump.Q_PITCH], traj[:, jump.Q_PITCH].max())
+    last = traj[-2] if traj.shape[0] > 1 else qpos
+    data = mjx.kinematics(params.model, params.data0.replace(qpos=last))
+    return _judge(params, peak, data.geom_xpos, traj if record else None)
+
+
+def signed_error(params: Params, outcome, peak):
+    """e from a jump's outcome and peak pitch: 0, -|p - p*| (did not clear), +|p - p*| (flipped)."""
+    sign = jnp.where(outcome == jump.SUCCESS, 0.0, jnp.where(outcome == jump.FLIPPED, 1.0, -1.0))
+    return sign * jnp.abs(peak - params.pitch_target)
+
+
+def sample_start(params: Params, key) -> jax.Array:
+    """A random start (b0, v0), uniform in the configured ranges. (2,)."""
+    lo, hi = params.ranges[:, 0], params.ranges[:, 1]
+    return lo + (hi - lo) * jax.random.uniform(key, (2,))
+
+
+def start_features(params: Params, start) -> jax.Array:
+    """(COM shift ahead of the hind foot (m), COM forward velocity (m/s)) of a start. (2,)."""
+    mjx = _mjx.mjx()
+    qpos, qvel = jump.stance(start[0], start[1], params.script.height)
+
+    def com_x(q):
+        data = mjx.kinematics(params.model, params.data0.replace(qpos=q))
+        return mjx.com_pos(params.model, data).subtree_com[1, 0]  # body 1: the whole robot
+
+    com, dcom = jax.jvp(com_x, (qpos,), (qvel,))
+    return jnp.stack([com, dcom])  # the hind foot is at x = 0
+
+
+def _new_trial(params, key, e, outcome, peak, last_start, last_feat, last_u) -> Trial:
+    key, k_start = jax.random.split(key)
+    start = sample_start(params, k_start)
+    feat = start_features(params, start)
+    return Trial(start, feat, key, e, outcome, peak, last_start, last_feat, last_u)
+
+
+def make_task(simulator=simulate) -> Task:
+    """The quadruped's Task; ``simulator(params, start, u)`` runs one jump (MJX by default)."""
+
+    def init(params, key):
+        key = jax.random.key_data(key) if jnp.issubdtype(key.dtype, jax.dtypes.prng_key) else key
+        z = jnp.zeros((), float_dtype())
+        zz = jnp.zeros(2, float_dtype())
+        return _new_trial(params, key, z, jnp.int32(-1), z, zz, zz, z)
+
+    def step(params, x, u):
+        result = simulator(params, x.start, u[0])
+        e = signed_error(params, result.outcome, result.peak)
+        return _new_trial(params, x.key, e, result.outcome, result.peak, x.start, x.feat, u[0])
+
+    def observe(params, x, t):
+        return jnp.concatenate([x.e[None], x.feat])
+
+    def reference(params, t):
+        return jnp.zeros(3, float_dtype())
+
+    def features(params, s, t):
+        return jnp.concatenate([(s[1:] - params.center) / params.scale, jnp.ones(1, s.dtype)])
+
+    def info(params, x):
+        return {
+            "outcome": x.outcome,
+            "peak_pitch": x.peak,
+            "pitch_error": x.e,
+            "u": x.last_u,
+            "start": x.last_start,
+            "start_features": x.last_feat,
+        }
+
+    return Task(
+        "quadruped", 3, 1, 3, init, step, observe, reference, features, position=None, info=info
+    )
+
+
+TASK = make_task()
+
+
+@functools.cache
+def native_task(cfg: Config) -> Task:
+    """The Task with its jumps on native MuJoCo C (``env.backend = "native"``)."""
+
+    run = native_rollout(load_native(cfg), record=True)
+    return make_task(functools.partial(simulate_native, run=run))
+
+
+def load_native(cfg: Config):
+    """The native MuJoCo model with the config's step, servos and solver settings, compiled
+    from the MJCF edited as a spec (``mujoco.MjSpec``), so that the quantities MuJoCo derives
+    at compile time follow the edits: resizing the step in a compiled model left its bounding
+    box (``geom_aabb``) at the MJCF's 8 cm, and native MuJoCo's collision pass then found no
+    contact on the top 4 cm of a 12 cm step (a foot or nose on the tread fell through it;
+    MJX, which does not read the box, did not)."""
+
+    spec = mujoco.MjSpec.from_file(str(XML))
+    step = spec.geom("step")
+    riser = jump.STANCE + cfg.step_gap
+    step.size = [TREAD / 2, 0.15, cfg.step_height / 2]
+    step.pos = [riser + TREAD / 2, 0.0, cfg.step_height / 2]
+    for actuator in spec.actuators:
+        actuator.gainprm[0] = cfg.servo_kp
+        actuator.biasprm[1] = -cfg.servo_kp
+        actuator.biasprm[2] = -cfg.servo_kv
+        actuator.forcerange = [-cfg.servo_force, cfg.servo_force]
+    for joint in spec.joints:
+        if joint.name in LEG_JOINTS:
+            joint.damping = [cfg.joint_damping, 0.0, 0.0]  # the linear coefficient
+    spec.option.iterations = cfg.iterations
+    spec.option.ls_iterations = cfg.ls_iterations
+    return spec.compile()
+
+
+def make_params(cfg: Config) -> Params:
+    """The Params pytree of a config (MJX model built from the native one)."""
+    native = load_native(cfg)
+    model = _mjx.mjx().put_model(native)
+    dt = float(native.opt.timestep)
+    n = int(round((cfg.t_shift + cfg.t_jump) / dt))
+    f = float_dtype()
+    ids = tuple(native.geom(name).id for name in ("front_foot", "nose", "rear"))
+    return Params(
+        model=model,
+        data0=_mjx.mjx().make_data(model),
+        script=jax.tree.map(lambda a: jnp.asarray(a, f), cfg.script),
+        times=jnp.arange(n, dtype=f) * dt,
+        ranges=jnp.asarray([cfg.shift_range, cfg.speed_range], f),
+        center=jnp.asarray(cfg.feature_center, f),
+        scale=jnp.asarray(cfg.feature_scale, f),
+        step=jnp.asarray([jump.STANCE + cfg.step_gap, cfg.step_height], f),
+        flip_pitch=jnp.asarray(cfg.flip_pitch, f),
+        pitch_target=jnp.asarray(cfg.pitch_target, f),
+        ids=ids,
+    )
+
+
+def build(cfg: Config) -> Problem:
+    """The quadruped's Problem: H = 1, the l1 pitch cost, S = (1, 0, 0)^T, a hand-coded theta0."""
+    return make_problem(
+        TASK if cfg.backend == "mjx" else native_task(cfg),
+        costs.l1(),
+        H=1,
+        params=make_params(cfg),
+        cost_params={"W": jnp.asarray([1.0, 0.0, 0.0], float_dtype())},
+        S=np.array([[1.0], [0.0], [0.0]]),
+        theta0=np.array([[0.0], [0.0], [cfg.hand_shift]]),
+        noise_std=0.0,
+        diverge_cost=1e6,
+    )

@@ -1,0 +1,545 @@
+"""Running an experiment config: build the problem, learn with each method, save the results.
+
+    results.npz   per method M: M_cost (seeds, steps), M_theta (seeds, k, m), M_diverged (seeds,),
+                  M_diverged_step, M_theta_hist (seeds, updates, k, m), M_xy (seeds, steps, 2),
+                  (a pytree theta, [policy] kind other than linear: one array per leaf,
+                  M_theta.PATH and M_theta_hist.PATH, PATH its keys and indices joined by
+                  dots, e.g. M_theta.mlp.0.w; :func:`theta_from_arrays` rebuilds the tree),
+                  M_eval_cost (seeds,) and M_eval_xy (eval_steps, 2); plus pd_eval_cost,
+                  pd_eval_xy, ref_xy; and M_KEY (seeds, updates, ...) for each entry KEY of
+                  the task's per-update ``info`` record, where the task has one
+    meta.json     the resolved config, versions, git commit, wall time and diverged seeds per
+                  method, simulator steps per update, parameter count, time per update after
+                  compiling
+
+Seed i of every method starts from the same key, so all methods see the same control-noise
+sequence (common random numbers across methods). Non-learning controllers (``lqr``, see
+:mod:`pgsd_jax.learning.controllers`) write the same keys; their theta is their plan (M_theta_hist
+has one
+entry) and they see the learners' noise.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pgsd_jax import envs, estimators, files
+from pgsd_jax._checks import check_array
+from pgsd_jax.core import policy as policy_lib
+from pgsd_jax.core.problem import Problem, make_problem
+from pgsd_jax.core.rollout import rollout, sample_noise, trace_costs
+from pgsd_jax.experiments import provenance, shard
+from pgsd_jax.experiments.config import ExperimentConfig, MethodConfig, is_controller
+from pgsd_jax.learning import controllers
+from pgsd_jax.learning.learn import Result, finish, make_learner
+
+
+def build_problem(cfg: ExperimentConfig, base: Problem | None = None) -> Problem:
+    """The task's default problem with the config's [problem] overrides, validated.
+
+    ``base``: the task's default problem for cfg.env, if already built. Problems made from one
+    base share its task and cost functions (static parts of the pytree), so jitted functions
+    compiled for one are reused for the others."""
+    if base is None:
+        base = envs.load(cfg.task).build(cfg.env)
+    p = cfg.problem
+    cost_params = dict(base.cost_params)
+    for key, value in (("Q", p.Q), ("R", p.R)):
+        if value is not None:
+            width = base.task.n if key == "Q" else base.task.m
+            shape = np.shape(value) if np.ndim(value) in (1, 2) else (width,)
+            cost_params[key] = check_array(f"problem.{key}", value, shape)
+    pick = lambda new, old: old if new is None else new  # noqa: E731
+    task = base.task
+    policy = cfg.policy.make(task.k, task.m)
+    theta0, mask = pick(p.theta0, base.theta0), pick(p.mask, base.mask)
+    try:
+        if not policy_lib.is_linear(policy):
+            init = policy.init(jax.random.PRNGKey(cfg.policy.seed))
+            if policy_lib.has_linear_part(policy, init):  # the task's (or config's) controller
+                theta0 = policy_lib.with_linear(policy, init, check_theta0(theta0, task))
+                if mask is not None:
+                    mask = check_array("mask", mask, (task.k, task.m))
+            else:  # no linear part: the network's own start, every parameter free
+                theta0, mask = init, None
+        problem = make_problem(
+            base.task,
+            base.cost,
+            H=pick(p.H, base.H),
+            params=base.params,
+            cost_params=cost_params,
+            S=pick(p.S, base.S),
+            theta0=theta0,
+            mask=mask,
+            noise_std=pick(p.noise_std, base.noise_std),
+            diverge_cost=float(pick(p.diverge_cost, base.diverge_cost)),
+            policy=policy,
+        )
+    except ValueError as err:  # name a field the config set as the config names it
+        field = str(err).split(":", 1)[0]
+        if getattr(p, field, None) is not None:
+            raise ValueError(f"problem.{err}") from None
+        raise
+    if cfg.steps % problem.H:
+        raise ValueError(
+            f"steps: expected a multiple of H = {problem.H} (whole updates), got {cfg.steps}"
+        )
+    if cfg.native and "exact" in cfg.methods and task.jacobians is None:
+        raise ValueError(
+            f"methods: ['exact'] differentiates the simulator, and task {task.name!r} on "
+            "env.backend = 'native' (MuJoCo C) gives no Jacobians (its Task has no "
+            "jacobians); run it with env.backend = 'mjx'"
+        )
+    return problem
+
+
+def check_theta0(theta0, task) -> jax.Array:
+    """theta0 as a (k, m) array; ValueError naming theta0."""
+    return check_array("theta0", theta0, (task.k, task.m), f"(k={task.k} features, m={task.m})")
+
+
+def _path_name(path) -> str:
+    parts = []
+    for key in path:
+        for attr in ("key", "idx", "name"):
+            if hasattr(key, attr):
+                parts.append(str(getattr(key, attr)))
+                break
+    return ".".join(parts)
+
+
+def theta_arrays(name: str, theta) -> dict:
+    """{name: theta} for an array theta; for a pytree {name.PATH: leaf} per leaf (PATH its
+    dict keys and list indices joined by dots), so results files keep the tree's structure."""
+    if isinstance(theta, jax.Array | np.ndarray):
+        return {name: theta}
+    flat, _ = jax.tree_util.tree_flatten_with_path(theta)
+    return {f"{name}.{_path_name(path)}": leaf for path, leaf in flat}
+
+
+def theta_from_arrays(arrays: dict, name: str):
+    """The theta pytree saved by :func:`theta_arrays` under ``name`` (e.g. 'pgsd_theta'):
+    the array itself, or nested dicts and lists rebuilt from the dotted paths."""
+    if name in arrays:
+        return arrays[name]
+    prefix = name + "."
+    tree: dict = {}
+    for key in sorted(k for k in arrays if k.startswith(prefix)):
+        node, parts = tree, key[len(prefix) :].split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = arrays[key]
+    if not tree:
+        raise KeyError(f"{name}: no such array or tree in the results")
+
+    def listify(node):
+        if not isinstance(node, dict):
+            return node
+        node = {k: listify(v) for k, v in node.items()}
+        if node and all(k.isdigit() for k in node):
+            return [node[str(i)] for i in range(len(node))]
+        return node
+
+    return listify(tree)
+
+
+def seed_keys(cfg: ExperimentConfig) -> jax.Array:
+    """One PRNG key per seed, shared by every method."""
+    return jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.seeds)
+
+
+def _chunk(n_updates: int) -> int:
+    """The largest divisor of n_updates that is at most a tenth of it (progress granularity)."""
+    target = max(1, n_updates // 10)
+    return max(d for d in range(1, target + 1) if n_updates % d == 0)
+
+
+def _method_key(method) -> tuple:
+    """A hashable key of a MethodConfig's values (its options dict is not hashable) and of the
+    estimator factory its name stands for now (an estimator registered again under the same
+    name with ``replace=True`` must not reuse the learner compiled for the old one)."""
+    options = tuple(sorted((k, _hashable(v)) for k, v in method.options.items()))
+    factory = estimators.factory(method.name)
+    return (method.name, method.alpha, method.optimizer, options, method.seed_batch, factory)
+
+
+def _hashable(value):
+    """A table option (e.g. the model estimator's ``scale``) as sorted (key, value) pairs; the
+    factory takes either form."""
+    if isinstance(value, dict):
+        return tuple(sorted((k, _hashable(v)) for k, v in value.items()))
+    return value
+
+
+def over_seeds(fn, seed_batch: int | None = None, mesh=None):
+    """fn(per-seed value, problem, *static) over a leading seed axis of its first argument:
+    ``jax.vmap`` of every seed at once, or with ``seed_batch``, ``jax.lax.map`` in vmapped
+    batches of that many seeds (the same values, less batched work at a time); with a mesh as
+    well, each device maps over its own seeds (``jax.shard_map``). The seeds are independent,
+    so the split is written out rather than left to XLA's partitioner, which made the MJX car's
+    PGSD learner 2.4x slower on two devices (and slower than on one; docs/performance.md) and
+    cannot split a host callback (native MuJoCo's step,
+    :func:`pgsd_jax.interop.native.host_call`): it would run it on every device with every
+    seed."""
+    if seed_batch is None:
+
+        def mapped(xs, problem, *static):
+            return jax.vmap(lambda x: fn(x, problem, *static))(xs)
+
+    else:
+
+        def mapped(xs, problem, *static):
+            return jax.lax.map(lambda x: fn(x, problem, *static), xs, batch_size=seed_batch)
+
+    if mesh is None:
+        return mapped
+    spec = shard.seed_sharding(mesh).spec
+    # check_vma off: forward mode through MJX multiplies replicated model constants with
+    # per-seed tangents, which the varying-manual-axes check rejects (nothing here is reduced
+    # over devices, so there is nothing for it to guard).
+    return lambda xs, problem, *static: jax.shard_map(
+        lambda xs, problem: mapped(xs, problem, *static),
+        mesh=mesh,
+        in_specs=(spec, jax.sharding.PartitionSpec()),
+        out_specs=spec,
+        check_vma=False,
+    )(xs, problem)
+
+
+@functools.lru_cache(maxsize=64)
+def _jitted(key: tuple, n_updates: int, mesh):
+    """(init, advance) jitted and vmapped over seeds, one pair per method config, run length
+    and mesh, so that cells differing only in the Problem's arrays (S, Q, noise_std, ...) or
+    in their keys reuse one compilation instead of retracing fresh closures."""
+    name, alpha, optimizer, options, seed_batch, _ = key
+    method = MethodConfig(name, alpha, optimizer, dict(options), seed_batch)
+    estimator, optimizer = method.make()
+    learner = make_learner(estimator, optimizer, n_updates)
+    # Every output (state and log) has the seed axis first; with a mesh, pin it sharded over
+    # the seeds so that init's output and each chunk's output match advance's inputs exactly
+    # (otherwise XLA may replicate leaves that do not depend on the key: a second compile).
+    pinned = {} if mesh is None else {"out_shardings": shard.seed_sharding(mesh)}
+    init = jax.jit(over_seeds(learner.init, seed_batch, mesh), **pinned)
+    advance = jax.jit(over_seeds(learner.advance, seed_batch, mesh), static_argnums=2, **pinned)
+    return init, advance
+
+
+def learn(
+    problem: Problem,
+    method,
+    keys,
+    steps: int,
+    progress=None,
+    mesh=None,
+    timing: dict | None = None,
+):
+    """Run one method over all seeds. Returns (Result as numpy arrays, wall seconds).
+
+    keys: (seeds, 2). ``mesh`` (a :func:`pgsd_jax.experiments.shard.seed_mesh`) shards the seed
+    axis over
+    its devices (padding dropped from the result, which is bit-identical to the unsharded run);
+    None runs every seed on the first local device. ``progress(steps_done)`` is called once per
+    chunk of updates, on the host, between jitted calls (never inside the scan or the seed
+    vmap). ``timing``, if given, is filled with ``update_s``: seconds per update (all seeds at
+    once) over the chunks after the first (which compiles), NaN when there is only one chunk."""
+    n_updates = steps // problem.H
+    chunk = _chunk(n_updates)
+    key = _method_key(method)
+    try:
+        hash(key)
+    except TypeError:  # an unhashable option value (configs from TOML are always hashable)
+        init, advance = _jitted.__wrapped__(key, n_updates, mesh)
+    else:
+        init, advance = _jitted(key, n_updates, mesh)
+    n = keys.shape[0]
+    start = time.perf_counter()
+    if mesh is None:
+        # Commit the start state to its device: jit keys its cache on committedness, and every
+        # later chunk gets committed arrays back, so an uncommitted first call would compile
+        # twice.
+        state = jax.device_put(init(keys, problem), jax.local_devices()[0])
+        fetch = jax.device_get
+    else:
+        # Keys and problem are committed global arrays, so the start state is too (one compile).
+        problem = shard.replicate(mesh, problem)
+        state = init(shard.put(mesh, keys), problem)
+        fetch = functools.partial(shard.get, n=n)
+    logs, pending = [], None
+    n_chunks = n_updates // chunk
+    for i in range(n_chunks + 1):
+        # Chunk i is queued (JAX dispatches asynchronously) before the host waits for chunk
+        # i-1's log, so the device never idles between chunks.
+        if i < n_chunks:
+            state, log = advance(state, problem, chunk)
+        if pending is not None:
+            logs.append(fetch(pending))
+            if i == 1:
+                after_first = time.perf_counter()
+            if progress:
+                progress(i * chunk * problem.H)
+        pending = log if i < n_chunks else None
+    log = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *logs)
+    result = jax.device_get(finish(fetch(state), log))
+    if timing is not None:
+        rest = n_updates - chunk
+        timing["update_s"] = (time.perf_counter() - after_first) / rest if rest else float("nan")
+    return result, time.perf_counter() - start
+
+
+def control(problem: Problem, method: MethodConfig, keys, steps: int, progress=None, horizon=None):
+    """Run a non-learning controller over all seeds with the learners' noise (unsharded).
+
+    horizon: steps its plan must cover (default ``steps``; more when an evaluation pass is
+    longer than the run). Returns (Result as numpy arrays, wall seconds, the controller, its
+    gains). Costs read NaN from the window where a seed's cost first exceeds
+    ``problem.diverge_cost`` (as learners)."""
+    controller = method.make_controller()
+    start = time.perf_counter()
+    gains = controller.plan(problem, max(steps, horizon or steps))
+    n_updates = steps // problem.H
+    run = jax.jit(
+        jax.vmap(
+            lambda key, problem, gains: controllers.execute(
+                problem, controller, gains, key, n_updates
+            ),
+            in_axes=(0, None, None),
+        )
+    )
+    cost, s = jax.device_get(run(keys, problem, gains))
+    cost = np.array(cost)
+    bad = ~np.isfinite(cost) | (cost > float(problem.diverge_cost))
+    diverged = bad.any(axis=1)
+    first = np.where(diverged, bad.argmax(axis=1) // problem.H * problem.H, -1)
+    for i in np.flatnonzero(diverged):
+        cost[i, first[i] :] = np.nan
+    one = np.asarray(controller.theta(gains))
+    theta = np.broadcast_to(one, (len(keys),) + one.shape)
+    result = Result(
+        cost=cost,
+        s=np.asarray(s),
+        theta=theta,
+        theta_hist=theta[:, None],
+        diverged=diverged,
+        diverged_step=first.astype(np.int32),
+    )
+    if progress:
+        progress(steps)
+    return result, time.perf_counter() - start, controller, gains
+
+
+def _evaluate_one(x, problem: Problem, steps: int):
+    """One seed's evaluation run: x = (theta (k, m), key) -> (costs (steps,), states)."""
+    theta, key = x
+    k_init, k_noise = jax.random.split(key)
+    x0 = problem.task.init(problem.params, k_init)
+    zero = jnp.zeros((), jnp.int32)
+    trace, _ = rollout(problem, theta, x0, zero, jnp.zeros(problem.task.m), k_noise, steps)
+    return trace_costs(problem, trace), trace.s
+
+
+@functools.partial(jax.jit, static_argnums=3)
+def evaluate_steps(problem: Problem, theta, keys, steps: int):
+    """Run fixed parameters for ``steps`` steps from each seed's start (no learning).
+
+    theta: (seeds, k, m). Returns (one-step costs (seeds, steps), states (seeds, steps+1, n)).
+    """
+    return over_seeds(_evaluate_one)((theta, keys), problem, steps)
+
+
+def evaluate(problem: Problem, theta, keys, steps: int):
+    """:func:`evaluate_steps` with the cost averaged over the steps: (cost (seeds,), states)."""
+    cost, s = evaluate_steps(problem, theta, keys, steps)
+    return jnp.mean(cost, axis=-1), s
+
+
+@functools.partial(jax.jit, static_argnums=(1, 4))
+def evaluate_controller_steps(problem: Problem, controller, gains, keys, steps: int):
+    """:func:`evaluate_steps` for a controller: the same start states and noise, the plan's
+    gains. Returns (one-step costs (seeds, steps), states (seeds, steps+1, n))."""
+
+    def one(key):
+        k_init, k_noise = jax.random.split(key)
+        x0 = problem.task.init(problem.params, k_init)
+        w, _ = sample_noise(problem, k_noise, steps)
+        cost, s, _ = controller.run(problem, gains, x0, jnp.zeros((), jnp.int32), w)
+        return cost, s
+
+    return jax.vmap(one)(keys)
+
+
+@jax.jit
+def _positions(problem: Problem, s):
+    pos = jax.vmap(problem.task.position, (None, 0, 0))
+    return jax.vmap(lambda s: pos(problem.params, s, jnp.arange(s.shape[0])))(s)
+
+
+def positions(problem: Problem, s):
+    """The task's 2-D positions of states s (..., T, n) from step 0 -> (..., T, 2), or None."""
+    if problem.task.position is None:
+        return None
+    s = np.asarray(s)
+    flat = s.reshape(-1, *s.shape[-2:])
+    return np.asarray(_positions(problem, flat)).reshape(*s.shape[:-1], 2)
+
+
+def eval_steps(cfg: ExperimentConfig) -> int:
+    """Steps of the evaluation run: the task config's ``eval_steps`` where it has one, else one
+    pass of the task's path (``period``), else min(steps, 500)."""
+    default = getattr(cfg.env, "period", min(cfg.steps, 500))
+    return int(getattr(cfg.env, "eval_steps", default))
+
+
+def evaluate_seeds(problem: Problem, theta, keys, steps: int, mesh=None):
+    """:func:`evaluate` as numpy arrays, its seed axis sharded over ``mesh`` when given.
+
+    theta: (seeds, k, m), keys: (seeds, 2) -> (cost (seeds,), states (seeds, steps+1, n)).
+    The mean over steps is taken on the host, per seed, so that it does not depend on how many
+    seeds share a device (XLA's reductions are vectorised differently for other batch sizes,
+    which moved the last bit between 1 and 2 devices)."""
+    if mesh is None:
+        cost, s = jax.device_get(evaluate_steps(problem, theta, keys, steps))
+    else:
+        args = shard.put(mesh, (theta, keys))
+        out = _evaluate_sharded(shard.replicate(mesh, problem), *args, steps, mesh)
+        cost, s = shard.get(out, len(keys))
+    return np.mean(cost, axis=-1), s
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4))
+def _evaluate_sharded(problem: Problem, theta, keys, steps: int, mesh):
+    """:func:`evaluate_steps` with each device running its own seeds (:func:`over_seeds`)."""
+    return over_seeds(_evaluate_one, mesh=mesh)((theta, keys), problem, steps)
+
+
+def eval_keys(cfg: ExperimentConfig) -> jax.Array:
+    """One PRNG key per seed for the evaluation runs (shared by every method and the PD run)."""
+    return jax.random.split(jax.random.PRNGKey(cfg.seed + 1), cfg.seeds)
+
+
+def reference_arrays(cfg: ExperimentConfig, problem: Problem, mesh=None) -> dict:
+    """pd_eval_cost (seeds,): the initial controller's evaluation; pd_eval_xy (eval_steps+1, 2)
+    and ref_xy (eval_steps+1, 2): its path (seed 0) and the desired one, where the task has
+    positions."""
+    n_eval = eval_steps(cfg)
+    theta0 = jax.tree.map(lambda a: jnp.broadcast_to(a, (cfg.seeds,) + a.shape), problem.theta0)
+    pd_cost, pd_s = evaluate_seeds(problem, theta0, eval_keys(cfg), n_eval, mesh)
+    arrays = {"pd_eval_cost": pd_cost}
+    ref = jax.vmap(problem.task.reference, (None, 0))(problem.params, jnp.arange(n_eval + 1))
+    for name, value in (
+        ("pd_eval_xy", positions(problem, pd_s[0])),
+        ("ref_xy", positions(problem, np.asarray(ref))),
+    ):
+        if value is not None:
+            arrays[name] = value
+    return arrays
+
+
+def method_arrays(
+    cfg: ExperimentConfig,
+    problem: Problem,
+    name: str,
+    progress=None,
+    mesh=None,
+    full: bool = True,
+    evaluation: bool = True,
+) -> tuple[dict, float, list[int], dict]:
+    """Learn with method ``name`` over cfg's seeds (or run it, for a controller): (arrays named
+    ``name_*`` as in results.npz, wall seconds, diverged seed numbers, meta: steps_per_update,
+    n_params, update_time_ms).
+
+    ``full=False`` leaves out the per-update and per-step histories (name_theta_hist,
+    name_xy, the task's info); ``evaluation=False`` leaves out name_eval_cost and
+    name_eval_xy. Controllers run unsharded."""
+    method = cfg.method.get(name) or MethodConfig(name)
+    keys = seed_keys(cfg)
+    if is_controller(name):
+        horizon = eval_steps(cfg) if evaluation else None
+        result, wall, controller, gains = control(
+            problem, method, keys, cfg.steps, progress, horizon
+        )
+        meta = {
+            "steps_per_update": problem.H,  # the plant only; no update
+            "n_params": controller.n_params(gains),
+            "update_time_ms": None,
+        }
+    else:
+        timing = {}
+        result, wall = learn(problem, method, keys, cfg.steps, progress, mesh, timing)
+        per_update = timing["update_s"]
+        meta = {
+            "steps_per_update": estimators.steps_per_update(method.make()[0], problem),
+            "n_params": int(sum(np.sum(np.asarray(a)) for a in jax.tree.leaves(problem.mask))),
+            "update_time_ms": None if np.isnan(per_update) else round(1e3 * per_update, 4),
+        }
+    arrays = {
+        f"{name}_cost": result.cost,
+        **theta_arrays(f"{name}_theta", result.theta),
+        f"{name}_diverged": result.diverged,
+        f"{name}_diverged_step": result.diverged_step,
+    }
+    has_xy = problem.task.position is not None
+    if full:
+        arrays.update(theta_arrays(f"{name}_theta_hist", result.theta_hist))
+        for key, value in (result.info or {}).items():  # the task's per-update record
+            arrays[f"{name}_{key}"] = np.asarray(value)
+        if has_xy:
+            arrays[f"{name}_xy"] = positions(problem, result.s)
+    if evaluation:
+        if is_controller(name):
+            cost, eval_s = jax.device_get(
+                evaluate_controller_steps(
+                    problem, controller, gains, eval_keys(cfg), eval_steps(cfg)
+                )
+            )
+            eval_cost = np.mean(cost, axis=-1)
+        else:
+            eval_cost, eval_s = evaluate_seeds(
+                problem, result.theta, eval_keys(cfg), eval_steps(cfg), mesh
+            )
+        arrays[f"{name}_eval_cost"] = eval_cost
+        if has_xy:
+            arrays[f"{name}_eval_xy"] = positions(problem, eval_s[0])
+    return arrays, wall, np.flatnonzero(result.diverged).tolist(), meta
+
+
+def run_experiment(cfg: ExperimentConfig, out: str | Path, mesh=None, progress_fn=None) -> dict:
+    """Learn with every method of ``cfg``, write results.npz and meta.json under ``out``.
+
+    ``mesh`` (see :func:`pgsd_jax.experiments.shard.seed_mesh`) shards the seeds over its
+    devices. ``progress_fn(method, steps_done, steps)``, if given, is called on the host after
+    every chunk of updates of each method. Returns the arrays written to results.npz (diverged
+    seeds: ``M_diverged`` and ``M_diverged_step``, also listed in meta.json).
+    """
+    out = Path(out)
+    problem = build_problem(cfg)
+    meta = {
+        "config": cfg.to_dict(),
+        "versions": provenance.versions(),
+        "git_commit": provenance.git_commit(),
+        "devices": [str(d) for d in (jax.devices() if mesh is None else mesh.devices.flat)],
+        "wall_time_s": {},
+        "diverged_seeds": {},
+        "steps_per_update": {},
+        "n_params": {},
+        "update_time_ms": {},
+    }
+    arrays = reference_arrays(cfg, problem, mesh)
+    for name in cfg.methods:
+        chunk_done = None
+        if progress_fn is not None:
+            chunk_done = functools.partial(progress_fn, name, steps=cfg.steps)
+        got, wall, bad, extra = method_arrays(cfg, problem, name, chunk_done, mesh)
+        arrays.update(got)
+        meta["wall_time_s"][name] = round(wall, 3)
+        meta["diverged_seeds"][name] = bad
+        for key, value in extra.items():
+            meta[key][name] = value
+    files.save_npz(out / "results.npz", arrays)
+    files.save_json(out / "meta.json", meta)
+    return arrays

@@ -1,0 +1,83 @@
+"""Where a result came from: the package versions, the git commit, the machine, the command.
+
+Every file of measured numbers (``meta.json`` of a run, a sweep cell, ``tune.json``, the records
+under ``docs/results/``) carries :func:`stamp`, so a number can be traced to the command, the
+config (and its hash), the code and the machine that produced it.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import platform
+import subprocess
+import sys
+from importlib import metadata
+
+import jax
+
+from pgsd_jax.experiments.config import repo_root
+from pgsd_jax.experiments.store import config_hash
+
+PACKAGES = ("pgsd-jax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "optax", "numpy", "scipy")
+
+
+def versions() -> dict:
+    """{"python": ..., package: version or None} for :data:`PACKAGES`."""
+    out = {"python": platform.python_version()}
+    for pkg in PACKAGES:
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def git_commit() -> str:
+    """HEAD of the checkout, with '+dirty' when the work tree has changes; 'unknown' outside."""
+    try:
+        root = repo_root()
+        head = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=10,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.strip()
+        return head + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def machine() -> dict:
+    """The machine: CPU cores, platform and the JAX devices in use."""
+    return {
+        "cores": os.cpu_count(),
+        "platform": platform.platform(),
+        "devices": [str(d) for d in jax.devices()],
+    }
+
+
+def stamp(command: str | None = None, config: dict | None = None) -> dict:
+    """Provenance of a result: the command line (default: this process's), the resolved config
+    and its hash (:func:`pgsd_jax.experiments.store.config_hash`), git commit, UTC date,
+    versions and machine."""
+    if command is None:  # the program's name without its folder: `pgsd run ...`, not a path
+        command = " ".join([os.path.basename(sys.argv[0]), *sys.argv[1:]])
+    out = {"command": command}
+    if config is not None:
+        out["config"] = config
+        out["config_hash"] = config_hash(config)
+    out.update(
+        git_commit=git_commit(),
+        date=datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        versions=versions(),
+        machine=machine(),
+    )
+    return out

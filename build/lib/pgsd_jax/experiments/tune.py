@@ -1,0 +1,527 @@
+"""``pgsd tune``: step sizes (and estimator options) by a procedure, not by hand.
+
+The paper hand-optimised every free parameter "to give the fastest convergence that didn't
+cause any divergence issues". Here that is a grid search:
+
+    alphas   alpha0 * 2^j, j = -3..3 (alpha0: the config's step size; --factors changes the j)
+    options  the product of the --grid values, e.g. --grid sigma=0.03,0.1,0.3 --grid K=5,20
+    cells    every (alpha, options), each run on --seeds tuning seeds for the config's steps
+    score    the mean one-step cost over the whole run (the area under the learning curve: low
+             when the cost falls fast and stays low), averaged over seeds
+    unstable a cell where a tuning seed diverged or ended with a mean cost above its own
+             without learning (alpha = 0, same noise; run beside every call): "diverged" below
+             means either
+    bracket  if the best alpha below the first divergence is the largest or smallest tried (or
+             even the smallest diverged), the grid extends by as many factors of 2 on that side
+             (at most --extend times)
+    edge     the gap between the largest step size stable on every tuning seed and the first
+             diverged one is filled with as many step sizes, evenly in octaves (1/8 octave
+             apart for 7): the edge of stability, located
+    stable   the choice rule (--rule, --margin; :func:`pick`). Default "region" with margin 1:
+             at most 2^-1 times the top of the run of stable step sizes it lies in, so the
+             chosen step keeps a stated factor from the largest step every tuning seed
+             survived. "octaves": the same below the first unstable step only (equal where
+             instability grows with the step; on the quadruped it does not, and "octaves"
+             chose a step that does nothing). "next" (the oldest rule): one grid point below
+             the first divergence
+    refine   the same number of step sizes in quarter octaves around the best stable one,
+             shifted down so that none exceeds the rule's cap
+    choice   the lowest score among stable cells (after refining), over all option settings
+    validate the choice runs on --validate fresh seeds (default 20; root seed + 1000 past the
+             tuning root); while any is unstable, the best allowed step at least an octave
+             lower is tried instead (:func:`validated`). The arm's exact gradient needs it: 5 or
+             20 tuning seeds pick 7071, where 2 of 20 evaluation seeds diverge; 1 of 20
+             validation seeds does, and the backed-off 3535 diverges on none
+    cost     cells x seeds x steps simulator steps and the wall time, returned and printed: a
+             method that needs a bigger search is more expensive to use
+
+Tuning seeds come from root seed ``cfg.seed + 1000`` (``--seed``), not the experiment's, so the
+final run is not scored on the seeds it was tuned on. All alphas of one option setting share one
+compiled learner: ``optax.inject_hyperparams`` makes the learning rate part of the optimiser
+state, and (alpha, seed) pairs are vmapped. ``--write`` puts the choice into the config's
+``[method.NAME]`` table with a comment saying how it was chosen.
+"""
+
+from __future__ import annotations
+
+import itertools
+import re
+import time
+import tomllib
+import warnings
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from pgsd_jax import estimators, files
+from pgsd_jax.experiments import experiment
+from pgsd_jax.learning.learn import finish, make_learner
+
+TUNE_SEED_OFFSET = 1000
+COMMENT = "# tune: "
+
+
+def grid_learner(problem, method, options: dict, n_updates: int):
+    """A jitted function (alphas (A,), keys (S, 2)) -> (cost (A, S, T), diverged (A, S)) running
+    ``method`` with ``options`` at every step size in one compiled call."""
+    estimator = estimators.make(method.name, **options)
+    base = optax.sgd if method.optimizer == "sgd" else optax.adam
+    learner = make_learner(estimator, optax.inject_hyperparams(base)(learning_rate=1.0), n_updates)
+
+    def one(alpha, key, problem):
+        state = learner.init(key, problem)
+        hyper = dict(state.opt_state.hyperparams)
+        hyper["learning_rate"] = jnp.asarray(alpha, hyper["learning_rate"].dtype)
+        state = state._replace(opt_state=state.opt_state._replace(hyperparams=hyper))
+        state, log = learner.advance(state, problem, n_updates)
+        result = finish(state, log)
+        return result.cost, result.diverged
+
+    batched = jax.vmap(jax.vmap(one, (None, 0, None)), (0, None, None))
+    return jax.jit(lambda alphas, keys: batched(alphas, keys, problem))
+
+
+def scores(cost, diverged, reference=None, worse_tol: float = 0.0):
+    """(score (A,), unstable seeds (A,)): mean cost over run and seeds; inf where any seed is
+    unstable: diverged, or (given ``reference`` (S, T), the same seeds' costs without learning,
+    alpha = 0) a mean cost above (1 + worse_tol) times that seed's without learning: a step size
+    that leaves a seed worse off than not learning at all is as unusable as one that diverges
+    (on the MJCF Reacher the cost grew 100x at twice the best step without crossing
+    diverge_cost). ``worse_tol`` > 0 is for tasks whose cost is noisy in the step size even
+    where it barely acts (the quadruped's discrete jump outcomes: a step of 1e-7 was "worse than
+    alpha 0" on 1 of 5 seeds by a flipped trial)."""
+    cost = np.asarray(cost, np.float64)
+    bad = np.asarray(diverged, bool)
+    if reference is not None:
+        with np.errstate(invalid="ignore"):
+            limit = (1.0 + worse_tol) * np.asarray(reference, np.float64).mean(axis=1)
+            worse = cost.mean(axis=2) > limit
+        bad = bad | worse
+    n_bad = bad.sum(axis=1)
+    with np.errstate(invalid="ignore"):
+        score = np.where(n_bad > 0, np.inf, cost.mean(axis=(1, 2)))
+    return score, n_bad
+
+
+FINAL_FRACTION = 0.1
+"""A seed's final cost: its mean one-step cost over the last tenth of the run."""
+
+
+def seed_costs(cost, diverged, worse_tol: float = 0.0) -> list[dict]:
+    """Per step size (A,), the seeds' numbers: {"mean": (S,) mean one-step cost over the run,
+    "final": (S,) over its last FINAL_FRACTION, "unstable": (S,) bool, as :func:`scores` counts
+    them against row 0 (alpha = 0)}; NaN (a diverged seed) as None, for JSON.
+
+    cost: (A, S, T) with alpha = 0 in row 0; diverged: (A, S)."""
+    cost = np.asarray(cost, np.float64)
+    tail = max(1, int(round(cost.shape[2] * FINAL_FRACTION)))
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a diverged seed's all-NaN tail
+        mean, final = cost.mean(axis=2), np.nanmean(cost[:, :, -tail:], axis=2)
+        worse = mean > (1.0 + worse_tol) * mean[0]
+    unstable = np.asarray(diverged, bool) | worse
+    unstable[0] = np.asarray(diverged, bool)[0]
+    return [
+        {
+            "mean": [_finite(v) for v in mean[a]],
+            "final": [_finite(v) for v in np.where(np.asarray(diverged)[a], np.nan, final[a])],
+            "unstable": [bool(v) for v in unstable[a]],
+        }
+        for a in range(cost.shape[0])
+    ]
+
+
+def _finite(v) -> float | None:
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+def parse_grid(items) -> dict[str, list]:
+    """['sigma=0.1,0.3', 'K=5,10'] -> {'sigma': [0.1, 0.3], 'K': [5, 10]} (ints stay ints)."""
+    grid = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--grid: expected NAME=V1,V2,... (e.g. sigma=0.1,0.3), got {item!r}")
+        key, text = item.split("=", 1)
+        values = []
+        for v in text.split(","):
+            try:
+                values.append(tomllib.loads(f"v = {v.strip()}")["v"])
+            except tomllib.TOMLDecodeError:
+                values.append(v.strip())
+        grid[key.strip()] = values
+    return grid
+
+
+RULES = ("octaves", "region", "next", "none")
+"""Choice rules: which tried step sizes count as stable (see :func:`pick`)."""
+
+
+def check_rule(rule: str, margin: float) -> None:
+    """ValueError naming the field for an unknown rule or a negative margin."""
+    if rule not in RULES:
+        raise ValueError(f"rule: expected one of {list(RULES)}, got {rule!r}")
+    if not (np.isfinite(margin) and margin >= 0):
+        raise ValueError(f"margin: expected a number of octaves >= 0, got {margin}")
+
+
+def _runs(tried: dict) -> list[tuple[list[float], float | None]]:
+    """The stable runs: maximal sets of consecutive tried exponents stable on every tuning seed,
+    each with the unstable exponent just above it (None for a run at the top of the grid)."""
+    runs, current = [], []
+    for j in sorted(tried):
+        if tried[j][2] > 0:
+            if current:
+                runs.append((current, j))
+            current = []
+        else:
+            current.append(j)
+    if current:
+        runs.append((current, None))
+    return runs
+
+
+def _edge(tried: dict, rule: str = "octaves", at=None) -> tuple[float | None, float | None]:
+    """(largest stable exponent below the edge, the unstable exponent above it); None where
+    there is none. The edge is the first unstable exponent, or for rule "region" the one above
+    the stable run holding exponent ``at`` (default: the run with the lowest score).
+    tried: exponent -> (alpha, score, unstable seeds)."""
+    if rule == "region":
+        runs = _runs(tried)
+        if not runs:
+            return None, min(tried) if tried else None
+        if at is None:
+            members, bad = min(runs, key=lambda r: min(tried[j][1] for j in r[0]))
+        else:
+            members, bad = next(r for r in runs if any(abs(j - at) < 1e-9 for j in r[0]))
+        return members[-1], bad
+    exps = sorted(tried)
+    bad = [j for j in exps if tried[j][2] > 0]
+    if not bad:
+        return (exps[-1] if exps else None), None
+    below = [j for j in exps if j < bad[0]]
+    return (below[-1] if below else None), bad[0]
+
+
+def describe_rule(rule: str, margin: float) -> str:
+    """The rule in words, for printing and for the config comment."""
+    if rule == "octaves":
+        return (
+            f"at most 2^-{margin:g} times the largest step size stable on every tuning seed "
+            "below the first one where a seed was unstable (diverged or worse than alpha 0)"
+        )
+    if rule == "region":
+        return (
+            f"at most 2^-{margin:g} times the largest step size of its stable region (step sizes "
+            "in a row stable on every tuning seed, ended by one where a seed was unstable: "
+            "diverged or worse than alpha 0)"
+        )
+    if rule == "next":
+        return "below the smallest step size where a seed diverged, less the largest of those"
+    return "below the smallest step size where a seed diverged"
+
+
+def _allowed(tried: dict, rule: str, margin: float) -> list[float]:
+    """The exponents the rule counts as stable (:func:`pick`), ascending."""
+    if rule == "region":
+        ok = []
+        for members, bad in _runs(tried):
+            top = np.inf if bad is None else members[-1] - margin
+            ok += [j for j in members if j <= top + 1e-9]
+        return ok
+    limit = cap(tried, rule, margin)
+    return [j for j in sorted(tried) if j <= limit + 1e-9]
+
+
+def cap(tried: dict, rule: str = "octaves", margin: float = 1.0, at=None) -> float:
+    """The largest exponent the rule allows (inf when no tuning seed was unstable above it);
+    for "region", in the stable run holding ``at`` (default: the one with the lowest score)."""
+    stable, first_bad = _edge(tried, rule, at)
+    if first_bad is None:
+        return np.inf
+    if stable is None:
+        return -np.inf
+    if rule in ("octaves", "region"):
+        return stable - margin
+    if rule == "next":
+        below = [j for j in sorted(tried) if j < first_bad]
+        return below[-2] if len(below) > 1 else -np.inf
+    return stable
+
+
+def pick(tried: dict, rule: str = "octaves", margin: float = 1.0) -> float | None:
+    """The exponent with the lowest score among those the rule counts as stable, or None.
+
+    tried: exponent -> (alpha, score, unstable seeds). Let e_d be the smallest exponent at which
+    any tuning seed was unstable and e_s the largest tried below it (the edge). Stable is
+
+        "octaves"  j <= e_s - margin: at most 2^-margin times the largest step size that was
+                   stable on every tuning seed (margin 1: half of it)
+        "region"   the same inside every stable run (consecutive tried exponents stable on
+                   every seed, ended by an unstable one): j <= top of its run - margin. Equal
+                   to "octaves" where instability only grows with the step size; where it does
+                   not (the quadruped: a band of unstable steps below stable ones), the regions
+                   above the first unstable step count too
+        "next"     j < e_s: below e_d, less the largest of those (one grid point of margin;
+                   the rule before the margin was explicit)
+        "none"     j <= e_s: anything below the first divergence
+
+    and every exponent of a run with no unstable one above it (no edge to keep a margin from)."""
+    check_rule(rule, margin)
+    ok = _allowed(tried, rule, margin)
+    return min(ok, key=lambda j: tried[j][1]) if ok else None
+
+
+def tune(
+    cfg,
+    name: str,
+    grid: dict,
+    seeds: int,
+    factors,
+    extend: int,
+    seed: int,
+    progress_fn=None,
+    rule: str = "region",
+    margin: float = 1.0,
+    worse_tol: float = 0.0,
+    validate: int = 20,
+):
+    """Run the grid for method ``name`` of ``cfg`` (module docstring). grid: option name ->
+    values; factors: exponents j of alpha0 * 2^j (at least two); ``rule``, ``margin``: the
+    choice rule (:func:`pick`); ``worse_tol``: how much worse than alpha 0 a seed may end
+    before it counts as unstable (:func:`scores`; default 0). ``validate`` > 0 (default 20) runs
+    the choice on that many validation seeds (root ``seed + 1000``, disjoint from the tuning and the
+    evaluation seeds) and, while any of them is unstable, backs off to the best step size the
+    rule allows at least an octave lower (:func:`validated`). ``progress_fn(line)``, if given,
+    gets a line of text after each option setting.
+
+    Returns a dict: the choice ("alpha", "options", "score"), "rows": (alpha, options, score,
+    diverged, chosen) per cell, "edges": (options, largest stable alpha below the first
+    divergence or None, first diverged alpha or None) per option setting, "rule", "margin",
+    "grid", and "cost": {"cells", "seeds", "steps", "sim_steps" = cells * seeds * steps (the
+    learner's executed simulator steps; an estimator that simulates extra windows per update,
+    such as REINFORCE's K episodes or finite differences' replays, costs that many times
+    more), "wall_s" (compiles included), "calls" (compiled calls)}, "validation": a list of
+    (alpha, unstable validation seeds, their mean cost) per step size validated (empty without
+    ``validate``; their simulator steps are in the cost)."""
+    check_rule(rule, margin)
+    if isinstance(validate, bool) or not isinstance(validate, int | np.integer) or validate < 0:
+        raise ValueError(f"validate: expected a number of validation seeds >= 0, got {validate!r}")
+    if not (np.isfinite(worse_tol) and worse_tol >= 0):
+        raise ValueError(f"worse_tol: expected a fraction >= 0, got {worse_tol}")
+    if isinstance(seeds, bool) or not isinstance(seeds, int | np.integer) or seeds < 1:
+        raise ValueError(f"seeds: expected a positive number of tuning seeds, got {seeds!r}")
+    factors = sorted({float(f) for f in factors})
+    if len(factors) < 2:
+        raise ValueError(
+            f"factors: expected at least 2 distinct exponents (a grid of one step size "
+            f"cannot bracket anything), got {factors}"
+        )
+    if name not in cfg.method:
+        raise ValueError(f"--method: no [method.{name}] section in the config")
+    method = cfg.method[name]
+    if method.alpha is None:
+        raise ValueError(f"method.{name}.alpha: expected a step size to centre the grid on")
+    problem = experiment.build_problem(cfg)
+    n_updates = cfg.steps // problem.H
+    if n_updates < 1:
+        raise ValueError(f"steps: expected at least H = {problem.H} steps, got {cfg.steps}")
+    keys = jax.random.split(jax.random.PRNGKey(seed), seeds)
+    width = len(factors)
+    fine = np.asarray([(i - (width - 1) / 2) / 4 for i in range(width)])  # quarter octaves
+    rows, best_rows, edges, grid_cells = [], [], [], []
+    names = list(grid)
+    begin, cells, calls = time.perf_counter(), 0, 0
+    for combo in itertools.product(*(grid[k] for k in names)):
+        options = dict(method.options) | dict(zip(names, combo, strict=True))
+        start = time.perf_counter()
+        run = grid_learner(problem, method, options, n_updates)
+        tried: dict[float, tuple] = {}
+        per_seed: dict[float, dict] = {}
+        reference: dict = {}
+
+        def evaluate(exps, run=run, tried=tried, per_seed=per_seed, reference=reference):
+            nonlocal cells, calls
+            exps = [float(e) for e in exps]
+            alphas = method.alpha * 2.0 ** np.asarray(exps, np.float64)
+            # alpha = 0 leads every call (one compiled shape): the seeds' costs without learning
+            cost, bad = jax.device_get(run(jnp.asarray(np.r_[0.0, alphas]), keys))
+            score, n_bad = scores(cost[1:], bad[1:], cost[0], worse_tol)
+            cells, calls = cells + len(exps), calls + 1
+            seeds_of = seed_costs(cost, bad, worse_tol)
+            reference.setdefault("seeds", seeds_of[0])
+            for i, (e, a, sc, bad) in enumerate(zip(exps, alphas, score, n_bad, strict=True)):
+                tried.setdefault(e, (float(a), float(sc), int(bad)))
+                per_seed.setdefault(e, seeds_of[i + 1])
+
+        evaluate(factors)
+        # the best stable cell so far: anywhere for "region", else below the first divergence
+        anywhere = ("region", 0.0) if rule == "region" else ("none", 0.0)
+        for _ in range(extend):  # bracket the optimum
+            best, exps = pick(tried, *anywhere), sorted(tried)
+            if best is not None and best == exps[-1]:
+                evaluate([exps[-1] + i for i in range(1, width + 1)])
+            elif best is None or best == exps[0]:  # best at the bottom, or all diverged
+                evaluate([exps[0] - i for i in range(width, 0, -1)])
+            else:
+                break
+        stable, first_bad = _edge(tried, rule)
+        if stable is not None and first_bad is not None and first_bad - stable > 0.13:
+            # locate the edge: `width` step sizes evenly inside the gap (one compiled shape)
+            evaluate(stable + (first_bad - stable) * np.arange(1, width + 1) / (width + 1))
+        best = pick(tried, rule, margin)
+        if best is not None:  # refine around it in quarter octaves, not above the rule's cap
+            block = best + fine
+            if rule != "next":
+                block = block - max(0.0, block[-1] - cap(tried, rule, margin, best))
+            evaluate(block)
+            best = pick(tried, rule, margin)
+        for j in sorted(tried):
+            rows.append(tried[j][:1] + (options,) + tried[j][1:] + (j == best,))
+        grid_cells.append(
+            {
+                "options": options,
+                "reference": reference["seeds"],
+                "cells": [
+                    {"alpha": tried[j][0], "exponent": j, "score": _finite(tried[j][1]),
+                     "unstable": tried[j][2], **per_seed[j]}
+                    for j in sorted(tried)
+                ],
+            }
+        )  # fmt: skip
+        stable, first_bad = _edge(tried, rule, best)
+        edges.append(
+            (
+                options,
+                tried[stable][0] if stable is not None and first_bad is not None else None,
+                tried[first_bad][0] if first_bad is not None else None,
+            )
+        )
+        if best is not None:
+            best_rows.append((tried[best][0], options, tried[best][1], best, tried, run))
+        if progress_fn is not None:
+            progress_fn(
+                f"[{name}] {format_options(dict(zip(names, combo, strict=True))) or 'alpha only'}: "
+                f"{len(tried)} step sizes x {seeds} seeds in {time.perf_counter() - start:.1f} s"
+            )
+    if not best_rows:
+        raise ValueError(
+            f"tune: every setting of {name} diverged on some seed; widen the grid (--factors)"
+        )
+    alpha, options, score, best, tried, run = min(best_rows, key=lambda r: r[2])
+    checks = []
+    if validate:
+        vkeys = jax.random.split(jax.random.PRNGKey(seed + TUNE_SEED_OFFSET), validate)
+        best, checks = validated(tried, best, run, vkeys, rule, margin, worse_tol)
+        alpha, score = tried[best][:2]
+        if progress_fn is not None:
+            progress_fn(f"[{name}] validated on {validate} seeds: {checks}")
+    cost = {
+        "cells": cells,
+        "seeds": seeds,
+        "steps": n_updates * problem.H,
+        "sim_steps": (cells * seeds + 2 * len(checks) * validate) * n_updates * problem.H,
+        "wall_s": time.perf_counter() - begin,
+        "calls": calls + len(checks),
+    }
+    for setting in grid_cells:
+        for cell in setting["cells"]:
+            cell["chosen"] = setting["options"] == options and cell["alpha"] == alpha
+    return {
+        "method": name,
+        "alpha": alpha,
+        "options": options,
+        "score": score,
+        "rows": rows,
+        "cells": grid_cells,
+        "edges": edges,
+        "grid": grid,
+        "rule": rule,
+        "margin": margin,
+        "cost": cost,
+        "validation": checks,
+    }
+
+
+def validated(tried, best, run, keys, rule="octaves", margin=1.0, worse_tol=0.0, tries=4):
+    """(exponent, checks): run the tried exponent ``best`` on the validation ``keys`` (with
+    alpha = 0 beside it, as in the grid); while a validation seed is unstable, back off to the
+    lowest-score exponent the rule allows at least one octave below, at most ``tries`` times.
+    ``run`` is the grid's compiled learner (alphas, keys) -> (cost, diverged). checks: (alpha,
+    unstable seeds, mean cost) per exponent run. ValueError when nothing survives: a choice
+    that the tuning seeds call stable and fresh seeds do not is not a choice."""
+    checks = []
+    for _ in range(tries):
+        alpha = tried[best][0]
+        cost, bad = jax.device_get(run(jnp.asarray([0.0, alpha]), keys))
+        _, n_bad = scores(cost[1:], bad[1:], cost[0], worse_tol)
+        checks.append((alpha, int(n_bad[0]), float(np.nanmean(cost[1]))))
+        if n_bad[0] == 0:
+            return best, checks
+        lower = [j for j in _allowed(tried, rule, margin) if j <= best - 1 + 1e-9]
+        if not lower:
+            break
+        best = min(lower, key=lambda j: tried[j][1])
+    raise ValueError(
+        f"validate: no step size survived every validation seed (tried {checks} as (alpha, "
+        f"unstable of {len(keys)}, mean cost)); extend the grid down (--factors)"
+    )
+
+
+def format_options(options: dict) -> str:
+    return ", ".join(f"{k} = {_toml_value(v)}" for k, v in options.items())
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        text = f"{v:.6g}"
+        return text if any(c in text for c in ".ein") else text + ".0"  # stays a TOML float
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise ValueError(f"tune: cannot write {v!r} to TOML")
+
+
+def write_method_table(path: str | Path, name: str, values: dict, comment: list[str]) -> None:
+    """Set ``values`` in the ``[method.NAME]`` table of the TOML file at ``path``, keeping its
+    other keys and the rest of the file; replace the ``# tune:`` comment above the table by
+    ``comment`` (or append the table when it is missing). A text edit: tomllib cannot write."""
+    path = Path(path)
+    lines = path.read_text().splitlines()
+    header = re.compile(rf"^\[method\.{re.escape(name)}\]\s*(#.*)?$")
+    start = next((i for i, line in enumerate(lines) if header.match(line.strip())), None)
+    new_comment = [COMMENT + c for c in comment]
+    if start is None:
+        body = [f"{k} = {_toml_value(v)}" for k, v in values.items()]
+        lines += [""] + new_comment + [f"[method.{name}]"] + body
+    else:
+        end = next(
+            (i for i in range(start + 1, len(lines)) if lines[i].lstrip().startswith("[")),
+            len(lines),
+        )
+        top = start
+        while top > 0 and lines[top - 1].startswith(COMMENT):
+            top -= 1
+        body, done = [], set()
+        for line in lines[start + 1 : end]:
+            key = line.split("=", 1)[0].strip() if "=" in line else None
+            if key in values:
+                body.append(f"{key} = {_toml_value(values[key])}")
+                done.add(key)
+            else:
+                body.append(line)
+        extra = [f"{k} = {_toml_value(v)}" for k, v in values.items() if k not in done]
+        insert_at = len(body)  # new keys go before the table's trailing blank lines
+        while insert_at > 0 and not body[insert_at - 1].strip():
+            insert_at -= 1
+        body[insert_at:insert_at] = extra
+        lines = lines[:top] + new_comment + [lines[start]] + body + lines[end:]
+    files.write_atomic(path, ("\n".join(lines) + "\n").encode())

@@ -1,5 +1,0 @@
-"""Deprecated alias of :mod:`pgsd_jax.interop.gym_adapter` (moved in 0.2; removed in 0.3)."""
-
-from pgsd_jax._deprecated import moved
-
-__getattr__ = moved(__name__, "pgsd_jax.interop.gym_adapter")
