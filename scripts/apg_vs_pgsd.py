@@ -7,7 +7,7 @@ Both learn the same policy class (a = theta^T phi, from the PD theta0) on the sa
 the same cost and noise. PGSD: the online learner of configs/arm.toml (H = 5, SGD), one learner
 per seed. APG: brax's trainer through :mod:`pgsd_jax.interop.apg`, one per seed and learning rate.
 Every learned theta is scored the same way: the mean one-step cost of one pass of the path
-(500 steps) from the start, over the same evaluation keys (``experiment.evaluate``).
+(500 steps) from the start, over the same evaluation keys (``evaluation.evaluate``).
 Writes DIR/results.npz, DIR/summary.json and DIR/apg_vs_pgsd.png.
 """
 
@@ -24,6 +24,7 @@ import numpy as np
 from pgsd_jax import files, stats
 from pgsd_jax.experiments import config, experiment, runtime
 from pgsd_jax.interop.apg import run_apg
+from pgsd_jax.learning import evaluation
 from pgsd_jax.learning.learn import make_learner
 
 
@@ -101,7 +102,7 @@ def main(argv=None) -> int:
     def score(thetas):  # (N, k, m) -> (N,) mean one-step cost over the evaluation keys
         def one(theta):
             th = np.broadcast_to(theta, (len(eval_keys), *theta.shape))
-            return float(np.mean(experiment.evaluate(problem, th, eval_keys, period)[0]))
+            return float(np.mean(evaluation.evaluate(problem, th, eval_keys, period)[0]))
 
         return np.array([one(t) for t in np.asarray(thetas)])
 

@@ -67,7 +67,7 @@ import tempfile
 import time
 
 from pgsd_jax.cli.sweep import Bar
-from pgsd_jax.experiments import benchmark, config, experiment, runtime
+from pgsd_jax.experiments import bench, config, experiment, runtime
 
 _NATIVE = ("env.backend=native", 'methods=["pgsd"]')  # the PGSD learner on native MuJoCo C
 
@@ -76,7 +76,7 @@ def _mesh():
     """The seeds sharded over every host device (one per core, see main), None on one."""
     import jax
 
-    from pgsd_jax.experiments import shard
+    from pgsd_jax.learning import shard
 
     return shard.seed_mesh() if len(jax.devices()) > 1 else None
 
@@ -87,7 +87,7 @@ def _timed_run(argv: list[str], cache: str | None = None) -> tuple[float, float]
     import os
 
     env = {**os.environ, "PGSD_CACHE_DIR": cache or "off"}
-    return benchmark.run_command(
+    return bench.run_command(
         [sys.executable, "-m", "pgsd_jax.cli", "run", *argv, "--quiet"], env
     )
 
@@ -96,6 +96,7 @@ def section_arm(args) -> None:
     import dataclasses
 
     import jax
+
     import pgsd_jax.envs.arm as arm
 
     cfg = config.load(config.default_config_path())
@@ -110,13 +111,13 @@ def section_arm(args) -> None:
     )
     rows = {}
     for seeds, steps in ((20, 2000), (1000, 500)):
-        native = benchmark.native_rate(mj_model, seeds, steps)
+        native = bench.native_rate(mj_model, seeds, steps)
         runs = [("pgsd", problem, mesh), ("exact", problem, mesh), ("pgsd", fast, mesh)]
         if mesh is not None:
             runs.append(("pgsd", problem, None))
         for name, prob, m in runs:
             label = name + (" (JAX arm)" if prob is fast else "") + (" 1 dev" if m is None else "")
-            r = benchmark.learner_rate(prob, cfg.method[name], seeds, steps, mesh=m)
+            r = bench.learner_rate(prob, cfg.method[name], seeds, steps, mesh=m)
             rows[label, seeds] = r.steps_per_s
             print(
                 f"{label:>16} learner  seeds={seeds:5d}  {r.steps_per_s:12,.0f} env-steps/s  "
@@ -165,10 +166,10 @@ def section_car(args) -> None:
         f"== car (MJX, 4 sphere wheels on a plane, {sub} substeps per control step; native = "
         "mujoco.rollout, 2 threads, open loop) =="
     )
-    native = benchmark.native_rate(car.native_model(cfg.env), seeds, steps * sub) / sub
+    native = bench.native_rate(car.native_model(cfg.env), seeds, steps * sub) / sub
     print(f"{'native':>6} forward  seeds={seeds:3d}  {native:10,.0f} control-steps/s")
     for name in ("pgsd", "exact"):
-        r = benchmark.learner_rate(problem, cfg.method[name], seeds, steps, repeats=2)
+        r = bench.learner_rate(problem, cfg.method[name], seeds, steps, repeats=2)
         print(
             f"{name:>6} learner  seeds={seeds:3d}  {r.steps_per_s:10,.0f} control-steps/s  "
             f"(compile {r.compile_s:5.1f} s)  = {r.steps_per_s / native:6.3f}x native"
@@ -176,7 +177,7 @@ def section_car(args) -> None:
     exact_mjx = r.steps_per_s
     exact_native = config.load(path, ("env.backend=native", 'methods=["exact"]',
                                       f"method.exact.seed_batch={seeds}"))  # fmt: skip
-    r = benchmark.learner_rate(
+    r = bench.learner_rate(
         experiment.build_problem(exact_native), exact_native.method["exact"], seeds, steps, 2
     )
     print(
@@ -186,9 +187,9 @@ def section_car(args) -> None:
     )
     on_native = experiment.build_problem(config.load(path, _NATIVE))
     for n in (seeds, 10 * seeds):
-        forward = native if n == seeds else benchmark.native_rate(
+        forward = native if n == seeds else bench.native_rate(
             car.native_model(cfg.env), n, steps * sub) / sub  # fmt: skip
-        r = benchmark.learner_rate(on_native, cfg.method["pgsd"], n, steps, repeats=2)
+        r = bench.learner_rate(on_native, cfg.method["pgsd"], n, steps, repeats=2)
         print(
             f"  pgsd learner on native C (env.backend = 'native') seeds={n:3d}  "
             f"{r.steps_per_s:10,.0f} control-steps/s = {r.steps_per_s / forward:6.3f}x native "
@@ -208,8 +209,9 @@ def section_quadruped(args) -> None:
     import jax.numpy as jnp
     import mujoco
     import numpy as np
-    import pgsd_jax.envs.quadruped as quadruped
     from mujoco import rollout
+
+    import pgsd_jax.envs.quadruped as quadruped
     from pgsd_jax.envs.quadruped import jump
 
     path = config.repo_root() / "configs" / "quadruped.toml"
@@ -226,7 +228,7 @@ def section_quadruped(args) -> None:
     start = time.perf_counter()
     jax.block_until_ready(sim(starts, us))
     first = time.perf_counter() - start
-    mjx_rate = seeds / benchmark.best_of(lambda: sim(starts, us))
+    mjx_rate = seeds / bench.best_of(lambda: sim(starts, us))
     print(f"   MJX jumps  seeds={seeds}  {mjx_rate:8.1f} trials/s  (compile {first:5.1f} s)")
     native = quadruped.load_native(cfg.env)
     times = np.asarray(problem.params.times)
@@ -242,12 +244,12 @@ def section_quadruped(args) -> None:
         ctrl.append(np.asarray(jump.targets(cfg.env.script, s[0], u, times)))
     init, ctrl = np.array(init), np.array(ctrl)
     rollout.rollout(native, datas, init, ctrl[:, :2])
-    native_rate = seeds / benchmark.best_of(lambda: rollout.rollout(native, datas, init, ctrl))
+    native_rate = seeds / bench.best_of(lambda: rollout.rollout(native, datas, init, ctrl))
     print(f"native jumps  seeds={seeds}  {native_rate:8.1f} trials/s")
     print(f"ratio MJX / native trials per second at {seeds} seeds: {mjx_rate / native_rate:.3f}")
     on_native = experiment.build_problem(config.load(path, _NATIVE))
     for name, prob in [(m, problem) for m in cfg.methods] + [("pgsd", on_native)]:
-        r = benchmark.learner_rate(prob, cfg.method[name], seeds, trials, repeats=1)
+        r = bench.learner_rate(prob, cfg.method[name], seeds, trials, repeats=1)
         label = name + (" (native C)" if prob is on_native else "")
         print(
             f"{label:>18} learner seeds={seeds}  {r.steps_per_s:8.1f} trials/s  "
@@ -276,7 +278,7 @@ def section_baselines(args) -> None:
     rows = {}
     for name in ("pgsd", "exact", "reinforce", "reinforce_noreset", "finite_diff"):
         method = cfg.method[name]
-        r = benchmark.learner_rate(problem, method, seeds, steps)
+        r = bench.learner_rate(problem, method, seeds, steps)
         sim = estimators.steps_per_update(method.make()[0], problem)
         rows[name] = (sim, r.seconds / updates)
         print(
@@ -293,7 +295,7 @@ def section_baselines(args) -> None:
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     run = jax.jit(jax.vmap(lambda k: controllers.execute(problem, ctrl, gains, k, updates)))
     jax.block_until_ready(run(keys))
-    best = benchmark.best_of(lambda: run(keys))
+    best = bench.best_of(lambda: run(keys))
     print(
         f"lqr: plan (linearise {steps} steps + Riccati, compile included) {plan_s:.1f} s; "
         f"execution {1e3 * best / updates:.3f} ms per {problem.H} steps, "
@@ -316,7 +318,7 @@ def section_policy(args) -> None:
     for kind in ("linear", "residual_mlp"):
         c = dataclasses.replace(cfg, policy=PolicyConfig(kind=kind, hidden=(32, 32)))
         problem = experiment.build_problem(c)
-        r = benchmark.learner_rate(problem, cfg.method["pgsd"], seeds, steps, mesh=mesh)
+        r = bench.learner_rate(problem, cfg.method["pgsd"], seeds, steps, mesh=mesh)
         per_update = r.seconds / (steps // problem.H)
         rows[kind] = (per_update, r.steps_per_s)
         print(
@@ -353,7 +355,7 @@ def section_models(args) -> None:
                 continue  # the car observes deviations, not its whole state: no linearisation
             base = cfg.method["exact" if name == "model" else name]
             method = MethodConfig(name, base.alpha, base.optimizer, options, base.seed_batch)
-            r = benchmark.learner_rate(problem, method, seeds, steps)
+            r = bench.learner_rate(problem, method, seeds, steps)
             rows[label] = r.seconds / updates
             print(
                 f"{label:>28}  {1e3 * rows[label]:9.3f} ms/update  (compile {r.compile_s:5.1f} s)"
@@ -364,13 +366,14 @@ def section_models(args) -> None:
 
 SHARDED = """
 import json, sys
-from pgsd_jax.experiments import benchmark, config, experiment, shard
+from pgsd_jax.experiments import bench, config, experiment
+from pgsd_jax.learning import shard
 cfg = config.load(config.default_config_path())
 problem = experiment.build_problem(cfg)
 seeds, steps = int(sys.argv[1]), int(sys.argv[2])
-rates = {str(d): benchmark.sharded_rate(problem, cfg.method["pgsd"], seeds, steps,
+rates = {str(d): bench.sharded_rate(problem, cfg.method["pgsd"], seeds, steps,
                                         shard.seed_mesh(d)) for d in (1, 2)}
-rates["none"] = benchmark.sharded_rate(problem, cfg.method["pgsd"], seeds, steps, None)
+rates["none"] = bench.sharded_rate(problem, cfg.method["pgsd"], seeds, steps, None)
 print(json.dumps(rates))
 """
 
@@ -379,7 +382,7 @@ def section_sweep(args) -> None:
     import json
     import os
 
-    from pgsd_jax.experiments import sweep
+    from pgsd_jax.experiments.sweeps import spec  # deferred import: as this section's others
 
     print("== sweep (arm, PGSD learner through experiment.learn: chunks, seeds sharded) ==")
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
@@ -401,10 +404,10 @@ def section_sweep(args) -> None:
     base = config.default_config_path()
     for seeds in (20, 1000):
         raw = {"base": str(base), "axes": {"method": ["pgsd"], "seeds": [seeds]}}
-        cell = sweep.from_dict(raw).cells[0]
+        cell = spec.from_dict(raw).cells[0]
         problem = experiment.build_problem(cell.config)
         with tempfile.TemporaryDirectory() as out:
-            o = benchmark.cell_overhead(cell, problem, out, Bar(0, "bar", io.StringIO()))
+            o = bench.cell_overhead(cell, problem, out, Bar(0, "bar", io.StringIO()))
         print(
             f"cell seeds={seeds:5d} steps={cell.config.steps}: compute {o.compute:6.2f} s "
             f"(one jitted call), chunked + progress {o.chunked:6.2f} s, store {o.store:5.3f} s; "
@@ -429,8 +432,8 @@ def _profile_task(name: str) -> str:
 
     import jax
     import jax.numpy as jnp
-    import pgsd_jax.envs.arm as arm
 
+    import pgsd_jax.envs.arm as arm
     from pgsd_jax.core.rollout import rollout
     from pgsd_jax.interop import native
     from pgsd_jax.learning.learn import window_keys
@@ -471,9 +474,9 @@ def _profile_task(name: str) -> str:
     for label, fn in (("step", sim), ("closed loop", closed), ("rollout", windows)):
         run = jax.jit(jax.vmap(fn))
         jax.block_until_ready(run(x0, keys))
-        rows.append((label, benchmark.best_of(lambda run=run: run(x0, keys), 2)))
+        rows.append((label, bench.best_of(lambda run=run: run(x0, keys), 2)))
     for method in methods:
-        r = benchmark.learner_rate(problem, cfg.method[method], seeds, steps, repeats=2)
+        r = bench.learner_rate(problem, cfg.method[method], seeds, steps, repeats=2)
         rows.append((f"{method} learner", r.seconds))
     if name.endswith("_native"):
         # The native learner's time apart: the same learner with the physics callback replaced
@@ -492,7 +495,7 @@ def _profile_task(name: str) -> str:
 
         for label, step in (("an identity callback", echo), ("a JAX no-op", still)):
             other = problem.replace(task=task._replace(step=step))
-            r = benchmark.learner_rate(other, cfg.method[methods[0]], seeds, steps, repeats=2)
+            r = bench.learner_rate(other, cfg.method[methods[0]], seeds, steps, repeats=2)
             rows.append((f"{methods[0]} learner with {label} step", r.seconds))
     base = rows[0][1]
     line = ", ".join(f"{lab} {1e9 * t / (seeds * steps):,.0f}" for lab, t in rows)
@@ -533,7 +536,6 @@ def _child(argv: list[str], flags: tuple[str, ...] = ()) -> str:
 def section_mjcf(args) -> None:
     import pgsd_jax.envs.mjcf as mjcf
     from pgsd_jax.envs import _mjx
-
     from pgsd_jax.experiments import tasks
 
     print("== mjcf (the generic task; learners on one device per core, seeds sharded) ==")
@@ -561,8 +563,8 @@ def section_mjcf_model(args) -> None:
     method = cfg.method["pgsd"]
     rates = {}
     for seeds, steps in ((20, 2000), (1000, 200)):
-        native = benchmark.native_rate(mj_model, seeds, steps)
-        r = benchmark.learner_rate(problem, method, seeds, steps, repeats=2, mesh=mesh)
+        native = bench.native_rate(mj_model, seeds, steps)
+        r = bench.learner_rate(problem, method, seeds, steps, repeats=2, mesh=mesh)
         rates[seeds] = r.steps_per_s
         print(
             f"pgsd learner seeds={seeds:5d} {r.steps_per_s:12,.0f} env-steps/s (compile "
@@ -576,13 +578,13 @@ def section_mjcf_model(args) -> None:
     on_native = experiment.build_problem(
         config.load(config.repo_root() / "configs" / f"{args.model}.toml", ("env.backend=native",))
     )
-    pg = benchmark.learner_rate(on_native, method, 20, 200, repeats=2)
-    ex = benchmark.learner_rate(on_native, exact, 20, 200, repeats=2)
+    pg = bench.learner_rate(on_native, method, 20, 200, repeats=2)
+    ex = bench.learner_rate(on_native, exact, 20, 200, repeats=2)
     print(
         f"on native C, seeds=20: pgsd {pg.steps_per_s:,.0f}, exact {ex.steps_per_s:,.0f} "
         f"env-steps/s: exact time per step {pg.steps_per_s / ex.steps_per_s:.1f}x PGSD's"
     )
-    ex = benchmark.learner_rate(problem, exact, 20, 200, repeats=1, mesh=mesh)
+    ex = bench.learner_rate(problem, exact, 20, 200, repeats=1, mesh=mesh)
     print(
         f"exact learner seeds=   20 {ex.steps_per_s:12,.0f} env-steps/s (compile "
         f"{ex.compile_s:5.1f} s): time per step {rates[20] / ex.steps_per_s:.1f}x PGSD's"
@@ -593,6 +595,7 @@ def section_mjcf_chain(args) -> None:
     """ms per vmapped (20) MJX step of a hinge chain at each CHAIN_DEPTHS, one per line."""
     import jax
     import mujoco
+
     from pgsd_jax.envs import _mjx
 
     mjx = _mjx.mjx()
@@ -617,7 +620,7 @@ def section_mjcf_chain(args) -> None:
                 data = step(data)
             return data
 
-        print(f"{benchmark.best_of(many, 2) / reps * 1e3:.3f}")
+        print(f"{bench.best_of(many, 2) / reps * 1e3:.3f}")
 
 
 EMITTER_RUNS = {  # task: (config, ((seeds, steps), ...)); the learners are the config's methods
@@ -664,7 +667,7 @@ def section_emitters_task(args) -> None:
     problem, mesh = experiment.build_problem(cfg), _mesh()
     for seeds, steps in sizes:
         for name in cfg.methods:
-            r = benchmark.learner_rate(problem, cfg.method[name], seeds, steps, 2, mesh=mesh)
+            r = bench.learner_rate(problem, cfg.method[name], seeds, steps, 2, mesh=mesh)
             print(f"{name} seeds={seeds} {r.steps_per_s:.3f} {r.compile_s:.3f}", flush=True)
 
 
@@ -707,11 +710,11 @@ def section_gpu(args) -> None:
         mj_model, bridge = tasks.native_model(cfg.task, cfg.env)
         sub = bridge.substeps  # physics steps per control step
         for seeds in counts:
-            r = _if_fits(benchmark.learner_rate, problem, method, seeds, steps, 2)
+            r = _if_fits(bench.learner_rate, problem, method, seeds, steps, 2)
             if r is None:
                 print(f"{name:>4} pgsd learner seeds={seeds:8d}  out of device memory")
                 break
-            native = benchmark.native_rate(mj_model, seeds, steps * sub, threads, 1) / sub
+            native = bench.native_rate(mj_model, seeds, steps * sub, threads, 1) / sub
             print(
                 f"{name:>4} pgsd learner seeds={seeds:8d}  {r.steps_per_s:14,.0f} env-steps/s "
                 f"(compile {r.compile_s:5.1f} s) = {r.steps_per_s / native:7.2f}x native C "
@@ -719,7 +722,7 @@ def section_gpu(args) -> None:
             )
         seeds, largest = counts[-1], None
         while seeds <= args.gpu_max_seeds:  # double until one update no longer fits
-            if _if_fits(benchmark.learner_rate, problem, method, seeds, problem.H, 1) is None:
+            if _if_fits(bench.learner_rate, problem, method, seeds, problem.H, 1) is None:
                 break
             largest, seeds = seeds, 2 * seeds
         print(
@@ -745,7 +748,7 @@ def section_peers(args) -> None:
         problem = experiment.build_problem(cfg)
         episode = experiment.eval_steps(cfg)
         keys = jax.random.split(jax.random.PRNGKey(1), 4)
-        pgsd = benchmark.learner_rate(problem, cfg.method["pgsd"], 1, cfg.steps, repeats=2)
+        pgsd = bench.learner_rate(problem, cfg.method["pgsd"], 1, cfg.steps, repeats=2)
         rates = {"pgsd": pgsd.steps_per_s}
         # 4 training epochs: the first holds the compile, the last is steady
         shared = dict(eval_keys=keys, episode_length=episode, num_evals=5)

@@ -14,7 +14,7 @@ The project's learners run as in CONFIG (configs/arm.toml: H = 5, tuned step siz
 ARS and PPO through :mod:`pgsd_jax.interop.brax_trainers` (brax's own trainers, unchanged), the
 linear variants from the same PD theta0. Every method is scored the same way: the mean one-step
 cost of one evaluation pass of ``period`` steps from the start over the same ``--eval-keys``
-fixed keys (``experiment.evaluate``; for brax, its Evaluator on the identical evaluation env).
+fixed keys (``evaluation.evaluate``; for brax, its Evaluator on the identical evaluation env).
 
 Environment steps: executed steps for PGSD and exact; (1 + K) x executed for REINFORCE (its K
 extra H-step episodes from each window's start, simulated); brax's own count for ARS and PPO.
@@ -49,8 +49,10 @@ import jax
 import numpy as np
 
 from pgsd_jax import files, stats
-from pgsd_jax.experiments import config, experiment, runtime, tune
+from pgsd_jax.experiments import config, experiment, runtime
+from pgsd_jax.experiments.procedures import tune
 from pgsd_jax.interop import brax_trainers
+from pgsd_jax.learning import evaluation
 from pgsd_jax.learning.learn import make_learner
 
 PROJECT = ("pgsd", "exact", "reinforce", "pgsd_long")
@@ -323,7 +325,7 @@ def main(argv=None) -> int:
     problem = experiment.build_problem(cfg)
     episode = experiment.eval_steps(cfg)
     eval_keys = jax.random.split(jax.random.PRNGKey(cfg.seed + 1), args.eval_keys)
-    evaluate = jax.jit(lambda th, k: experiment.evaluate(problem, th, k, episode)[0])
+    evaluate = jax.jit(lambda th, k: evaluation.evaluate(problem, th, k, episode)[0])
     n_k = len(eval_keys)
 
     def score(thetas):  # (N, k, m) -> (N,): mean one-step cost over the evaluation keys

@@ -15,9 +15,9 @@ import argparse
 
 import jax
 import numpy as np
-from pgsd_jax.envs.car import gradients
 
 from pgsd_jax import stats
+from pgsd_jax.envs.car import gradients
 from pgsd_jax.experiments import config, experiment
 
 

@@ -16,6 +16,7 @@ import dataclasses
 
 import mujoco
 import numpy as np
+
 import pgsd_jax.envs.car as car
 
 

@@ -7,8 +7,8 @@ import time
 import jax
 import numpy as np
 import optax
-import pgsd_jax.envs.mjcf as mj
 
+import pgsd_jax.envs.mjcf as mj
 from pgsd_jax import make_estimator, make_learner
 
 xml = sys.argv[1]

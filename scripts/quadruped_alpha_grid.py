@@ -14,8 +14,8 @@ import dataclasses
 import sys
 
 import numpy as np
-from pgsd_jax.envs.quadruped import report
 
+from pgsd_jax.envs.quadruped import report
 from pgsd_jax.experiments import config, experiment
 
 

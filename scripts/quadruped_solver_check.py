@@ -13,6 +13,7 @@ import dataclasses
 import sys
 
 import numpy as np
+
 import pgsd_jax.envs.quadruped as quadruped
 from pgsd_jax.envs.quadruped.plots import replay_native
 

@@ -23,9 +23,10 @@ from pathlib import Path
 
 from pgsd_jax import envs
 from pgsd_jax.cli.sweep import Bar
-from pgsd_jax.experiments import runtime, sweep
-from pgsd_jax.experiments import sweep_report as report
+from pgsd_jax.experiments import runtime
 from pgsd_jax.experiments.config import repo_root
+from pgsd_jax.experiments.sweeps import run as sweeps_run
+from pgsd_jax.experiments.sweeps import spec, table
 
 SWEEPS = repo_root() / "configs" / "sweeps"
 PAPER = {
@@ -55,18 +56,18 @@ def main() -> int:
             missing_any = True
             continue
         start = time.perf_counter()
-        sw = sweep.load(path)
+        sw = spec.load(path)
         mode = "off" if args.quiet else ("bar" if sys.stderr.isatty() else "lines")
-        summary = sweep.run(sw, out / task, progress=Bar(0, mode))
+        summary = sweeps_run.run_sweep(sw, out / task, progress=Bar(0, mode))
         print(f"{task}: {len(summary.ran)} cells run, {summary.skipped} already done")
         if summary.failed:
             print(f"{task}: failed cells {summary.failed}; see {out / task}/index.jsonl")
             return 1
-        print(report.table(out / task))
-        for spec in sw.figures:
-            figure, missing = report.figure(out / task, spec, out / "figures")
+        print(table.table(out / task))
+        for figure_spec in sw.figures:
+            figure, missing = table.figure(out / task, figure_spec, out / "figures")
             note = f" (without {', '.join(missing)}: not implemented yet)" if missing else ""
-            print(f"{task}: {spec['name']}: {figure or 'nothing to draw'}{note}")
+            print(f"{task}: {figure_spec['name']}: {figure or 'nothing to draw'}{note}")
             missing_any |= bool(missing)
         walls[task] = time.perf_counter() - start
     if missing_any:

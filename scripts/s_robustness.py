@@ -21,6 +21,7 @@ from pgsd_jax import files
 from pgsd_jax.analysis import robustness
 from pgsd_jax.analysis import theorem1 as analysis
 from pgsd_jax.experiments import config, experiment
+from pgsd_jax.learning import evaluation
 
 
 def main(argv=None) -> int:
@@ -47,7 +48,7 @@ def main(argv=None) -> int:
         problem, estimator, optimizer, experiment.seed_keys(cfg), S_stack, cfg.steps, last
     )
     theta0 = np.broadcast_to(problem.theta0, (cfg.seeds,) + problem.theta0.shape)
-    pd_cost, _ = experiment.evaluate(problem, theta0, experiment.seed_keys(cfg), last)
+    pd_cost, _ = evaluation.evaluate(problem, theta0, experiment.seed_keys(cfg), last)
     files.save_npz(
         out / "s_robustness.npz",
         {

@@ -5,7 +5,8 @@ the model gradient with the nominal model, the exact gradient with each seed's t
                                      [--seeds 20] [--steps T] [--out DIR]
 
 Default: the arm, every body's mass and inertia times U(0.8, 1.25) (one draw per field and seed,
-pgsd_jax.experiments.systems). Step sizes from the config's [method.NAME] tables ([method.model]
+pgsd_jax.experiments.procedures.systems). Step sizes from the config's [method.NAME] tables
+([method.model]
 defaults to [method.exact]'s). Prints, per method, the final cost (mean over the last pass of
 each seed: mean, 95% CI, standard deviation, min..max over seeds) and the diverged seeds, and the
 PD start's cost on the same systems; writes DIR/varied_systems.npz (final (methods, seeds),
@@ -22,7 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from pgsd_jax import files, stats
-from pgsd_jax.experiments import config, experiment, systems
+from pgsd_jax.experiments import config, experiment
+from pgsd_jax.experiments.procedures import systems
+from pgsd_jax.learning import evaluation
 
 
 def main(argv=None) -> int:
@@ -70,7 +73,7 @@ def main(argv=None) -> int:
     theta0 = np.broadcast_to(problem.theta0, (cfg.seeds,) + problem.theta0.shape)
     pd = [
         float(
-            experiment.evaluate(
+            evaluation.evaluate(
                 systems.seed_problem(problem, {k: v[i] for k, v in factors.items()}),
                 theta0[i : i + 1],
                 keys[i : i + 1],

@@ -168,7 +168,6 @@ def arm_pgsd_run(arm_problem, backend: str = "mjx"):
     """PGSD on ``arm_problem`` (the arm on ``backend``) with configs/arm.toml's step size:
     ARM_SEEDS seeds, ARM_STEPS steps. Returns (cfg, problem, Result as numpy arrays)."""
     import pgsd_jax.envs.arm as arm
-
     from pgsd_jax.experiments import config, experiment
 
     raw = config.load_raw(config.default_config_path())

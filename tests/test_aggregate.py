@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from pgsd_jax.analysis import aggregate as agg
-from pgsd_jax.experiments import sweep_report
-from pgsd_jax.experiments.store import Store, config_hash, done_record
+from pgsd_jax.experiments.sweeps import table
+from pgsd_jax.experiments.sweeps.store import Store, config_hash, done_record
 from pgsd_jax.plotting import report
 
 # -- scores --------------------------------------------------------------------------------
@@ -230,7 +230,7 @@ def two_task_store(tmp_path):
 
 
 def test_aggregate_scores_a_store_by_hand(two_task_store):
-    a = sweep_report.aggregate(two_task_store.root, reps=200)
+    a = table.aggregate(two_task_store.root, reps=200)
     assert a.tasks == ["a", "b"] and a.methods == ["pgsd", "exact"]
     assert a.pd == {"a": 1.0, "b": 2.0}
     assert a.best["a"] == ("pgsd", pytest.approx(0.3)) and a.best["b"] == ("exact", 0.5)
@@ -249,7 +249,7 @@ def test_aggregate_scores_a_store_by_hand(two_task_store):
     # P(pgsd > exact): task a, pgsd's 8/7, 6/7, 1, 1 beat every one of exact's 0.5, 0.75, 0, -1
     # (1); task b, pgsd's 0.5 is below every one of exact's 1, 16/15, 14/15, 1 (0): mean 0.5.
     assert a.summary.improvement[("pgsd", "exact")][0] == pytest.approx(0.5)
-    text = sweep_report.aggregate_text(a)
+    text = table.aggregate_text(a)
     assert f"exact   {exact_iqm:.3f}" in text
     assert "1/8" in text  # exact's diverged seed is shown, not dropped
 
@@ -257,31 +257,31 @@ def test_aggregate_scores_a_store_by_hand(two_task_store):
 def test_aggregate_refuses_what_it_cannot_compare(two_task_store, tmp_path):
     root = two_task_store.root
     with pytest.raises(ValueError, match="method: an aggregate compares methods.*'pgsd'"):
-        sweep_report.aggregate(root, {"method": "pgsd"})
+        table.aggregate(root, {"method": "pgsd"})
     _write_cell(two_task_store, "finite_diff a", "a", "finite_diff", _flat([0.5] * 4), pd=1.0)
     with pytest.raises(ValueError, match=r"task: 'b' has no cell of \['finite_diff'\]"):
-        sweep_report.aggregate(root)
+        table.aggregate(root)
     other = Store(tmp_path / "no_pd")
     _write_cell(other, "pgsd a", "a", "pgsd", _flat([0.2, 0.3]))
     _write_cell(other, "exact a", "a", "exact", _flat([0.4, 0.3]))
     with pytest.raises(ValueError, match="task 'a': no cell holds pd_eval_cost"):
-        sweep_report.aggregate(other.root)
+        table.aggregate(other.root)
     twice = Store(tmp_path / "twice")
     _write_cell(twice, "pgsd a", "a", "pgsd", _flat([0.2, 0.3]), pd=1.0)
     _write_cell(twice, "pgsd a alpha 2", "a", "pgsd", _flat([0.2, 0.3]), pd=1.0, alpha=2.0)
     _write_cell(twice, "exact a", "a", "exact", _flat([0.4, 0.3]), pd=1.0)
     with pytest.raises(ValueError, match=r"2 cells of 'pgsd'.*differing in \['alpha'\]"):
-        sweep_report.aggregate(twice.root)
+        table.aggregate(twice.root)
     single = Store(tmp_path / "single")
     _write_cell(single, "pgsd a", "a", "pgsd", _flat([0.2]), pd=1.0)
     _write_cell(single, "exact a", "a", "exact", _flat([0.4]), pd=1.0)
     with pytest.raises(ValueError, match="seeds: the aggregate's bootstrap needs at least 2"):
-        sweep_report.aggregate(single.root)
+        table.aggregate(single.root)
     worse = Store(tmp_path / "worse")
     _write_cell(worse, "pgsd a", "a", "pgsd", _flat([1.2, 1.3]), pd=1.0)
     _write_cell(worse, "exact a", "a", "exact", _flat([1.4, 1.3]), pd=1.0)
     with pytest.raises(ValueError, match="task 'a': best: expected the best method's final"):
-        sweep_report.aggregate(worse.root)
+        table.aggregate(worse.root)
 
 
 def test_aggregate_uses_the_fewest_seeds_of_any_cell_and_says_so(tmp_path):
@@ -290,12 +290,12 @@ def test_aggregate_uses_the_fewest_seeds_of_any_cell_and_says_so(tmp_path):
     _write_cell(store, "exact a", "a", "exact", _flat([0.5, 0.6, 0.7, 0.8]), pd=1.0)
     _write_cell(store, "pgsd b", "b", "pgsd", _flat([0.2, 0.4]), pd=1.0)
     _write_cell(store, "exact b", "b", "exact", _flat([0.5, 0.6]), pd=1.0)
-    a = sweep_report.aggregate(store.root, reps=100)
+    a = table.aggregate(store.root, reps=100)
     assert a.used == 2 and a.seeds == {"a": [4], "b": [2]}
     assert a.summary.scores["pgsd"].shape == (2, 2)
     # Task a's best uses all four seeds (0.3); the matrix keeps seeds 0 and 1.
     np.testing.assert_allclose(a.summary.scores["pgsd"][:, 0], [0.8 / 0.7, 0.6 / 0.7])
-    assert "cells have [4]; first 2 used" in sweep_report.aggregate_text(a)
+    assert "cells have [4]; first 2 used" in table.aggregate_text(a)
 
 
 def test_table_times_each_cell_to_its_tasks_target(tmp_path):
@@ -305,7 +305,7 @@ def test_table_times_each_cell_to_its_tasks_target(tmp_path):
     _write_cell(store, "fast", "a", "pgsd", fast, pd=3.0)
     _write_cell(store, "slow", "a", "exact", slow, pd=3.0)
     _write_cell(store, "lqr", "a", "lqr", _flat([0.01, 0.01], 80), pd=3.0, alpha=None)
-    rows = {r["cell"]: r for r in sweep_report.table_rows(store.root)}
+    rows = {r["cell"]: r for r in table.table_rows(store.root)}
     # Best final cost (the whole 80-step run is the pass: period = steps): fast's mean
     # (0.925 + 1.55) / 2 = 1.2375; target 2.475. fast: below from bins 1 and 2 (steps 20, 40);
     # slow: seed 0 from bin 3 (60), seed 1 above again at the end: n/a.
@@ -314,7 +314,7 @@ def test_table_times_each_cell_to_its_tasks_target(tmp_path):
     assert rows["slow"]["to_target"] == pytest.approx(60.0) and rows["slow"]["never"] == 1
     assert rows["fast"]["auc"] == pytest.approx(fast.mean())
     assert rows["lqr"]["target"] == pytest.approx(2.475) and rows["lqr"]["to_target"] == 0.0
-    text = sweep_report.table(store.root)
+    text = table.table(store.root)
     assert "steps to target" in text and "1/2" in text and "a: 2.475e+00" in text
 
 

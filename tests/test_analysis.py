@@ -9,9 +9,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pgsd_jax.envs.linear as linear
 import pytest
 
+import pgsd_jax.envs.linear as linear
 from pgsd_jax import estimators
 from pgsd_jax.analysis import theorem1 as analysis
 from pgsd_jax.core.costs import window_grads

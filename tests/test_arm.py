@@ -8,7 +8,6 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-import pgsd_jax.envs.arm as arm
 import pytest
 from conftest import (
     ARM_CLI_BACKEND,
@@ -20,8 +19,10 @@ from conftest import (
     start_arm_cli,
 )
 
+import pgsd_jax.envs.arm as arm
 from pgsd_jax import files
 from pgsd_jax.experiments import experiment
+from pgsd_jax.learning import evaluation
 
 
 def test_joint_reference_puts_the_hand_on_the_path_and_its_derivatives_are_consistent():
@@ -64,7 +65,7 @@ def test_a_short_pgsd_run_lowers_the_cost_below_the_pd_controller(arm_pgsd):
     keys, n_eval = experiment.eval_keys(cfg), experiment.eval_steps(cfg)
 
     def evaluate(theta):
-        return experiment.evaluate_seeds(problem, theta, keys, n_eval)[0]
+        return evaluation.evaluate_seeds(problem, theta, keys, n_eval)[0]
 
     pd = evaluate(np.broadcast_to(problem.theta0, result.theta.shape))
     early, learned = evaluate(result.theta_hist[:, 9]), evaluate(result.theta)

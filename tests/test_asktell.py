@@ -6,9 +6,9 @@ from __future__ import annotations
 import jax
 import numpy as np
 import optax
-import pgsd_jax.envs.linear as linear
 import pytest
 
+import pgsd_jax.envs.linear as linear
 from pgsd_jax import estimators
 from pgsd_jax.interop.asktell import AskTell, learner_noise
 from pgsd_jax.learning.learn import make_learner

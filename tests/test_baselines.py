@@ -14,10 +14,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pgsd_jax.envs.linear as linear
 import pytest
 from scipy import stats as st
 
+import pgsd_jax.envs.linear as linear
 from pgsd_jax import estimators
 from pgsd_jax.core.rollout import rollout, trace_costs
 from pgsd_jax.estimators.exact import exact_gradient

@@ -12,8 +12,8 @@ import pytest
 
 pytest.importorskip("brax")  # the [peers] extra (installed by [dev])
 
-from pgsd_jax.experiments import experiment
 from pgsd_jax.interop import brax_env, brax_trainers
+from pgsd_jax.learning import evaluation
 
 EPISODE = 40
 N_EVAL = 3
@@ -34,7 +34,7 @@ def keys():
 @pytest.fixture(scope="module")
 def pd_cost(linear_problem, keys):
     theta0 = np.broadcast_to(linear_problem.theta0, (N_EVAL, *linear_problem.theta0.shape))
-    return float(np.mean(experiment.evaluate(linear_problem, theta0, keys, EPISODE)[0]))
+    return float(np.mean(evaluation.evaluate(linear_problem, theta0, keys, EPISODE)[0]))
 
 
 def _recorded(train, problem, steps, keys, options):
@@ -101,7 +101,7 @@ def test_ars_two_iterations(ars_run, linear_problem, pd_cost):
     # the final point is brax's Evaluator on the returned theta: the learner's evaluation of it
     theta = np.broadcast_to(run.theta, (N_EVAL, *run.theta.shape))
     keys = jax.random.split(jax.random.PRNGKey(11), N_EVAL)
-    final = float(np.mean(experiment.evaluate(linear_problem, theta, keys, EPISODE)[0]))
+    final = float(np.mean(evaluation.evaluate(linear_problem, theta, keys, EPISODE)[0]))
     np.testing.assert_allclose(run.cost[-1], final, rtol=1e-4)
 
 
@@ -135,7 +135,7 @@ def test_eval_env_noise_is_the_learners(linear_problem, keys):
         return jax.lax.scan(body, env.reset(key), None, length=EPISODE)[1]
 
     got = jax.jit(jax.vmap(costs))(keys)
-    want, _ = experiment.evaluate_steps(
+    want, _ = evaluation.evaluate_steps(
         p, np.broadcast_to(theta, (N_EVAL, *theta.shape)), keys, EPISODE
     )
     np.testing.assert_allclose(got, want, rtol=1e-5)

@@ -5,12 +5,12 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pgsd_jax.envs.car as car
 import pytest
-from pgsd_jax.envs.car import track as track_lib
 
+import pgsd_jax.envs.car as car
 from pgsd_jax.core import costs
 from pgsd_jax.core.rollout import trace_costs
+from pgsd_jax.envs.car import track as track_lib
 from pgsd_jax.experiments import config, experiment
 
 CFG = car.Config()

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from pgsd_jax import cli, estimators, files
-from pgsd_jax.analysis import compare
+from pgsd_jax.analysis import gradient_error
 from pgsd_jax.estimators import Estimator
-from pgsd_jax.experiments import compare as compare_run
 from pgsd_jax.experiments import config, experiment
+from pgsd_jax.experiments.procedures.compare import make_estimators
 
 D = (0.3, 2.0)
 S = ((1.0, 0.0), (0.0, -1.0))
@@ -57,11 +57,11 @@ def measured():
     problem = experiment.build_problem(cfg)
     est, opt = cfg.method["pgsd"].make()
     every = 2
-    states, run_cost = compare.capture_states(
+    states, run_cost = gradient_error.capture_states(
         problem, est, opt, experiment.seed_keys(cfg), 12, every
     )
-    ests = dict(compare_run.make_estimators(cfg, ["pgsd", "exact"]), probe=_probe(0.3))
-    q = compare.measure(problem, ests, states)
+    ests = dict(make_estimators(cfg, ["pgsd", "exact"]), probe=_probe(0.3))
+    q = gradient_error.measure(problem, ests, states)
     return cfg, problem, states, run_cost, every, ests, q
 
 
@@ -88,7 +88,7 @@ def test_windows_are_the_ones_the_learner_executed_with_common_noise(measured):
 
 def test_theorem1_identity_end_to_end_and_any_estimator_list(measured):
     cfg, problem, states, run_cost, every, ests, q = measured
-    r = compare.analyse(problem, list(ests), q, np.asarray(states.diverged), every, run_cost)
+    r = gradient_error.analyse(problem, list(ests), q, np.asarray(states.diverged), every, run_cost)
     np.testing.assert_allclose(r["D"], D, rtol=1e-5)
     assert np.nanmax(r["eps_window"]) < 1e-5
     np.testing.assert_allclose(r["cos_pgsd_tilde"], 1.0, atol=1e-5)
@@ -98,7 +98,7 @@ def test_theorem1_identity_end_to_end_and_any_estimator_list(measured):
     assert np.nanmax(r["cos_pgsd"]) < 0.999  # D far from identity: PGSD is not the gradient
     assert r["cos_probe"].shape == (cfg.seeds, 6)
     assert np.all(r["agree"][np.isfinite(r["agree"])] == 1.0)
-    text = compare.report(r)
+    text = gradient_error.report(r)
     for name in ("pgsd", "exact", "probe"):
         assert f"| start | {name} |" in text
     assert "| middle | pgsd vs D-scaled g~ (Q/D) | 1.000" in text
@@ -168,9 +168,11 @@ def test_a_residual_mlp_policy_is_compared_on_its_flattened_gradients():
     cfg = _cfg({"kind": "residual_mlp", "hidden": [8]}, features="tracking")
     problem = experiment.build_problem(cfg)
     est, opt = cfg.method["pgsd"].make()
-    states, run_cost = compare.capture_states(problem, est, opt, experiment.seed_keys(cfg), 6, 3)
-    ests = compare_run.make_estimators(cfg, ["pgsd", "exact"])
-    q = compare.measure(problem, ests, states)
+    states, run_cost = gradient_error.capture_states(
+        problem, est, opt, experiment.seed_keys(cfg), 6, 3
+    )
+    ests = make_estimators(cfg, ["pgsd", "exact"])
+    q = gradient_error.measure(problem, ests, states)
     P = ravel_pytree(problem.theta0)[0].size
     assert q["exact"].shape == (3, 2, P, 1) and q["grads"].shape == (3, 2, 2, P, 1)
     np.testing.assert_allclose(q["grads"][:, :, 1], q["exact"], rtol=1e-5, atol=1e-8)
@@ -182,13 +184,13 @@ def test_a_residual_mlp_policy_is_compared_on_its_flattened_gradients():
     _, k_roll, k_est = jax.random.split(state.key, 3)
     cp = dict(problem.cost_params, Q=problem.cost_params["Q"] * w)
     reweighted = problem.replace(cost_params=cp)
-    trace, _ = compare.rollout(
+    trace, _ = gradient_error.rollout(
         reweighted, state.theta, state.x, state.t, state.u_prev, k_roll, problem.H
     )
     want = estimators.make("exact").gradient(reweighted, state.theta, trace, k_est)
     np.testing.assert_allclose(g_w[:, 0], ravel_pytree(want)[0], rtol=1e-4, atol=1e-7)
 
-    r = compare.analyse(problem, list(ests), q, np.asarray(states.diverged), 3, run_cost)
+    r = gradient_error.analyse(problem, list(ests), q, np.asarray(states.diverged), 3, run_cost)
     assert np.all(np.isfinite(r["cos_pgsd"])) and np.all(np.abs(r["cos_pgsd"]) <= 1 + 1e-6)
     np.testing.assert_allclose(r["cos_exact"], 1.0, atol=1e-5)
     assert np.all(np.isfinite(r["cos_pgsd_tilde"]))
@@ -197,9 +199,9 @@ def test_a_residual_mlp_policy_is_compared_on_its_flattened_gradients():
 def test_a_stage_whose_windows_all_diverged_is_reported_as_nan(measured):
     cfg, problem, states, run_cost, every, ests, q = measured
     diverged = np.asarray(states.diverged).copy()
-    end = compare.stage_slices(diverged.shape[1], every)["end"]
+    end = gradient_error.stage_slices(diverged.shape[1], every)["end"]
     diverged[:, end] = True  # as if every seed had diverged before the last stage
-    r = compare.analyse(problem, list(ests), q, diverged, every, run_cost)
+    r = gradient_error.analyse(problem, list(ests), q, diverged, every, run_cost)
     assert np.all(np.isnan(r["D_end"])) and np.isnan(r["eps_end"])
     np.testing.assert_allclose(r["D_start"], D, rtol=1e-5)  # the other stages as before
-    assert "| end |" in compare.report(r)
+    assert "| end |" in gradient_error.report(r)

@@ -6,10 +6,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-import pgsd_jax.envs.linear as linear
 import pytest
 import scipy.linalg
 
+import pgsd_jax.envs.linear as linear
 from pgsd_jax.estimators import Estimator
 from pgsd_jax.experiments import config
 from pgsd_jax.learning import controllers, lqr

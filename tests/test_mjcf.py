@@ -9,16 +9,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+import pytest
+
 import pgsd_jax.envs.arm as arm
 import pgsd_jax.envs.mjcf as mjcf
-import pytest
-from pgsd_jax.envs import _mjx
-
 from pgsd_jax import cli, make_estimator, make_learner
 from pgsd_jax.core.rollout import replay_cost, rollout
+from pgsd_jax.envs import _mjx
 from pgsd_jax.estimators.exact import exact_gradient
 from pgsd_jax.experiments import config as experiment_config
-from pgsd_jax.experiments import runtime, sweep
+from pgsd_jax.experiments import runtime
+from pgsd_jax.experiments.sweeps import spec
 
 THREE = """<mujoco>
   <option timestep="0.01" integrator="Euler"><flag contact="disable"/></option>
@@ -178,12 +179,12 @@ def test_relative_paths_in_a_config_are_relative_to_its_folder(tmp_path, monkeyp
     # A sweep: its base config's paths relative to that config, axis paths to the sweep's folder
     (folder / "other").mkdir()
     _write(folder / "other", THREE.replace('<position name="p1" joint="j1" kp="5"/>', ""))
-    (tmp_path / "sweep.toml").write_text(
+    (tmp_path / "spec.toml").write_text(
         'base = "robot/exp.toml"\n[axes]\nmethod = ["pgsd"]\n'
         '"env.xml" = ["robot/model.xml", "robot/other/model.xml"]\n'
     )
     monkeypatch.chdir(folder)
-    cells = sweep.load(tmp_path / "sweep.toml").cells
+    cells = spec.load(tmp_path / "spec.toml").cells
     got = sorted(c.config.env.xml for c in cells)
     assert got == [str(folder.resolve() / "model.xml"), str(folder.resolve() / "other/model.xml")]
     assert all(c.config.env.reference == str(folder.resolve() / "q.npy") for c in cells)

@@ -13,18 +13,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-import pgsd_jax.envs.arm as arm
 import pytest
 from conftest import JOBS, background
 
+import pgsd_jax.envs.arm as arm
 from pgsd_jax import estimators
 from pgsd_jax.core import mjx_model
 from pgsd_jax.core.rollout import rollout
 from pgsd_jax.estimators import model as model_estimator
 from pgsd_jax.experiments import config as config_lib
-from pgsd_jax.experiments import sweep, systems
 from pgsd_jax.experiments.config import MethodConfig
 from pgsd_jax.experiments.experiment import _method_key
+from pgsd_jax.experiments.procedures import systems
+from pgsd_jax.experiments.sweeps import spec
 from pgsd_jax.learning.learn import make_learner
 
 F_A = np.array([[1.3, 0.5], [1.0, 0.8]])  # the model's A = A * F_A (entrywise), B = B * F_B
@@ -293,7 +294,7 @@ def test_sweep_axis_of_a_file_option_is_relative_to_the_sweep(tmp_path):
         "base": {"task": "arm", "methods": ["model"], "method": {"model": {"alpha": 1.0}}},
         "grid": [{"method": ["model"], "method.model.xml": ["models/arm_copy.xml"]}],
     }
-    (cell,) = sweep.from_dict(raw, tmp_path).cells
+    (cell,) = spec.from_dict(raw, tmp_path).cells
     assert cell.config.method["model"].options["xml"] == str(
         tmp_path.resolve() / "models" / "arm_copy.xml"
     )
@@ -348,8 +349,8 @@ def test_car_bicycle_step_closed_form():
 
 NO_JAX_YET = (
     "import jax._src.xla_bridge as xb\n"
-    "from pgsd_jax.experiments import sweep\n"
-    "s = sweep.load('configs/sweeps/model_error_arm.toml')\n"
+    "from pgsd_jax.experiments.sweeps import spec\n"
+    "s = spec.load('configs/sweeps/model_error_arm.toml')\n"
     "assert any('xml' in c.config.method['model'].options for c in s.cells if "
     "c.method == 'model')\n"
     "assert not xb.backends_are_initialized()\n"

@@ -52,7 +52,6 @@ def test_a_residual_mlp_learns_on_native_mujoco_as_in_the_jitted_learner():
     same physics and noise): the same costs (rtol 1e-3) and parameters, leaf by leaf, to float
     tolerance (float32 JAX updates either way, float64 physics in both)."""
     import pgsd_jax.envs.arm as arm
-
     from pgsd_jax.experiments import config
 
     raw = config.load_raw(config.default_config_path())
@@ -82,6 +81,7 @@ def _assert_within_cis(a, b, bin_steps):
 
 def test_native_step_is_mj_step_batched_and_records_the_states():
     import mujoco
+
     import pgsd_jax.envs.arm as arm
 
     mj_model = arm.load_native()
@@ -122,8 +122,8 @@ def test_native_jacobians_are_differences_of_mj_step_and_match_a_hand_loop():
     difference quotient of two mj_step calls made here by hand (substeps and a control map
     included), forward and centred."""
     import mujoco
-    import pgsd_jax.envs.arm as arm
 
+    import pgsd_jax.envs.arm as arm
     from pgsd_jax.interop.native import native_jacobians
 
     mj_model = arm.load_native()
@@ -176,7 +176,6 @@ def test_the_exact_gradient_on_native_mujoco_matches_mjx_forward_mode(arm_pgsd):
     same trace: measured 2e-7 relative; the bound leaves a factor of 400 (float32 forward mode
     against float64 differences on other CPUs)."""
     import pgsd_jax.envs.arm as arm
-
     from pgsd_jax.core.rollout import rollout
     from pgsd_jax.estimators.exact import exact_gradient
 

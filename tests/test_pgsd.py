@@ -6,10 +6,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-import pgsd_jax.envs.linear as linear
 import pytest
 from conftest import algorithm1_gradient, random_trace
 
+import pgsd_jax.envs.linear as linear
 from pgsd_jax import estimators
 from pgsd_jax.core import costs
 from pgsd_jax.core.rollout import rollout

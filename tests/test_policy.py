@@ -14,11 +14,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-import pgsd_jax.envs.linear as linear
 import pytest
 from conftest import algorithm1_gradient, random_trace
 from jax.flatten_util import ravel_pytree
 
+import pgsd_jax.envs.linear as linear
 from pgsd_jax import estimators
 from pgsd_jax.core import costs
 from pgsd_jax.core import policy as P
@@ -26,6 +26,7 @@ from pgsd_jax.core.problem import make_problem
 from pgsd_jax.core.rollout import replay_cost, rollout
 from pgsd_jax.estimators.exact import exact_gradient
 from pgsd_jax.estimators.pgsd import pgsd_gradient
+from pgsd_jax.experiments import results
 from pgsd_jax.interop.trace_api import TraceUpdater
 from pgsd_jax.learning.learn import make_learner
 
@@ -346,7 +347,7 @@ def test_trace_updater_with_a_network_equals_the_learner(linear_problem):
 
 def test_config_policy_table_and_results_keep_the_tree(tmp_path):
     from pgsd_jax.experiments import config, experiment
-    from pgsd_jax.experiments.store import Store
+    from pgsd_jax.experiments.sweeps.store import Store
 
     raw = {"task": "linear", "seeds": 2, "steps": 20, "methods": ["pgsd"]}
     raw["method"] = {"pgsd": {"alpha": 0.05}}
@@ -363,7 +364,7 @@ def test_config_policy_table_and_results_keep_the_tree(tmp_path):
     store = Store(tmp_path)
     store.write("abc", arrays, {"config": cfg.to_dict()})
     loaded, _ = store.load("abc")
-    theta = experiment.theta_from_arrays(loaded, "pgsd_theta")
+    theta = results.theta_from_arrays(loaded, "pgsd_theta")
     assert jax.tree.structure(theta) == jax.tree.structure(
         jax.tree.map(lambda a: a[None], problem.theta0)
     )

@@ -9,13 +9,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-import pgsd_jax.envs.quadruped as quadruped
 import pytest
-from pgsd_jax.envs.quadruped import jump, report
 
+import pgsd_jax.envs.quadruped as quadruped
 from pgsd_jax import estimators
 from pgsd_jax.core import costs
 from pgsd_jax.core.rollout import Trace
+from pgsd_jax.envs.quadruped import jump, report
 from pgsd_jax.experiments import config
 
 START = (0.12, 0.1)  # torso centre 12 cm ahead of the hind foot, 0.1 m/s forward

@@ -8,10 +8,10 @@ import importlib.util
 
 import jax
 import numpy as np
-import pgsd_jax.envs.linear as linear
 import pytest
 
 import pgsd_jax
+import pgsd_jax.envs.linear as linear
 from pgsd_jax import envs, estimators
 from pgsd_jax.core.rollout import rollout
 from pgsd_jax.estimators import pgsd as pgsd_module

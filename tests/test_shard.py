@@ -52,7 +52,7 @@ SHARDED = """
 import dataclasses, json, jax, numpy as np
 from pgsd_jax.experiments import config
 from pgsd_jax.experiments import experiment
-from pgsd_jax.experiments import shard
+from pgsd_jax.learning import shard
 
 compiles = []
 jax.monitoring.register_event_duration_secs_listener(
@@ -94,13 +94,15 @@ for d in (None, 2):
     out[f"linear seed_batch {d}"] = float(np.max(np.abs(got.theta - refs["exact"].theta)))
 # The evaluation runs (also vmapped over seeds) shard the same way.
 theta = np.broadcast_to(problem.theta0, (cfg.seeds,) + problem.theta0.shape)
-a = experiment.evaluate_seeds(problem, theta, experiment.eval_keys(cfg), 20)
+a = evaluation.evaluate_seeds(problem, theta, experiment.eval_keys(cfg), 20)
 mesh = shard.seed_mesh(2)
-b = experiment.evaluate_seeds(problem, theta, experiment.eval_keys(cfg), 20, mesh)
+b = evaluation.evaluate_seeds(problem, theta, experiment.eval_keys(cfg), 20, mesh)
 out["linear evaluate"] = all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
 # Native MuJoCo's step is a host callback XLA cannot split: each device must call it with its
 # own seeds (5 seeds padded to 6: 3 per call), not with all of them on every device.
 from pgsd_jax.interop import native
+from pgsd_jax.learning import evaluation
+from pgsd_jax.experiments.sweeps import spec
 
 batches, pool_call = [], native._Pool.__call__
 native._Pool.__call__ = lambda pool, x, c: batches.append(len(x)) or pool_call(pool, x, c)
@@ -114,7 +116,7 @@ for d in (None, 2):
         problem, cfg.method["pgsd"], experiment.seed_keys(cfg), cfg.steps, mesh=mesh
     )
     theta = np.broadcast_to(problem.theta0, (cfg.seeds,) + problem.theta0.shape)
-    cost, _ = experiment.evaluate_seeds(problem, theta, experiment.eval_keys(cfg), 20, mesh)
+    cost, _ = evaluation.evaluate_seeds(problem, theta, experiment.eval_keys(cfg), 20, mesh)
     out[f"native arm {d}"] = {
         "leaves": [np.asarray(x).tolist() for x in jax.tree.leaves(got)],
         "cost": cost.tolist(), "batches": sorted(set(batches)), "calls": len(batches),
@@ -171,7 +173,7 @@ noise_std = [0.05, 0.1, 0.2]
 
 
 def _store_arrays(root: Path) -> dict:
-    from pgsd_jax.experiments.store import Store
+    from pgsd_jax.experiments.sweeps.store import Store
 
     store = Store(root)
     out = {}
@@ -195,7 +197,7 @@ def _sweep_cmd(sweep_file: Path) -> list[str]:
 
 def _one_process(directory: Path):
     """The sweep run by one process (the reference of both splits), as a background job."""
-    sweep_file = directory / "sweep.toml"
+    sweep_file = directory / "spec.toml"
     sweep_file.write_text(SWEEP_TOML)
     cmd = _sweep_cmd(sweep_file) + ["--out", str(directory / "one")]
     return [(cmd, {"env": _sweep_env()})]
@@ -207,7 +209,7 @@ def one_process():
     (one,) = JOBS.result("one process", _one_process)
     assert one.returncode == 0, one.stderr[-3000:]
     root = JOBS.dir("one process")
-    return root / "sweep.toml", _sweep_env(), _store_arrays(root / "one")
+    return root / "spec.toml", _sweep_env(), _store_arrays(root / "one")
 
 
 @pytest.mark.slow

@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pgsd_jax.experiments import sweep
-from pgsd_jax.experiments import sweep_report as report
-from pgsd_jax.experiments.store import Store
+from pgsd_jax.experiments.sweeps import run as sweeps_run
+from pgsd_jax.experiments.sweeps import spec, table
+from pgsd_jax.experiments.sweeps.store import Store
 
 ROOT = Path(__file__).resolve().parent.parent
 SWEEP = {
@@ -74,7 +74,7 @@ def test_a_torn_index_line_is_skipped_and_the_next_starts_on_its_own_line(tmp_pa
 
 
 def test_a_cell_file_holding_another_config_is_not_finished(tmp_path):
-    cells = sweep.from_dict(SWEEP).cells
+    cells = spec.from_dict(SWEEP).cells
     store = Store(tmp_path)
     a, b = cells[0], cells[1]
     store.write(a.hash, {"x": np.arange(3)}, {"config": b.config.to_dict()})
@@ -84,8 +84,8 @@ def test_a_cell_file_holding_another_config_is_not_finished(tmp_path):
 
 
 def test_a_cell_stored_without_evaluation_is_another_cell(tmp_path):
-    with_eval = sweep.from_dict(SWEEP).cells[0]
-    without = sweep.from_dict({**SWEEP, "sweep": {"evaluate": False}}).cells[0]
+    with_eval = spec.from_dict(SWEEP).cells[0]
+    without = spec.from_dict({**SWEEP, "sweep": {"evaluate": False}}).cells[0]
     assert with_eval.config == without.config and with_eval.hash != without.hash
     store = Store(tmp_path)
     cfg = with_eval.config.to_dict()
@@ -118,9 +118,9 @@ def _done_counts(root):
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     """The sweep run once without interruption (compiles the linear learners once)."""
-    sw = sweep.from_dict(SWEEP)
+    sw = spec.from_dict(SWEEP)
     root = tmp_path_factory.mktemp("reference")
-    summary = sweep.run(sw, root)
+    summary = sweeps_run.run_sweep(sw, root)
     assert len(summary.ran) == 6 and not summary.failed
     return sw, root
 
@@ -133,15 +133,15 @@ def test_resume_after_a_failing_cell_runs_each_cell_exactly_once(reference, tmp_
     def flaky(cell, *args):
         if cell.name == bad:
             raise RuntimeError("simulated failure")
-        return sweep.compute_cell(cell, *args)
+        return sweeps_run.compute_cell(cell, *args)
 
-    first = sweep.run(sw, tmp_path, compute=flaky)
+    first = sweeps_run.run_sweep(sw, tmp_path, compute=flaky)
     assert first.failed == [bad] and len(first.ran) == 5
     statuses = [(r["name"], r["status"]) for r in Store(tmp_path).records()]
     assert (bad, "failed") in statuses and (bad, "done") not in statuses
-    second = sweep.run(sw, tmp_path)
+    second = sweeps_run.run_sweep(sw, tmp_path)
     assert second.ran == [bad] and second.skipped == 5
-    third = sweep.run(sw, tmp_path)
+    third = sweeps_run.run_sweep(sw, tmp_path)
     assert third.ran == [] and third.skipped == 6
     assert _done_counts(tmp_path) == {c.hash: 1 for c in sw.cells}
     _assert_same(_cell_arrays(tmp_path, sw.cells), _cell_arrays(ref_root, sw.cells))
@@ -152,16 +152,16 @@ def test_a_changed_config_is_a_new_cell_never_mixed_with_old_results(reference, 
     sw, ref_root = reference
     raw = json.loads(json.dumps(SWEEP))
     raw["base"]["seeds"] = 4
-    changed = sweep.from_dict(raw)
+    changed = spec.from_dict(raw)
     assert not {c.hash for c in changed.cells} & {c.hash for c in sw.cells}
     # Same store: the old cells stay as they were, the changed ones are computed anew.
     store = Path(tmp_path) / "store"
     os.makedirs(store)
-    summary = sweep.run(sweep.from_dict({**SWEEP, "axes": {"method": ["pgsd"]}}), store)
+    summary = sweeps_run.run_sweep(spec.from_dict({**SWEEP, "axes": {"method": ["pgsd"]}}), store)
     assert len(summary.ran) == 1
-    again = sweep.run(sweep.from_dict({**raw, "axes": {"method": ["pgsd"]}}), store)
+    again = sweeps_run.run_sweep(spec.from_dict({**raw, "axes": {"method": ["pgsd"]}}), store)
     assert len(again.ran) == 1 and again.skipped == 0
-    assert len(report.entries(store)) == 2
+    assert len(table.entries(store)) == 2
 
 
 # `pgsd sweep` in a subprocess whose second cell never finishes: the real command (its SIGTERM
@@ -207,7 +207,7 @@ def test_a_sweep_killed_by_sigkill_then_sigterm_resumes_to_identical_results(ref
         "[base.method.pgsd]\nalpha = 0.05\n[base.method.exact]\nalpha = 0.05\n"
         '[axes]\nmethod = ["pgsd", "exact"]\nnoise_std = [0.05, 0.1, 0.2]\n'
     )
-    assert [c.hash for c in sweep.load(path).cells] == [c.hash for c in sw.cells]
+    assert [c.hash for c in spec.load(path).cells] == [c.hash for c in sw.cells]
     root = tmp_path / "store"
     cmd = [sys.executable, "-c", GATED, "sweep", str(path), "--out", str(root)]
     env = _env(tmp_path / "jax_cache")
@@ -234,7 +234,7 @@ def test_a_sweep_killed_by_sigkill_then_sigterm_resumes_to_identical_results(ref
     second = [(r["status"], r["hash"]) for r in Store(root).records() if r.get("pid") == proc.pid]
     h = [c.hash for c in sw.cells]
     assert second == [("running", h[1]), ("done", h[1]), ("running", h[2]), ("interrupted", h[2])]
-    last = sweep.run(sweep.load(path), root)
+    last = sweeps_run.run_sweep(spec.load(path), root)
     assert last.skipped == 2 and len(last.ran) == 4 and not last.failed
     assert _done_counts(root) == {c.hash: 1 for c in sw.cells}
     _assert_same(_cell_arrays(root, sw.cells), _cell_arrays(ref_root, sw.cells))
@@ -247,7 +247,7 @@ def test_a_finished_cell_missing_from_the_index_is_recovered(reference, tmp_path
     import shutil
 
     shutil.copytree(ref_root / "cells", tmp_path / "cells")  # files, but no index
-    summary = sweep.run(sw, tmp_path)
+    summary = sweeps_run.run_sweep(sw, tmp_path)
     assert summary.skipped == 6 and summary.ran == []
     recs = Store(tmp_path).records()
     assert len(recs) == 6 and all(r["status"] == "done" and r["recovered"] for r in recs)
@@ -257,21 +257,21 @@ def test_a_finished_cell_missing_from_the_index_is_recovered(reference, tmp_path
 @pytest.mark.slow
 def test_table_and_plot_read_the_store(reference, tmp_path):
     sw, root = reference
-    rows = report.table_rows(root)
+    rows = table.table_rows(root)
     assert [r["cell"] for r in rows] == [c.name for c in sw.cells]
     store = Store(root)
     arrays, meta = store.load(sw.cells[0].hash)
     per_seed = arrays["pgsd_cost"][:, -40:].mean(axis=1)  # period 100 > steps: all 40 steps
     assert rows[0]["final"] == pytest.approx(per_seed.mean(), rel=1e-6)
     assert rows[0]["lo"] < rows[0]["final"] < rows[0]["hi"]
-    text = report.table(root, {"method": "exact"})
+    text = table.table(root, {"method": "exact"})
     assert text.count("method=exact") == 3 and "method=pgsd" not in text
-    out = report.curves(root, tmp_path / "c.png", by=["method"])
+    out = table.curves(root, tmp_path / "c.png", by=["method"])
     assert out.stat().st_size > 10_000
     with pytest.raises(ValueError, match="--by: unknown key 'gamma'"):
-        report.curves(root, tmp_path / "d.png", by=["gamma"])
+        table.curves(root, tmp_path / "d.png", by=["gamma"])
     with pytest.raises(ValueError, match="no finished cell matches"):
-        report.table(root, {"method": "nope"})
+        table.table(root, {"method": "nope"})
 
 
 @pytest.mark.slow
@@ -295,7 +295,7 @@ def test_progress_modes_draw_chunks_only_on_the_bar():
 
     from pgsd_jax.cli.sweep import Bar
 
-    cells = sweep.from_dict(SWEEP).cells[:2]
+    cells = spec.from_dict(SWEEP).cells[:2]
     stream = io.StringIO()
     bar = Bar(0, "bar", stream)
     chunk = bar.begin(1, 2, cells[1])

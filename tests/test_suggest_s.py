@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pgsd_jax import cli, stats
-from pgsd_jax.analysis import suggest_s as lib
+from pgsd_jax.analysis import sign_candidates
 
 
 def open_loop_jacobians(A, B, H: int) -> np.ndarray:
@@ -39,10 +39,10 @@ def test_horizon_sum_not_the_one_step_jacobian_decides_the_sign():
         )
         / H
     )  # lag L occurs for H - L + 1 control times t
-    np.testing.assert_allclose(lib.horizon_jacobians(J), summed, rtol=1e-12)
+    np.testing.assert_allclose(sign_candidates.horizon_jacobians(J), summed, rtol=1e-12)
     # by hand: A^k B row 0 = [0.1, 0.09 + 0.05 k]; sum_L (H - L + 1) / H = 3, with k = L - 1: 4
     np.testing.assert_allclose(summed[0], [0.1 * 3, 0.09 * 3 + 0.05 * 4], rtol=1e-12)
-    cands, _ = lib.jacobian_candidates(J, rows=[True, True])
+    cands, _ = sign_candidates.jacobian_candidates(J, rows=[True, True])
     np.testing.assert_array_equal(cands["rows"], [[0, 1], [0, 1]])  # not sign-dominant of B
     np.testing.assert_array_equal(cands["assignment"], [[1, 0], [0, 1]])  # each control a row
     np.testing.assert_array_equal(cands["signs"], [[1, 1], [0, 1]])  # 0.1 / 0.19 >= 0.5
@@ -56,14 +56,16 @@ def test_arm_like_coupling_row_rule_leaves_a_control_out_and_goes_uphill():
     J[0, :2, 0] = M
     J[0, 2:, 0] = 30 * M  # velocity rows: not weighed
     rows = np.array([True, True, False, False])
-    cands, msgs = lib.jacobian_candidates(J, rows)
+    cands, msgs = sign_candidates.jacobian_candidates(J, rows)
     assert any(m.startswith("u[0]: no state the cost weighs has its sign") for m in msgs)
     np.testing.assert_array_equal(cands["rows"][:2], [[0, -1], [0, 1]])
     np.testing.assert_array_equal(cands["assignment"][:2], [[1, 0], [0, 1]])
     np.testing.assert_array_equal(cands["signs"][:2], [[1, -1], [0, 1]])
     # sym(S_C M^T) for the row rule: [[b, -(b+c)/2], [., c]], det = -(b - c)^2 / 4 < 0.
-    assert lib.descent_fraction(J, cands["rows"], rows) == 0.0
-    assert lib.descent_fraction(J, cands["assignment"], rows) == 1.0  # M^T's sym part is PD
+    assert sign_candidates.descent_fraction(J, cands["rows"], rows) == 0.0
+    assert (
+        sign_candidates.descent_fraction(J, cands["assignment"], rows) == 1.0
+    )  # M^T's sym part is PD
     b, c = 0.00073, 0.003
     lam = np.linalg.eigvalsh([[b, -(b + c) / 2], [-(b + c) / 2, c]])
     assert lam[0] < 0 < lam[1]
@@ -71,7 +73,7 @@ def test_arm_like_coupling_row_rule_leaves_a_control_out_and_goes_uphill():
 
 def test_merge_and_rank_by_hand():
     a, b = np.eye(2), -np.eye(2)
-    merged = lib.merge(
+    merged = sign_candidates.merge(
         [
             ("jacobian", "rows", a),
             ("probe", "rows", a),
@@ -88,13 +90,15 @@ def test_merge_and_rank_by_hand():
     diverged[0, 1, 0] = True  # the larger step is faster but lost a seed
     cost[0, 1, 0] = np.nan
     diverged[1, :, 1] = True
-    ranked, order = lib.rank(cost, diverged, np.array([1.0, 2.0]), baseline=np.full(3, 1.0))
+    ranked, order = sign_candidates.rank(
+        cost, diverged, np.array([1.0, 2.0]), baseline=np.full(3, 1.0)
+    )
     assert ranked[0].alpha == 1.0 and ranked[0].diverged == 0 and ranked[0].learned
     np.testing.assert_allclose(ranked[0].cost, 0.3)
     np.testing.assert_allclose(ranked[0].ci, stats.mean_ci(np.array([0.3, 0.4, 0.2]))[1:])
     assert ranked[1].diverged == 1 and not ranked[1].learned
     assert order.tolist() == [0, 1]
-    assert "diverged on 1/3 seeds" in lib.why_none_learned(ranked[1:], np.ones(3), 3)
+    assert "diverged on 1/3 seeds" in sign_candidates.why_none_learned(ranked[1:], np.ones(3), 3)
 
 
 def test_learned_candidates_tied_in_cost_go_by_descent():
@@ -103,10 +107,10 @@ def test_learned_candidates_tied_in_cost_go_by_descent():
     cost[1, 0, :, -1] = [0.31, 0.33, 0.32, 0.30]  # CI overlaps it, always descent
     cost[2, 0, :, -1] = [0.60, 0.61, 0.62, 0.60]  # learned, clearly dearer
     div = np.zeros((3, 1, 4), bool)
-    ranked, order = lib.rank(cost, div, np.ones(1), np.ones(4), descent=[0.2, 1.0, 1.0])
+    ranked, order = sign_candidates.rank(cost, div, np.ones(1), np.ones(4), descent=[0.2, 1.0, 1.0])
     assert all(r.learned for r in ranked) and ranked[0].cost < ranked[1].cost
     assert order.tolist() == [1, 0, 2]
-    assert lib.rank(cost, div, np.ones(1), np.ones(4))[1].tolist() == [0, 1, 2]
+    assert sign_candidates.rank(cost, div, np.ones(1), np.ones(4))[1].tolist() == [0, 1, 2]
 
 
 LINEAR = """\

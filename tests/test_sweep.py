@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 from conftest import JOBS, background
 
-from pgsd_jax.experiments import sweep
-from pgsd_jax.experiments.store import config_hash
+from pgsd_jax.experiments.sweeps import spec
+from pgsd_jax.experiments.sweeps.store import config_hash
 
 ROOT = Path(__file__).resolve().parent.parent
 BASE = {
@@ -27,7 +27,7 @@ def expand(axes=None, grids=None, **sections):
     raw = {"base": BASE, "axes": axes or {}, **sections}
     if grids is not None:
         raw["grid"] = grids
-    return sweep.from_dict(raw).cells
+    return spec.from_dict(raw).cells
 
 
 def test_cells_are_the_product_of_the_axes_in_the_order_written():
@@ -80,8 +80,8 @@ def test_axis_aliases_reach_the_right_fields_and_labels_name_values():
 def _hashes_in_another_process(directory):
     path = ROOT / "configs" / "sweeps" / "linear_demo.toml"
     code = (
-        "import json; from pgsd_jax.experiments import sweep; "
-        f"print(json.dumps([c.hash for c in sweep.load({str(path)!r}).cells]))"
+        "import json; from pgsd_jax.experiments.sweeps import spec; "
+        f"print(json.dumps([c.hash for c in spec.load({str(path)!r}).cells]))"
     )
     env = {**os.environ, "PYTHONHASHSEED": "12345", "PYTHONPATH": str(ROOT)}
     return [([sys.executable, "-c", code], {"env": env})]
@@ -90,8 +90,8 @@ def _hashes_in_another_process(directory):
 @background(lambda items: JOBS.submit("sweep hashes", _hashes_in_another_process))
 def test_hashes_are_stable_across_loads_processes_and_axis_order():
     path = ROOT / "configs" / "sweeps" / "linear_demo.toml"
-    here = [c.hash for c in sweep.load(path).cells]
-    assert here == [c.hash for c in sweep.load(path).cells]
+    here = [c.hash for c in spec.load(path).cells]
+    assert here == [c.hash for c in spec.load(path).cells]
     (out,) = JOBS.result("sweep hashes", _hashes_in_another_process)
     assert out.returncode == 0, out.stderr[-2000:]
     assert json.loads(out.stdout.strip().splitlines()[-1]) == here
@@ -150,13 +150,13 @@ def test_a_changed_field_is_a_new_hash_and_integral_floats_are_not():
 def test_bad_sweeps_are_rejected_naming_the_axis_or_the_cells(raw, pattern):
     raw = {"base": {**BASE, "methods": ["pgsd"]}, **raw}
     with pytest.raises(ValueError, match=pattern):
-        sweep.from_dict(raw)
+        spec.from_dict(raw)
 
 
 def test_the_shipped_sweep_files_expand(tmp_path):
     counts = {}
     for path in sorted((ROOT / "configs" / "sweeps").glob("*.toml")):
-        counts[path.stem] = len(sweep.load(path).cells)
+        counts[path.stem] = len(spec.load(path).cells)
     assert counts["linear_demo"] == 8
     assert counts["arm_alpha"] == 8  # the hand-written step-size grid on the arm
     assert counts["paper_arm"] == 6  # the six methods of Figs. 4 and 5

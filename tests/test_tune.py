@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from pgsd_jax import cli
-from pgsd_jax.experiments import config, experiment, tune
+from pgsd_jax.experiments import config, experiment
+from pgsd_jax.experiments.procedures import tune
 
 CONFIG = """\
 # a linear test experiment

@@ -7,8 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pgsd_jax.experiments import experiment, sweep, sweep_report, versus
-from pgsd_jax.experiments.store import Store
+from pgsd_jax.experiments import experiment
+from pgsd_jax.experiments.sweeps import run as sweeps_run
+from pgsd_jax.experiments.sweeps import spec, table, versus
+from pgsd_jax.experiments.sweeps.store import Store
 
 RAW = {
     "base": {
@@ -39,8 +41,8 @@ def test_crossings_interpolate_in_log_x():
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
     root = tmp_path_factory.mktemp("model_error")
-    sw = sweep.from_dict(RAW)
-    summary = sweep.run(sw, root)
+    sw = spec.from_dict(RAW)
+    summary = sweeps_run.run_sweep(sw, root)
     assert summary.failed == [] and summary.finished == 3
     return root, sw
 
@@ -54,7 +56,7 @@ def test_tuned_cells_run_with_the_chosen_step_and_record_it(store):
         method = cell.method
         assert tuned["alpha0"] == 0.05
         assert meta["config"]["method"][method]["alpha"] == 0.05  # the cell as hashed
-        (entry,) = [e for e in sweep_report.entries(root) if e.hash == cell.hash]
+        (entry,) = [e for e in table.entries(root) if e.hash == cell.hash]
         assert entry.keys["alpha"] == tuned["alpha"]  # tables and plots show the tuned step
         assert tuned["cost"]["seeds"] == 2 and tuned["cost"]["cells"] >= 7
         # validated on 20 fresh seeds: the last step size tried there is the choice, stable
@@ -67,7 +69,7 @@ def test_tuned_cells_run_with_the_chosen_step_and_record_it(store):
         )
         np.testing.assert_allclose(res.cost, arrays[f"{method}_cost"], rtol=1e-6)
     # a second run finds every cell done (the tune setting is part of the identity)
-    assert sweep.run(sw, root).skipped == 3
+    assert sweeps_run.run_sweep(sw, root).skipped == 3
 
 
 def test_versus_lines_references_and_text(store, tmp_path):
@@ -77,7 +79,7 @@ def test_versus_lines_references_and_text(store, tmp_path):
     assert list(data["lines"]) == ["model"]
     assert [x for x, _ in data["lines"]["model"]] == [0.5, 2.0]
     assert len(data["references"]) == 1
-    rows = {r["hash"]: r for r in sweep_report.table_rows(root)}
+    rows = {r["hash"]: r for r in table.table_rows(root)}
     (ref,) = data["references"].values()
     assert ref["final"] == rows[ref["hash"]]["final"]
     (c,) = data["comparisons"]

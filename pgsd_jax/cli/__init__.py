@@ -25,7 +25,7 @@ import matplotlib
 from pgsd_jax.cli import compare, plot, run, suggest_s, sweep, table, tune
 from pgsd_jax.cli.common import resolve_config
 from pgsd_jax.experiments import runtime, tasks
-from pgsd_jax.experiments import sweep as sweep_lib
+from pgsd_jax.experiments.sweeps import spec
 
 COMMANDS = (run, tune, compare, suggest_s, sweep, table, plot)
 
@@ -50,7 +50,7 @@ def task_xla_flags(args) -> tuple[str, ...]:
             _, cfg = resolve_config(args)
             return tasks.xla_flags(cfg.task, cfg.env)
         if hasattr(args, "sweep"):
-            cells = sweep_lib.load(args.sweep, tuple(args.set)).cells
+            cells = spec.load(args.sweep, tuple(args.set)).cells
             flags = (tasks.xla_flags(c.config.task, c.config.env) for c in cells)
             return tuple(dict.fromkeys(f for fs in flags for f in fs))
     except ValueError:

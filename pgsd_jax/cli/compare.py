@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from pgsd_jax.cli.common import add_config_arguments, err, resolve_config
-from pgsd_jax.experiments import compare
+from pgsd_jax.experiments.procedures.compare import run_compare, write_report
 from pgsd_jax.plotting import compare as compare_plot
 
 
@@ -61,10 +61,8 @@ def run(args) -> int:
         }[stage]
         err(f"[{cfg.task}] compare: {what} in {seconds:.1f} s")
 
-    arrays = compare.run_compare(cfg, learner, names, args.every, out, progress)
-    text = compare.write_report(
-        arrays, out, f"Config `{path}`; `pgsd compare {' '.join(sys.argv[2:])}`."
-    )
+    arrays = run_compare(cfg, learner, names, args.every, out, progress)
+    text = write_report(arrays, out, f"Config `{path}`; `pgsd compare {' '.join(sys.argv[2:])}`.")
     figs = compare_plot.all_figures(out)
     print(text)
     print(

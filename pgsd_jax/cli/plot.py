@@ -4,13 +4,13 @@
 ``pgsd plot DIR --x KEY [--reference K=V] [--by KEY,...] [--where K=V] [--out FILE]``: final
 cost and steps to target against a numeric key (e.g. ``scale.body_mass`` of a model-error
 sweep), the cells without it as flat references, crossings with the reference printed
-(pgsd_jax.experiments.versus)."""
+(pgsd_jax.experiments.sweeps.versus)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from pgsd_jax.experiments import sweep_report, versus
+from pgsd_jax.experiments.sweeps import table, versus
 
 
 def add_parser(sub) -> None:
@@ -32,7 +32,7 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     by = [k.strip() for k in args.by.split(",") if k.strip()] if args.by else None
-    where = sweep_report.parse_where(args.where)
+    where = table.parse_where(args.where)
     if args.x:
         name = "versus_" + "".join(c if c.isalnum() else "_" for c in args.x) + ".png"
         out = Path(args.out) if args.out else Path(args.store) / name
@@ -41,6 +41,6 @@ def run(args) -> int:
         print(f"wrote {path}")
         return 0
     out = Path(args.out) if args.out else Path(args.store) / "curves.png"
-    path = sweep_report.curves(args.store, out, by, where, args.bin)
+    path = table.curves(args.store, out, by, where, args.bin)
     print(f"wrote {path}")
     return 0

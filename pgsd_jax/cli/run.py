@@ -23,7 +23,8 @@ from pgsd_jax.cli.common import (
     err,
     resolve_config,
 )
-from pgsd_jax.experiments import experiment, shard, tasks
+from pgsd_jax.experiments import experiment, tasks
+from pgsd_jax.learning import shard
 from pgsd_jax.plotting import curves
 
 

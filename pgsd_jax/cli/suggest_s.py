@@ -1,6 +1,6 @@
 """``pgsd suggest-s``: candidate sign matrices S from the model's structure, measured Jacobians
 and model-free probes, each validated by a short PGSD learning run (all in one compiled call)
-and ranked by final cost with 95% CIs (:mod:`pgsd_jax.experiments.suggest_s`).
+and ranked by final cost with 95% CIs (:mod:`pgsd_jax.experiments.procedures.suggest_s`).
 
     pgsd suggest-s [CONFIG] [--sources structure,jacobian,probe] [--candidate S]
                    [--windows N] [--seeds N] [--steps T] [--perturb H] [--keep 0.5]
@@ -21,7 +21,7 @@ import numpy as np
 
 from pgsd_jax import files
 from pgsd_jax.cli.common import err, resolve_config
-from pgsd_jax.experiments import suggest_s
+from pgsd_jax.experiments.procedures.suggest_s import suggest
 
 
 def add_parser(sub) -> None:
@@ -116,7 +116,7 @@ def run(args) -> int:
             f"--factors: expected numbers like -2,-1,0, got {args.factors!r}"
         ) from None
     sources = [s.strip() for s in args.sources.split(",") if s.strip()]
-    r = suggest_s.suggest(
+    r = suggest(
         cfg,
         windows=args.windows,
         steps=steps_arg,

@@ -4,7 +4,7 @@
                [--progress] [--coordinator HOST:PORT --num-processes P --process-id I |
                --distributed]
 
-Runs the cells of a sweep file into a store (:mod:`pgsd_jax.experiments.store`) and skips the
+Runs the cells of a sweep file into a store (:mod:`pgsd_jax.experiments.sweeps.store`) and skips the
 cells already there; rerunning the same command after an interrupt resumes it. SIGTERM (what
 Slurm sends at the time limit) is handled like Ctrl-C: the cell in flight is logged as
 interrupted.
@@ -19,7 +19,9 @@ from pathlib import Path
 
 import jax
 
-from pgsd_jax.experiments import shard, sweep
+from pgsd_jax.experiments.sweeps import spec
+from pgsd_jax.experiments.sweeps.run import Interrupted, run_sweep
+from pgsd_jax.learning import shard
 
 
 def add_parser(sub) -> None:
@@ -107,7 +109,7 @@ class Bar:
 
 
 def _interrupt(signum, frame):
-    raise sweep.Interrupted(f"signal {signum}")
+    raise Interrupted(f"signal {signum}")
 
 
 def run(args) -> int:
@@ -115,7 +117,7 @@ def run(args) -> int:
     if args.distributed or any(v is not None for v in explicit):
         shard.initialize(*explicit)  # before anything touches a device
     path = Path(args.sweep)
-    sw = sweep.load(path, tuple(args.set))
+    sw = spec.load(path, tuple(args.set))
     out = Path(args.out) if args.out else Path("runs") / "sweeps" / path.stem
     mesh = None if args.devices is None else shard.seed_mesh(args.devices)
     if args.quiet:
@@ -124,7 +126,7 @@ def run(args) -> int:
         mode = "bar" if args.progress or sys.stderr.isatty() else "lines"
     previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
-        summary = sweep.run(sw, out, mesh=mesh, split=args.split, progress=Bar(0, mode))
+        summary = run_sweep(sw, out, mesh=mesh, split=args.split, progress=Bar(0, mode))
     except KeyboardInterrupt:
         print(f"pgsd: interrupted; rerun the same command to resume ({out})", file=sys.stderr)
         return 130

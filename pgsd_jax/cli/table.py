@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from pgsd_jax.analysis import aggregate as agg
-from pgsd_jax.experiments import sweep_report
+from pgsd_jax.experiments.sweeps import table
 
 
 def add_parser(sub) -> None:
@@ -46,13 +46,13 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    where = sweep_report.parse_where(args.where)
+    where = table.parse_where(args.where)
     if not args.aggregate:
-        print(sweep_report.table(args.store, where))
+        print(table.table(args.store, where))
         return 0
     by = [k.strip() for k in args.by.split(",") if k.strip()]
-    result = sweep_report.aggregate(args.store, where, by=by, reps=args.reps, seed=args.seed)
-    print(sweep_report.aggregate_text(result))
+    result = table.aggregate(args.store, where, by=by, reps=args.reps, seed=args.seed)
+    print(table.aggregate_text(result))
     figure = Path(args.figure) if args.figure else Path(args.store) / "performance_profile.png"
-    print(f"\nperformance profile: {sweep_report.profile_figure(result, figure)}")
+    print(f"\nperformance profile: {table.profile_figure(result, figure)}")
     return 0

@@ -1,5 +1,5 @@
 """``pgsd tune``: a method's step size (and estimator options) by the grid procedure of
-:mod:`pgsd_jax.experiments.tune`.
+:mod:`pgsd_jax.experiments.procedures.tune`.
 
     pgsd tune [CONFIG] --method M [--grid NAME=V1,V2] [--seeds 5] [--steps T] [--factors -3..3]
               [--extend 2] [--rule region] [--margin 1] [--worse-tol 0] [--validate 20]
@@ -15,7 +15,8 @@ import textwrap
 
 from pgsd_jax import estimators, files
 from pgsd_jax.cli.common import check_out_dir, err, resolve_config
-from pgsd_jax.experiments import config, provenance, tune
+from pgsd_jax.experiments import config, provenance
+from pgsd_jax.experiments.procedures import tune
 
 
 def add_parser(sub) -> None:

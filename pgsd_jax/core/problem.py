@@ -89,7 +89,8 @@ class Problem:
       diverge_cost: a one-step cost above this marks a seed as diverged, ().
       policy: the :class:`~pgsd_jax.core.policy.Policy` (static); None is the linear policy.
       model_params: the params of the *nominal model* the ``model`` estimator starts from when
-        the system differs from it (a seed's own system, :mod:`pgsd_jax.experiments.systems`);
+        the system differs from it (a seed's own system,
+        :mod:`pgsd_jax.experiments.procedures.systems`);
         None: the model starts from ``params``, the system itself.
     """
 

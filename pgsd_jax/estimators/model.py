@@ -30,7 +30,8 @@ What the model is (combined in this order):
   recomputed in each update (the same A_t, B_t every time: a cost, not a difference).
 
 The model starts from the problem's ``model_params`` when set (the nominal model, while each
-seed runs its own drawn system: :mod:`pgsd_jax.experiments.systems`), else from its ``params``.
+seed runs its own drawn system: :mod:`pgsd_jax.experiments.procedures.systems`), else from its
+``params``.
 With no ``xml``, no ``scale`` and ``kind = "simulator"`` the model is then the system, and the
 estimate equals :func:`.exact.exact_gradient` to float rounding (tested).
 """

@@ -1,22 +1,10 @@
-"""Running an experiment config: build the problem, learn with each method, save the results.
-
-    results.npz   per method M: M_cost (seeds, steps), M_theta (seeds, k, m), M_diverged (seeds,),
-                  M_diverged_step, M_theta_hist (seeds, updates, k, m), M_xy (seeds, steps, 2),
-                  (a pytree theta, [policy] kind other than linear: one array per leaf,
-                  M_theta.PATH and M_theta_hist.PATH, PATH its keys and indices joined by
-                  dots, e.g. M_theta.mlp.0.w; :func:`theta_from_arrays` rebuilds the tree),
-                  M_eval_cost (seeds,) and M_eval_xy (eval_steps, 2); plus pd_eval_cost,
-                  pd_eval_xy, ref_xy; and M_KEY (seeds, updates, ...) for each entry KEY of
-                  the task's per-update ``info`` record, where the task has one
-    meta.json     the resolved config, versions, git commit, wall time and diverged seeds per
-                  method, simulator steps per update, parameter count, time per update after
-                  compiling
+"""Running an experiment config: build the problem, learn with each method, save the results
+(``results.npz`` and ``meta.json``, whose schema is :mod:`pgsd_jax.experiments.results`).
 
 Seed i of every method starts from the same key, so all methods see the same control-noise
 sequence (common random numbers across methods). Non-learning controllers (``lqr``, see
-:mod:`pgsd_jax.learning.controllers`) write the same keys; their theta is their plan (M_theta_hist
-has one
-entry) and they see the learners' noise.
+:mod:`pgsd_jax.learning.controllers`) write the same keys; their theta is their plan
+(M_theta_hist has one entry) and they see the learners' noise.
 """
 
 from __future__ import annotations
@@ -33,11 +21,17 @@ from pgsd_jax import envs, estimators, files
 from pgsd_jax._checks import check_array
 from pgsd_jax.core import policy as policy_lib
 from pgsd_jax.core.problem import Problem, make_problem
-from pgsd_jax.core.rollout import rollout, sample_noise, trace_costs
-from pgsd_jax.experiments import provenance, shard
+from pgsd_jax.experiments import provenance
 from pgsd_jax.experiments.config import ExperimentConfig, MethodConfig, is_controller
-from pgsd_jax.learning import controllers
+from pgsd_jax.experiments.results import theta_arrays
+from pgsd_jax.learning import controllers, shard
+from pgsd_jax.learning.evaluation import (
+    evaluate_controller_steps,
+    evaluate_seeds,
+    positions,
+)
 from pgsd_jax.learning.learn import Result, finish, make_learner
+from pgsd_jax.learning.seeds import over_seeds
 
 
 def build_problem(cfg: ExperimentConfig, base: Problem | None = None) -> Problem:
@@ -104,51 +98,6 @@ def check_theta0(theta0, task) -> jax.Array:
     return check_array("theta0", theta0, (task.k, task.m), f"(k={task.k} features, m={task.m})")
 
 
-def _path_name(path) -> str:
-    parts = []
-    for key in path:
-        for attr in ("key", "idx", "name"):
-            if hasattr(key, attr):
-                parts.append(str(getattr(key, attr)))
-                break
-    return ".".join(parts)
-
-
-def theta_arrays(name: str, theta) -> dict:
-    """{name: theta} for an array theta; for a pytree {name.PATH: leaf} per leaf (PATH its
-    dict keys and list indices joined by dots), so results files keep the tree's structure."""
-    if isinstance(theta, jax.Array | np.ndarray):
-        return {name: theta}
-    flat, _ = jax.tree_util.tree_flatten_with_path(theta)
-    return {f"{name}.{_path_name(path)}": leaf for path, leaf in flat}
-
-
-def theta_from_arrays(arrays: dict, name: str):
-    """The theta pytree saved by :func:`theta_arrays` under ``name`` (e.g. 'pgsd_theta'):
-    the array itself, or nested dicts and lists rebuilt from the dotted paths."""
-    if name in arrays:
-        return arrays[name]
-    prefix = name + "."
-    tree: dict = {}
-    for key in sorted(k for k in arrays if k.startswith(prefix)):
-        node, parts = tree, key[len(prefix) :].split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = arrays[key]
-    if not tree:
-        raise KeyError(f"{name}: no such array or tree in the results")
-
-    def listify(node):
-        if not isinstance(node, dict):
-            return node
-        node = {k: listify(v) for k, v in node.items()}
-        if node and all(k.isdigit() for k in node):
-            return [node[str(i)] for i in range(len(node))]
-        return node
-
-    return listify(tree)
-
-
 def seed_keys(cfg: ExperimentConfig) -> jax.Array:
     """One PRNG key per seed, shared by every method."""
     return jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.seeds)
@@ -175,41 +124,6 @@ def _hashable(value):
     if isinstance(value, dict):
         return tuple(sorted((k, _hashable(v)) for k, v in value.items()))
     return value
-
-
-def over_seeds(fn, seed_batch: int | None = None, mesh=None):
-    """fn(per-seed value, problem, *static) over a leading seed axis of its first argument:
-    ``jax.vmap`` of every seed at once, or with ``seed_batch``, ``jax.lax.map`` in vmapped
-    batches of that many seeds (the same values, less batched work at a time); with a mesh as
-    well, each device maps over its own seeds (``jax.shard_map``). The seeds are independent,
-    so the split is written out rather than left to XLA's partitioner, which made the MJX car's
-    PGSD learner 2.4x slower on two devices (and slower than on one; docs/performance.md) and
-    cannot split a host callback (native MuJoCo's step,
-    :func:`pgsd_jax.interop.native.host_call`): it would run it on every device with every
-    seed."""
-    if seed_batch is None:
-
-        def mapped(xs, problem, *static):
-            return jax.vmap(lambda x: fn(x, problem, *static))(xs)
-
-    else:
-
-        def mapped(xs, problem, *static):
-            return jax.lax.map(lambda x: fn(x, problem, *static), xs, batch_size=seed_batch)
-
-    if mesh is None:
-        return mapped
-    spec = shard.seed_sharding(mesh).spec
-    # check_vma off: forward mode through MJX multiplies replicated model constants with
-    # per-seed tangents, which the varying-manual-axes check rejects (nothing here is reduced
-    # over devices, so there is nothing for it to guard).
-    return lambda xs, problem, *static: jax.shard_map(
-        lambda xs, problem: mapped(xs, problem, *static),
-        mesh=mesh,
-        in_specs=(spec, jax.sharding.PartitionSpec()),
-        out_specs=spec,
-        check_vma=False,
-    )(xs, problem)
 
 
 @functools.lru_cache(maxsize=64)
@@ -241,7 +155,7 @@ def learn(
 ):
     """Run one method over all seeds. Returns (Result as numpy arrays, wall seconds).
 
-    keys: (seeds, 2). ``mesh`` (a :func:`pgsd_jax.experiments.shard.seed_mesh`) shards the seed
+    keys: (seeds, 2). ``mesh`` (a :func:`pgsd_jax.learning.shard.seed_mesh`) shards the seed
     axis over
     its devices (padding dropped from the result, which is bit-identical to the unsharded run);
     None runs every seed on the first local device. ``progress(steps_done)`` is called once per
@@ -333,88 +247,11 @@ def control(problem: Problem, method: MethodConfig, keys, steps: int, progress=N
     return result, time.perf_counter() - start, controller, gains
 
 
-def _evaluate_one(x, problem: Problem, steps: int):
-    """One seed's evaluation run: x = (theta (k, m), key) -> (costs (steps,), states)."""
-    theta, key = x
-    k_init, k_noise = jax.random.split(key)
-    x0 = problem.task.init(problem.params, k_init)
-    zero = jnp.zeros((), jnp.int32)
-    trace, _ = rollout(problem, theta, x0, zero, jnp.zeros(problem.task.m), k_noise, steps)
-    return trace_costs(problem, trace), trace.s
-
-
-@functools.partial(jax.jit, static_argnums=3)
-def evaluate_steps(problem: Problem, theta, keys, steps: int):
-    """Run fixed parameters for ``steps`` steps from each seed's start (no learning).
-
-    theta: (seeds, k, m). Returns (one-step costs (seeds, steps), states (seeds, steps+1, n)).
-    """
-    return over_seeds(_evaluate_one)((theta, keys), problem, steps)
-
-
-def evaluate(problem: Problem, theta, keys, steps: int):
-    """:func:`evaluate_steps` with the cost averaged over the steps: (cost (seeds,), states)."""
-    cost, s = evaluate_steps(problem, theta, keys, steps)
-    return jnp.mean(cost, axis=-1), s
-
-
-@functools.partial(jax.jit, static_argnums=(1, 4))
-def evaluate_controller_steps(problem: Problem, controller, gains, keys, steps: int):
-    """:func:`evaluate_steps` for a controller: the same start states and noise, the plan's
-    gains. Returns (one-step costs (seeds, steps), states (seeds, steps+1, n))."""
-
-    def one(key):
-        k_init, k_noise = jax.random.split(key)
-        x0 = problem.task.init(problem.params, k_init)
-        w, _ = sample_noise(problem, k_noise, steps)
-        cost, s, _ = controller.run(problem, gains, x0, jnp.zeros((), jnp.int32), w)
-        return cost, s
-
-    return jax.vmap(one)(keys)
-
-
-@jax.jit
-def _positions(problem: Problem, s):
-    pos = jax.vmap(problem.task.position, (None, 0, 0))
-    return jax.vmap(lambda s: pos(problem.params, s, jnp.arange(s.shape[0])))(s)
-
-
-def positions(problem: Problem, s):
-    """The task's 2-D positions of states s (..., T, n) from step 0 -> (..., T, 2), or None."""
-    if problem.task.position is None:
-        return None
-    s = np.asarray(s)
-    flat = s.reshape(-1, *s.shape[-2:])
-    return np.asarray(_positions(problem, flat)).reshape(*s.shape[:-1], 2)
-
-
 def eval_steps(cfg: ExperimentConfig) -> int:
     """Steps of the evaluation run: the task config's ``eval_steps`` where it has one, else one
     pass of the task's path (``period``), else min(steps, 500)."""
     default = getattr(cfg.env, "period", min(cfg.steps, 500))
     return int(getattr(cfg.env, "eval_steps", default))
-
-
-def evaluate_seeds(problem: Problem, theta, keys, steps: int, mesh=None):
-    """:func:`evaluate` as numpy arrays, its seed axis sharded over ``mesh`` when given.
-
-    theta: (seeds, k, m), keys: (seeds, 2) -> (cost (seeds,), states (seeds, steps+1, n)).
-    The mean over steps is taken on the host, per seed, so that it does not depend on how many
-    seeds share a device (XLA's reductions are vectorised differently for other batch sizes,
-    which moved the last bit between 1 and 2 devices)."""
-    if mesh is None:
-        cost, s = jax.device_get(evaluate_steps(problem, theta, keys, steps))
-    else:
-        args = shard.put(mesh, (theta, keys))
-        out = _evaluate_sharded(shard.replicate(mesh, problem), *args, steps, mesh)
-        cost, s = shard.get(out, len(keys))
-    return np.mean(cost, axis=-1), s
-
-
-@functools.partial(jax.jit, static_argnums=(3, 4))
-def _evaluate_sharded(problem: Problem, theta, keys, steps: int, mesh):
-    """:func:`evaluate_steps` with each device running its own seeds (:func:`over_seeds`)."""
-    return over_seeds(_evaluate_one, mesh=mesh)((theta, keys), problem, steps)
 
 
 def eval_keys(cfg: ExperimentConfig) -> jax.Array:
@@ -511,7 +348,7 @@ def method_arrays(
 def run_experiment(cfg: ExperimentConfig, out: str | Path, mesh=None, progress_fn=None) -> dict:
     """Learn with every method of ``cfg``, write results.npz and meta.json under ``out``.
 
-    ``mesh`` (see :func:`pgsd_jax.experiments.shard.seed_mesh`) shards the seeds over its
+    ``mesh`` (see :func:`pgsd_jax.learning.shard.seed_mesh`) shards the seeds over its
     devices. ``progress_fn(method, steps_done, steps)``, if given, is called on the host after
     every chunk of updates of each method. Returns the arrays written to results.npz (diverged
     seeds: ``M_diverged`` and ``M_diverged_step``, also listed in meta.json).

@@ -8,6 +8,8 @@ config (and its hash), the code and the machine that produced it.
 from __future__ import annotations
 
 import datetime
+import hashlib
+import json
 import os
 import platform
 import subprocess
@@ -15,11 +17,35 @@ import sys
 from importlib import metadata
 
 import jax
+import numpy as np
 
 from pgsd_jax.experiments.config import repo_root
-from pgsd_jax.experiments.store import config_hash
 
 PACKAGES = ("pgsd-jax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "optax", "numpy", "scipy")
+
+
+def canonical(obj):
+    """Plain JSON-able data with tuples as lists and integral floats as ints (for hashing)."""
+    if isinstance(obj, dict):
+        return {str(k): canonical(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [canonical(v) for v in obj]
+    if isinstance(obj, np.ndarray | np.generic):
+        return canonical(obj.tolist())
+    if isinstance(obj, float) and np.isfinite(obj) and obj.is_integer():
+        return int(obj)
+    return obj
+
+
+def canonical_json(obj) -> str:
+    """JSON of :func:`canonical` with sorted keys and no spaces: one text per value."""
+    return json.dumps(canonical(obj), sort_keys=True, separators=(",", ":"))
+
+
+def digest(obj) -> str:
+    """16 hex digits of sha256 over :func:`canonical_json` (``alpha = 10`` and ``10.0`` alike;
+    independent of Python's hash(), the process and the order of dict keys)."""
+    return hashlib.sha256(canonical_json(obj).encode()).hexdigest()[:16]
 
 
 def versions() -> dict:
@@ -66,14 +92,14 @@ def machine() -> dict:
 
 def stamp(command: str | None = None, config: dict | None = None) -> dict:
     """Provenance of a result: the command line (default: this process's), the resolved config
-    and its hash (:func:`pgsd_jax.experiments.store.config_hash`), git commit, UTC date,
+    and its hash (:func:`digest`), git commit, UTC date,
     versions and machine."""
     if command is None:  # the program's name without its folder: `pgsd run ...`, not a path
         command = " ".join([os.path.basename(sys.argv[0]), *sys.argv[1:]])
     out = {"command": command}
     if config is not None:
         out["config"] = config
-        out["config_hash"] = config_hash(config)
+        out["config_hash"] = digest(config)
     out.update(
         git_commit=git_commit(),
         date=datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),

@@ -5,7 +5,7 @@ the command line calls :func:`setup` right after parsing its arguments. Library 
 never call it: importing pgsd_jax changes no global setting.
 
 * Host devices: as many CPU devices as this process may use cores (``--devices N`` picks N), so
-  that ``pgsd run`` shards the seeds over all cores (:mod:`pgsd_jax.experiments.shard`). An explicit
+  that ``pgsd run`` shards the seeds over all cores (:mod:`pgsd_jax.learning.shard`). An explicit
   ``--xla_force_host_platform_device_count`` in ``XLA_FLAGS`` is left as it is.
 * Single-threaded Eigen (``--xla_cpu_multi_thread_eigen=false`` added to ``XLA_FLAGS`` unless
   it names that flag): XLA hands each small matrix product of a vmapped learner to Eigen's
@@ -50,7 +50,7 @@ def cache_dir() -> Path | None:
 
 def _accelerator_plugins() -> bool:
     """Whether a JAX plugin (a GPU or TPU backend) is installed: then ``--devices`` counts its
-    devices, not host cores (:func:`pgsd_jax.experiments.shard.seed_mesh` checks them)."""
+    devices, not host cores (:func:`pgsd_jax.learning.shard.seed_mesh` checks them)."""
     spec = importlib.util.find_spec("jax_plugins")  # a namespace package, only with a plugin
     if spec is not None and any(
         True for _ in pkgutil.iter_modules(spec.submodule_search_locations)

@@ -15,7 +15,7 @@ this module only supplies their network factories, their evaluation environment 
     ARS           brax's own linear policy a = theta^T phi (``ars.networks``), whose init is
                   zeros; the factory here returns the same apply with init = theta0
 
-Evaluation is the learner's (``experiments.experiment.evaluate``): the mean one-step cost of an
+Evaluation is the learner's (``learning.evaluation.evaluate``): the mean one-step cost of an
 ``episode_length``-step pass from the start, one pass per fixed evaluation key, with the
 deterministic policy (PPO: the mean). brax's own Evaluator computes it, at every point it calls
 ``progress_fn``: the evaluation env draws the start from key_init and the whole noise sequence

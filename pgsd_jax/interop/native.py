@@ -76,7 +76,7 @@ def host_call(host: Callable, out: jax.ShapeDtypeStruct, packed: jax.Array) -> j
     Measured here (jax 0.10.2, a 10 x 30 float32 identity in a 2000-step ``fori_loop``): 8 us
     per call against 79 us. Its price: XLA does not know how to split it over devices, so under
     a seed-sharded ``jax.jit`` every device would run the whole batch; the learners shard the
-    seeds with ``jax.shard_map`` (:func:`pgsd_jax.experiments.experiment.over_seeds`), where
+    seeds with ``jax.shard_map`` (:func:`pgsd_jax.learning.seeds.over_seeds`), where
     each device calls it on its own seeds. Elsewhere than the CPU, ``jax.pure_callback``."""
     if jax.default_backend() != "cpu":  # jax.Arrays arrive there: no JAX inside the callback
         wrapped = lambda packed: host(np.asarray(packed))  # noqa: E731

@@ -1,6 +1,7 @@
 """A quantity against a numeric setting: final cost and steps to target, lines and references.
 
-``plot(data, out)`` draws what :func:`pgsd_jax.experiments.versus.versus` returns: one line with
+``plot(data, out)`` draws what :func:`pgsd_jax.experiments.sweeps.versus.versus` returns: one line
+with
 95% CI bars per swept setting (log x), a flat line with its CI band per reference, and each
 crossing of a line with a reference marked (x) on the reference's line.
 """

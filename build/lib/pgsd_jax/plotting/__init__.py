@@ -1,2 +1,0 @@
-"""Figures from saved results (pyplot; no backend is chosen here: the CLI picks Agg unless
-``MPLBACKEND`` is set)."""
