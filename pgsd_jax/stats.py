@@ -118,3 +118,29 @@ def common_target(final_means: dict, factor: float = 2.0) -> float:
             f"{values} (every seed of every method diverged?)"
         )
     return factor * min(finite)
+
+
+TARGET_FACTOR = 2.0
+"""The common target of a task: this many times the lowest mean final cost
+(:func:`common_target`)."""
+
+
+def without_diverged(cost, diverged) -> tuple[np.ndarray, np.ndarray]:
+    """(a float64 copy of cost (seeds, T) with every step of a diverged seed NaN, diverged
+    (seeds,) bool): the costs every mean, CI and curve here is taken over."""
+    cost = np.array(cost, np.float64)
+    diverged = np.asarray(diverged, bool)
+    cost[diverged] = np.nan
+    return cost, diverged
+
+
+def masked_cost(results: dict, method: str) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`without_diverged` of ``method`` in a results dict (``M_cost`` and ``M_diverged``,
+    as results.npz holds them)."""
+    return without_diverged(results[f"{method}_cost"], results[f"{method}_diverged"])
+
+
+def mean_ci_floats(x, level: float = 0.95) -> tuple[float, float, float]:
+    """:func:`mean_ci` of a 1-D sample as three floats (mean, lo, hi); NaNs left out."""
+    mean, lo, hi = mean_ci(np.asarray(x, np.float64).reshape(-1), level)
+    return float(mean), float(lo), float(hi)

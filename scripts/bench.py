@@ -87,9 +87,7 @@ def _timed_run(argv: list[str], cache: str | None = None) -> tuple[float, float]
     import os
 
     env = {**os.environ, "PGSD_CACHE_DIR": cache or "off"}
-    return bench.run_command(
-        [sys.executable, "-m", "pgsd_jax.cli", "run", *argv, "--quiet"], env
-    )
+    return bench.run_command([sys.executable, "-m", "pgsd_jax.cli", "run", *argv, "--quiet"], env)
 
 
 def section_arm(args) -> None:

@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from pgsd_jax import summaries
 from pgsd_jax.analysis import aggregate as agg
 from pgsd_jax.experiments.sweeps import table
 from pgsd_jax.experiments.sweeps.store import Store, config_hash, done_record
-from pgsd_jax.plotting import report
 
 # -- scores --------------------------------------------------------------------------------
 
@@ -171,9 +171,9 @@ def test_run_summary_times_every_method_to_twice_the_best_final_cost():
     # Best final: pgsd 0.1, so the target is 0.2. pgsd: both seeds below from bin 3 (bin 2 is
     # 0.3 and 0.25): step 60. exact never gets below 0.2 (its last bins are 0.3 and 4). lqr, a
     # controller, is timed (0) but does not set the target (2e-4 would leave every learner n/a).
-    assert report.target_methods(meta) == ["pgsd", "exact"]
-    assert report.run_target(results, ["pgsd", "exact"], 20) == pytest.approx(0.2)
-    lines = report.summary_table(results, meta, 20)
+    assert summaries.target_methods(meta) == ["pgsd", "exact"]
+    assert summaries.run_target(results, ["pgsd", "exact"], 20) == pytest.approx(0.2)
+    lines = summaries.summary_table(results, meta, 20)
     assert "steps to target 2.000e-01" in lines[0] and "mean cost over the run" in lines[0]
     pgsd_row, exact_row = lines[2].split(" | "), lines[3].split(" | ")
     assert pgsd_row[3] == "60 (60..60)"

@@ -356,3 +356,35 @@ def test_the_console_command_refuses_too_many_devices_before_setting_up_jax():
         f"pgsd: error: --devices: expected at most {n - 1} (one host device per core this "
         f"process may use), got {n}"
     )
+
+
+@pytest.mark.parametrize("command", [["run"], ["tune", "--method", "pgsd"], ["compare"]])
+def test_out_naming_an_existing_file_is_one_error_line(command, capsys, tmp_path):
+    taken = tmp_path / "results.txt"
+    taken.write_text("not a directory")
+    assert cli.main([*command, "--out", str(taken)]) == 2
+    err = capsys.readouterr().err
+    assert (
+        err.strip() == f"pgsd: error: --out: {taken} is a file; expected a directory to write into"
+    )
+    assert taken.read_text() == "not a directory"
+
+
+def test_ctrl_c_is_one_line_saying_what_was_kept(monkeypatch, capsys, tmp_path):
+    """A KeyboardInterrupt (Ctrl-C while XLA compiles, say) ends the command with one line and
+    exit status 130, not a traceback; each command says what it left behind."""
+    from pgsd_jax.experiments import experiment
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(experiment, "run_experiment", interrupted)
+    assert cli.main(["run", "--out", str(tmp_path / "run")]) == 130
+    err = capsys.readouterr().err
+    assert err == f"pgsd: interrupted; {cli.KEPT}\n"
+    assert not (tmp_path / "run" / "results.npz").exists()
+    from pgsd_jax.experiments.procedures import tune
+
+    monkeypatch.setattr(tune, "tune", interrupted)
+    assert cli.main(["tune", "--method", "pgsd", "--out", str(tmp_path / "t")]) == 130
+    assert capsys.readouterr().err.startswith("pgsd: interrupted; the config file was not changed")

@@ -26,15 +26,16 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from pgsd_jax.envs import _mjx
-from pgsd_jax.envs.arm import fast
 
+from pgsd_jax import summaries
 from pgsd_jax._checks import check_positive, float_dtype
 from pgsd_jax.core import costs
 from pgsd_jax.core.policy import pd_theta
 from pgsd_jax.core.problem import Problem, Task, make_problem
+from pgsd_jax.envs import _mjx
+from pgsd_jax.envs.arm import fast
 from pgsd_jax.interop.native import native_jacobians, native_step
-from pgsd_jax.plotting import report
+from pgsd_jax.plotting import paper
 
 XML = Path(__file__).with_name("arm.xml")
 BACKENDS = ("mjx", "jax", "native")
@@ -254,4 +255,5 @@ def build(cfg: Config) -> Problem:
 def figures(out, cfg) -> None:
     """The paper's Fig. 4 and 5 and summary.md for a run (``pgsd run`` calls this); the
     summary's last pass is one evaluation pass, ``period`` steps (or the run, if shorter)."""
-    report.report(out, cfg.seeds, min(cfg.steps, cfg.env.period))
+    paper.figures(out, cfg.seeds)
+    summaries.write_summary(out, min(cfg.steps, cfg.env.period))

@@ -78,9 +78,7 @@ def fig9(results: dict, out: Path, dt: float, bin_s: float = 1.0) -> Path:
     width = max(1, int(round(bin_s / dt)))
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for name in method_names(results):
-        cost = np.array(results[f"{name}_cost"], np.float64)
-        diverged = np.asarray(results[f"{name}_diverged"], bool)
-        cost[diverged] = np.nan
+        cost, diverged = stats.masked_cost(results, name)
         mean, lo, hi = stats.mean_ci(stats.binned(cost, width))
         t = (np.arange(mean.shape[0]) + 0.5) * width * dt
         (line,) = ax.plot(t, mean, label=f"{name} ({int((~diverged).sum())} seeds)")

@@ -48,7 +48,7 @@ from scipy.optimize import linear_sum_assignment
 
 from pgsd_jax import estimators, stats
 from pgsd_jax.analysis import theorem1
-from pgsd_jax.learning.learn import make_learner
+from pgsd_jax.learning.learn import make_learner, with_learning_rate
 
 SOURCES = ("structure", "jacobian", "probe")
 RULES = ("rows", "assignment", "signs")
@@ -159,9 +159,7 @@ def learn_candidates(problem, S_stack, alphas, keys, n_updates: int, optimizer: 
     def one(S, alpha, key, problem):
         p = problem.replace(S=S)
         state = learner.init(key, p)
-        hyper = dict(state.opt_state.hyperparams)
-        hyper["learning_rate"] = jnp.asarray(alpha, hyper["learning_rate"].dtype)
-        state = state._replace(opt_state=state.opt_state._replace(hyperparams=hyper))
+        state = with_learning_rate(state, alpha)
         state, log = learner.advance(state, p, n_updates)
         return log.cost.reshape(-1), state.diverged
 

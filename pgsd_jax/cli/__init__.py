@@ -28,6 +28,8 @@ from pgsd_jax.experiments import runtime, tasks
 from pgsd_jax.experiments.sweeps import spec
 
 COMMANDS = (run, tune, compare, suggest_s, sweep, table, plot)
+KEPT = "nothing partial was written (result files are written whole, at the end)"
+"""What an interrupted command leaves, unless its parser sets ``kept_when_interrupted``."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -72,6 +74,10 @@ def main(argv=None, configure: bool = False) -> int:
     except ValueError as error:
         print(f"pgsd: error: {error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C, often while XLA compiles: one line, not a traceback
+        kept = getattr(args, "kept_when_interrupted", KEPT)
+        print(f"pgsd: interrupted; {kept}", file=sys.stderr)
+        return 130
 
 
 def console() -> None:

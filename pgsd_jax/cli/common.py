@@ -15,13 +15,15 @@ def add_config_arguments(
     *,
     steps_help: str = "simulator steps per run (default: the config's)",
     seeds_default: int | None = None,
+    seeds_help: str | None = None,
     set_help: str | None = None,
 ) -> None:
     """CONFIG, --seeds, --steps and --set, as every config-driven command takes them."""
     p.add_argument("config", nargs="?", help="experiment TOML (default: configs/arm.toml)")
-    seeds_help = "number of seeds (default: the config's)"
-    if seeds_default is not None:
-        seeds_help = f"seeds (default {seeds_default})"
+    if seeds_help is None:
+        seeds_help = "number of seeds (default: the config's)"
+        if seeds_default is not None:
+            seeds_help = f"seeds (default {seeds_default})"
     p.add_argument("--seeds", type=int, default=seeds_default, help=seeds_help)
     p.add_argument("--steps", type=int, help=steps_help)
     p.add_argument(

@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from pgsd_jax.cli.common import add_config_arguments, err, resolve_config
+from pgsd_jax.cli.common import add_config_arguments, check_out_dir, err, resolve_config
 from pgsd_jax.experiments.procedures.compare import run_compare, write_report
 from pgsd_jax.plotting import compare as compare_plot
 
@@ -47,7 +47,7 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     path, cfg = resolve_config(args)
-    out = Path(args.out) if args.out else Path("runs") / f"{path.stem}_compare"
+    out = check_out_dir(args.out if args.out else Path("runs") / f"{path.stem}_compare")
     names = [x.strip() for x in args.estimators.split(",")] if args.estimators else None
     learner = args.learner or cfg.methods[0]
     start = time.perf_counter()

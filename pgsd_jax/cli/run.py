@@ -50,10 +50,8 @@ def summary_lines(results: dict, methods, last: int) -> list[str]:
     if pd is not None:
         lines.append(f"initial PD controller: mean one-step cost {np.mean(pd):.3e}")
     for name in methods:
-        cost = np.array(results[f"{name}_cost"], np.float64)
-        diverged = np.asarray(results[f"{name}_diverged"], bool)
-        cost[diverged] = np.nan
-        mean, lo, hi = stats.mean_ci(cost[:, -last:].mean(axis=1))
+        cost, diverged = stats.masked_cost(results, name)
+        mean, lo, hi = stats.mean_ci_floats(cost[:, -last:].mean(axis=1))
         lines.append(
             f"{name}: mean cost over the last {last} steps {mean:.3e} (95% CI {lo:.3e}..{hi:.3e}); "
             f"{int(diverged.sum())} of {len(diverged)} seeds diverged"

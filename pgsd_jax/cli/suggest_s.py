@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from pgsd_jax import files
-from pgsd_jax.cli.common import err, resolve_config
+from pgsd_jax.cli.common import add_config_arguments, check_out_dir, err, resolve_config
 from pgsd_jax.experiments.procedures.suggest_s import suggest
 
 
@@ -30,7 +30,12 @@ def add_parser(sub) -> None:
         help="propose sign matrices S (structure, Jacobians, probes) and rank them by a short "
         "PGSD learning run each",
     )
-    p.add_argument("config", nargs="?", help="experiment TOML (default: configs/arm.toml)")
+    add_config_arguments(
+        p,
+        steps_help="steps of the run the windows are spread over (default: one pass of the task)",
+        seeds_default=2,
+        seeds_help="seeds of the Jacobian windows (2)",
+    )
     p.add_argument(
         "--sources",
         default="structure,jacobian,probe",
@@ -44,12 +49,6 @@ def add_parser(sub) -> None:
         help="also validate this S, a TOML matrix like '[[1, 0], [0, 1]]' (repeatable)",
     )
     p.add_argument("--windows", type=int, default=20, help="Jacobian windows per seed (20)")
-    p.add_argument("--seeds", type=int, default=2, help="seeds of the Jacobian windows (2)")
-    p.add_argument(
-        "--steps",
-        type=int,
-        help="steps of the run the windows are spread over (default: one pass of the task)",
-    )
     p.add_argument(
         "--perturb",
         type=float,
@@ -78,7 +77,6 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--seed", type=int, help="root seed of the validation seeds (seed + 1000)")
     p.add_argument("--out", help="also write suggest_s.json here")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.set_defaults(handler=run, methods=None)
 
 
@@ -109,6 +107,8 @@ def _fmt_S(S) -> str:
 def run(args) -> int:
     steps_arg, args.steps = args.steps, None  # --steps spreads the windows; the run is the config's
     path, cfg = resolve_config(args)
+    if args.out:
+        check_out_dir(args.out)
     try:
         factors = [float(f) for f in args.factors.split(",")]
     except ValueError:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import jax
 
+from pgsd_jax.cli.common import check_out_dir
 from pgsd_jax.experiments.sweeps import spec
 from pgsd_jax.experiments.sweeps.run import Interrupted, run_sweep
 from pgsd_jax.learning import shard
@@ -118,7 +119,7 @@ def run(args) -> int:
         shard.initialize(*explicit)  # before anything touches a device
     path = Path(args.sweep)
     sw = spec.load(path, tuple(args.set))
-    out = Path(args.out) if args.out else Path("runs") / "sweeps" / path.stem
+    out = check_out_dir(args.out if args.out else Path("runs") / "sweeps" / path.stem)
     mesh = None if args.devices is None else shard.seed_mesh(args.devices)
     if args.quiet:
         mode = "off"

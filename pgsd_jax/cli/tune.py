@@ -14,7 +14,7 @@ from __future__ import annotations
 import textwrap
 
 from pgsd_jax import estimators, files
-from pgsd_jax.cli.common import check_out_dir, err, resolve_config
+from pgsd_jax.cli.common import add_config_arguments, check_out_dir, err, resolve_config
 from pgsd_jax.experiments import config, provenance
 from pgsd_jax.experiments.procedures import tune
 
@@ -23,7 +23,13 @@ def add_parser(sub) -> None:
     p = sub.add_parser(
         "tune", help="grid-search a method's step size (and options); pick the fastest stable"
     )
-    p.add_argument("config", nargs="?", help="experiment TOML (default: configs/arm.toml)")
+    add_config_arguments(
+        p,
+        steps_help="steps per run (default: the config's)",
+        seeds_default=5,
+        seeds_help="tuning seeds per cell (default 5)",
+        set_help="override a config key",
+    )
     p.add_argument("--method", required=True, help="the method to tune (an estimator)")
     p.add_argument(
         "--grid",
@@ -32,8 +38,6 @@ def add_parser(sub) -> None:
         metavar="NAME=V1,V2",
         help="estimator option values to try, e.g. --grid sigma=0.03,0.1 (repeatable)",
     )
-    p.add_argument("--seeds", type=int, default=5, help="tuning seeds per cell (default 5)")
-    p.add_argument("--steps", type=int, help="steps per run (default: the config's)")
     p.add_argument(
         "--factors",
         default="-3,-2,-1,0,1,2,3",
@@ -72,9 +76,6 @@ def add_parser(sub) -> None:
         "(default 0: any amount worse)",
     )
     p.add_argument("--seed", type=int, help="root seed of the tuning seeds (default seed + 1000)")
-    p.add_argument(
-        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key"
-    )
     p.add_argument("--write", action="store_true", help="write the choice into the config file")
     p.add_argument(
         "--out",
@@ -82,7 +83,10 @@ def add_parser(sub) -> None:
         help="write the whole grid to DIR/tune.json (every step size: per-seed mean and final "
         "costs, stability; the choice, the rule, the cost, provenance), for `pgsd plot --tune`",
     )
-    p.set_defaults(handler=run)
+    p.set_defaults(
+        handler=run,
+        kept_when_interrupted="the config file was not changed and no tune.json was written",
+    )
 
 
 def run(args) -> int:
@@ -93,20 +97,15 @@ def run(args) -> int:
     name = args.method
     if config.is_controller(name):
         raise ValueError(f"--method: {name} is a controller; it has no step size to tune")
-    if args.seeds < 1:
-        raise ValueError(f"--seeds: expected a positive number of tuning seeds, got {args.seeds}")
     try:
         factors = [int(f) for f in args.factors.split(",")]
     except ValueError:
         raise ValueError(
             f"--factors: expected integers like -2,-1,0,1,2, got {args.factors!r}"
         ) from None
-    if len(set(factors)) < 2:
-        raise ValueError(
-            f"--factors: expected at least 2 distinct exponents (a grid of one step size cannot "
-            f"bracket anything), got {args.factors!r}"
-        )
-    tune.check_rule(args.rule, args.margin)
+    tune.check_arguments(
+        args.seeds, factors, args.rule, args.margin, args.validate, args.worse_tol
+    )  # before anything compiles
     out = check_out_dir(args.out) if args.out else None
     grid = tune.parse_grid(args.grid)
     estimators.make(name, **(cfg.method[name].options | {k: v[0] for k, v in grid.items()}))

@@ -29,22 +29,15 @@ import numpy as np
 
 from pgsd_jax._checks import check_positive
 from pgsd_jax.core.problem import Problem
-from pgsd_jax.core.rollout import sample_noise
 from pgsd_jax.interop.trace_api import TraceUpdater, Update
+from pgsd_jax.learning.learn import noise_schedule
 
 
 @functools.partial(jax.jit, static_argnums=2)
 def learner_noise(problem: Problem, key, n_updates: int):
     """(k_init, w): the start-state key and the control noise (n_updates, H, m) that
     ``make_learner(...).run(key, problem)`` draws for a zero-sigma estimator such as PGSD."""
-    k_init, k_run = jax.random.split(key)
-
-    def body(key, _):
-        key, k_roll, _ = jax.random.split(key, 3)
-        return key, sample_noise(problem, k_roll, problem.H)[0]
-
-    _, w = jax.lax.scan(body, k_run, None, length=n_updates)
-    return k_init, w
+    return noise_schedule(problem, key, n_updates)
 
 
 class AskTell:

@@ -43,6 +43,7 @@ from pgsd_jax.core import costs as costs_lib
 from pgsd_jax.core import policy as policy_lib
 from pgsd_jax.core.rollout import Trace
 from pgsd_jax.estimators.pgsd import pgsd_gradient
+from pgsd_jax.learning.learn import all_finite
 
 Array = jax.Array
 
@@ -60,11 +61,6 @@ class Update(NamedTuple):
     finite: Array
 
 
-def _finite(tree) -> Array:
-    leaves = [jnp.all(jnp.isfinite(a)) for a in jax.tree.leaves(tree)]
-    return leaves[0] if len(leaves) == 1 else jnp.all(jnp.stack(leaves))
-
-
 def pgsd_update(
     S, cost, cost_params, optimizer, mask, theta, opt_state, trace: Trace, policy=None
 ) -> Update:
@@ -79,7 +75,7 @@ def pgsd_update(
     g = jax.tree.map(jnp.multiply, g, mask)  # g * mask
     updates, new_opt = optimizer.update(g, opt_state, theta)
     new_theta = optax.apply_updates(theta, updates)
-    finite = _finite(g) & _finite(new_theta)
+    finite = all_finite(g) & all_finite(new_theta)
     keep = lambda new, old: jnp.where(finite, new, old)  # noqa: E731
     step_costs = costs_lib.step_costs(
         cost, cost_params, trace.s, trace.ref, trace.u, trace.u_prev, trace.t

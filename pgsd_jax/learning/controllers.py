@@ -22,9 +22,8 @@ import jax.numpy as jnp
 import optax
 
 from pgsd_jax.core.problem import Problem
-from pgsd_jax.core.rollout import sample_noise
 from pgsd_jax.learning import lqr
-from pgsd_jax.learning.learn import init_state, window_keys
+from pgsd_jax.learning.learn import init_state, noise_schedule
 
 Array = jax.Array
 
@@ -101,14 +100,9 @@ def make(name: str, **options) -> Controller:
 def learner_noise(problem: Problem, key: Array, n_updates: int):
     """The start state and control noise a learner with this seed key sees over n_updates
     windows: (x0, w (n_updates * H, m)). Mirrors learn.init_state and learn.update."""
-    state = init_state(problem, optax.identity(), key)
-
-    def body(k, _):
-        k, k_roll, _ = window_keys(k)
-        return k, sample_noise(problem, k_roll, problem.H)[0]
-
-    _, w = jax.lax.scan(body, state.key, None, length=n_updates)
-    return state.x, w.reshape(-1, problem.task.m)
+    _, w = noise_schedule(problem, key, n_updates)
+    x0 = init_state(problem, optax.identity(), key).x  # the learner's start state, its dtypes
+    return x0, w.reshape(-1, problem.task.m)
 
 
 def execute(problem: Problem, controller: Controller, gains, key: Array, n_updates: int):

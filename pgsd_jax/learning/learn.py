@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import optax
 
 from pgsd_jax.core.problem import Problem
-from pgsd_jax.core.rollout import rollout, trace_costs
+from pgsd_jax.core.rollout import rollout, sample_noise, trace_costs
 from pgsd_jax.estimators import Estimator
 
 Array = jax.Array
@@ -114,6 +114,30 @@ def init_state(problem: Problem, optimizer: optax.GradientTransformation, key: A
         diverged_step=jnp.full((), -1, jnp.int32),
         key=k_run,
     )
+
+
+def with_learning_rate(state: LearnState, alpha) -> LearnState:
+    """``state`` with its optimiser's learning rate set to ``alpha``, for an optimiser made by
+    ``optax.inject_hyperparams`` (the step size is then data: one compiled learner serves a
+    whole grid of step sizes, vmapped)."""
+    hyper = dict(state.opt_state.hyperparams)
+    hyper["learning_rate"] = jnp.asarray(alpha, hyper["learning_rate"].dtype)
+    return state._replace(opt_state=state.opt_state._replace(hyperparams=hyper))
+
+
+def noise_schedule(problem: Problem, key: Array, n_updates: int) -> tuple[Array, Array]:
+    """(k_init, w (n_updates, H, m)): the start-state key and the control noise that the
+    learner draws from seed key ``key`` over ``n_updates`` windows (the split of
+    :func:`init_state`, then :func:`window_keys` per update), for anything that must see the
+    learners' noise outside the learner (controllers, the ask/tell loop)."""
+    k_init, k_run = jax.random.split(key)
+
+    def body(k, _):
+        k, k_roll, _ = window_keys(k)
+        return k, sample_noise(problem, k_roll, problem.H)[0]
+
+    _, w = jax.lax.scan(body, k_run, None, length=n_updates)
+    return k_init, w
 
 
 def window_keys(key: Array) -> tuple[Array, Array, Array]:

@@ -28,9 +28,7 @@ def band(ax, cost, diverged, label: str, bin: int = 20):
     """One line of mean cost vs step with its 95% CI band over the seeds that did not diverge.
 
     cost: (seeds, T), diverged: (seeds,). Returns the line."""
-    cost = np.array(cost, np.float64)
-    diverged = np.asarray(diverged, bool)
-    cost[diverged] = np.nan
+    cost, diverged = stats.without_diverged(cost, diverged)
     per_seed = stats.binned(cost, bin)
     mean, lo, hi = stats.mean_ci(per_seed)
     t = (np.arange(per_seed.shape[-1]) + 0.5) * bin

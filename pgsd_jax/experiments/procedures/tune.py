@@ -58,7 +58,7 @@ import optax
 
 from pgsd_jax import estimators, files
 from pgsd_jax.experiments import experiment
-from pgsd_jax.learning.learn import finish, make_learner
+from pgsd_jax.learning.learn import finish, make_learner, with_learning_rate
 
 TUNE_SEED_OFFSET = 1000
 COMMENT = "# tune: "
@@ -73,9 +73,7 @@ def grid_learner(problem, method, options: dict, n_updates: int):
 
     def one(alpha, key, problem):
         state = learner.init(key, problem)
-        hyper = dict(state.opt_state.hyperparams)
-        hyper["learning_rate"] = jnp.asarray(alpha, hyper["learning_rate"].dtype)
-        state = state._replace(opt_state=state.opt_state._replace(hyperparams=hyper))
+        state = with_learning_rate(state, alpha)
         state, log = learner.advance(state, problem, n_updates)
         result = finish(state, log)
         return result.cost, result.diverged
@@ -275,6 +273,25 @@ def pick(tried: dict, rule: str = "octaves", margin: float = 1.0) -> float | Non
     return min(ok, key=lambda j: tried[j][1]) if ok else None
 
 
+def check_arguments(seeds, factors, rule="region", margin=1.0, validate=20, worse_tol=0.0):
+    """The tuning arguments checked (ValueError naming the argument, as its ``pgsd tune`` flag
+    is named), before anything compiles; returns the factors as sorted distinct floats."""
+    check_rule(rule, margin)
+    if isinstance(validate, bool) or not isinstance(validate, int | np.integer) or validate < 0:
+        raise ValueError(f"validate: expected a number of validation seeds >= 0, got {validate!r}")
+    if not (np.isfinite(worse_tol) and worse_tol >= 0):
+        raise ValueError(f"worse_tol: expected a fraction >= 0, got {worse_tol}")
+    if isinstance(seeds, bool) or not isinstance(seeds, int | np.integer) or seeds < 1:
+        raise ValueError(f"seeds: expected a positive number of tuning seeds, got {seeds!r}")
+    factors = sorted({float(f) for f in factors})
+    if len(factors) < 2:
+        raise ValueError(
+            f"factors: expected at least 2 distinct exponents (a grid of one step size "
+            f"cannot bracket anything), got {factors}"
+        )
+    return factors
+
+
 def tune(
     cfg,
     name: str,
@@ -307,19 +324,7 @@ def tune(
     more), "wall_s" (compiles included), "calls" (compiled calls)}, "validation": a list of
     (alpha, unstable validation seeds, their mean cost) per step size validated (empty without
     ``validate``; their simulator steps are in the cost)."""
-    check_rule(rule, margin)
-    if isinstance(validate, bool) or not isinstance(validate, int | np.integer) or validate < 0:
-        raise ValueError(f"validate: expected a number of validation seeds >= 0, got {validate!r}")
-    if not (np.isfinite(worse_tol) and worse_tol >= 0):
-        raise ValueError(f"worse_tol: expected a fraction >= 0, got {worse_tol}")
-    if isinstance(seeds, bool) or not isinstance(seeds, int | np.integer) or seeds < 1:
-        raise ValueError(f"seeds: expected a positive number of tuning seeds, got {seeds!r}")
-    factors = sorted({float(f) for f in factors})
-    if len(factors) < 2:
-        raise ValueError(
-            f"factors: expected at least 2 distinct exponents (a grid of one step size "
-            f"cannot bracket anything), got {factors}"
-        )
+    factors = check_arguments(seeds, factors, rule, margin, validate, worse_tol)
     if name not in cfg.method:
         raise ValueError(f"--method: no [method.{name}] section in the config")
     method = cfg.method[name]

@@ -15,7 +15,7 @@ A sweep file (``configs/sweeps/*.toml``)::
     [sweep]                   # options: evaluate (true), full (false), tune (false: true tunes
                               # each cell's step size first); see SweepOptions
     [[figure]]                # optional figures for scripts/reproduce_paper.py
-    (pgsd_jax.plotting.report)
+    (pgsd_jax.plotting.paper)
 
 Axis names: ``method``; ``task``, ``seeds``, ``steps``, ``seed``; ``alpha``, ``optimizer`` and any
 estimator option (e.g. ``sigma``), all of the cell's method; a [problem] field (``H``, ``S``,

@@ -46,7 +46,7 @@ from pgsd_jax.plotting import curves as plot
 from pgsd_jax.plotting import sweeps as sweep_plot
 
 BIN = 20
-TARGET_FACTOR = 2.0
+TARGET_FACTOR = stats.TARGET_FACTOR
 
 
 @dataclass
@@ -142,17 +142,9 @@ def label(entry: Entry, keys: list[str]) -> str:
     return " ".join(f"{k}={show(entry.keys.get(k))}" for k in keys) or entry.name
 
 
-def masked_cost(arrays: dict, method: str) -> tuple[np.ndarray, np.ndarray]:
-    """(cost (seeds, T) with diverged seeds NaN, diverged (seeds,) bool) of a cell."""
-    cost = np.array(arrays[f"{method}_cost"], np.float64)
-    diverged = np.asarray(arrays[f"{method}_diverged"], bool)
-    cost[diverged] = np.nan
-    return cost, diverged
-
-
 def final_costs(arrays: dict, method: str, config: dict) -> np.ndarray:
     """Per seed: mean one-step cost over the last pass (NaN for diverged seeds). (seeds,)"""
-    cost, _ = masked_cost(arrays, method)
+    cost, _ = stats.masked_cost(arrays, method)
     period = (config.get("env") or {}).get("period", min(config["steps"], 500))
     return cost[:, -min(int(period), cost.shape[1]) :].mean(axis=1)
 
@@ -215,7 +207,7 @@ def table_rows(root: str | Path, where: dict | None = None) -> list[dict]:
     loaded = []
     for e in items:
         arrays, meta = store.load(e.hash)
-        cost, diverged = masked_cost(arrays, e.method)
+        cost, diverged = stats.masked_cost(arrays, e.method)
         final = final_costs(arrays, e.method, meta["config"])
         loaded.append((e, meta, cost, diverged, stats.mean_ci(final)))
     finals: dict = {}

@@ -1,8 +1,5 @@
-"""The paper's comparison figures and a summary table, from a run's saved results (no recompute).
+"""A run's summary table, from its saved results: ``summary.md``.
 
-    fig4.png    average cost vs time for PGSD and the model-free baselines (REINFORCE with and
-                without resets, finite differences): the paper's Fig. 4
-    fig5.png    PGSD vs the exact gradient vs LQR: the paper's Fig. 5
     summary.md  per method: parameters, mean cost over the last pass with its 95% CI, steps to
                 the common target and the mean cost over the run (per seed, mean with 95% CI
                 over the seeds that did not diverge; seeds that never reach the target counted
@@ -14,8 +11,7 @@ cost over the last pass) among its learning methods (controllers such as lqr do 
 are timed, but they do not set the target, which they would put out of every learner's reach on
 a short run); a seed's steps to target is the step after which
 every 20-step bin's mean cost stays below it (pgsd_jax.stats.time_to_target). The mean cost over
-the run is the area under the seed's learning curve divided by its length. Each figure is drawn
-when at least two of its methods are in the run.
+the run is the area under the seed's learning curve divided by its length.
 """
 
 from __future__ import annotations
@@ -23,52 +19,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import matplotlib.pyplot as plt
 import numpy as np
 
 from pgsd_jax import files, stats
-from pgsd_jax.plotting import curves as plot
 
-FIG4 = ("pgsd", "reinforce", "reinforce_noreset", "finite_diff")
-FIG5 = ("pgsd", "exact", "lqr")
 BIN = 20
-TARGET_FACTOR = 2.0
-
-
-def _figure(out: Path, results, methods, name: str, title: str):
-    present = [m for m in methods if f"{m}_cost" in results]
-    if len(present) < 2:
-        return None
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    plot.plot_curves(ax, results, present, BIN)
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(out / name, dpi=120)
-    plt.close(fig)
-    return out / name
-
-
-def figures(out: str | Path, seeds: int) -> list[Path]:
-    """Write fig4.png and fig5.png (where their methods ran) from out/results.npz."""
-    out = Path(out)
-    results = files.load_npz(out / "results.npz")
-    made = [
-        _figure(
-            out,
-            results,
-            FIG4,
-            "fig4.png",
-            f"PGSD vs model-free estimators: average cost, 95% CI over {seeds} seeds",
-        ),
-        _figure(
-            out,
-            results,
-            FIG5,
-            "fig5.png",
-            f"PGSD vs model-based methods: average cost, 95% CI over {seeds} seeds",
-        ),
-    ]
-    return [p for p in made if p is not None]
+TARGET_FACTOR = stats.TARGET_FACTOR
 
 
 def _ci(x, fmt="{:.3e}"):
@@ -80,20 +36,12 @@ def _ci(x, fmt="{:.3e}"):
     return f"{fmt.format(mean)} ({fmt.format(lo)}..{fmt.format(hi)})"
 
 
-def _masked_cost(results: dict, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """(cost (seeds, T) with diverged seeds NaN, diverged (seeds,) bool) of method ``name``."""
-    cost = np.array(results[f"{name}_cost"], np.float64)
-    diverged = np.asarray(results[f"{name}_diverged"], bool)
-    cost[diverged] = np.nan
-    return cost, diverged
-
-
 def run_target(results: dict, methods, last: int, factor: float = TARGET_FACTOR) -> float:
     """The run's common target: ``factor`` times the lowest mean final cost (over the last
     ``last`` steps, seeds that did not diverge) among ``methods``."""
     finals = {}
     for name in methods:
-        cost, _ = _masked_cost(results, name)
+        cost, _ = stats.masked_cost(results, name)
         finals[name] = stats.mean_ci(cost[:, -last:].mean(axis=1))[0]
     if not np.isfinite(list(finals.values())).any():
         return float("nan")  # every seed of every method diverged: no target to time
@@ -135,7 +83,7 @@ def summary_table(results: dict, meta: dict, last: int) -> list[str]:
     )
     lines = [head, "|" + "---|" * 9]
     for name in methods:
-        cost, diverged = _masked_cost(results, name)
+        cost, diverged = stats.masked_cost(results, name)
         final = cost[:, -last:].mean(axis=1)
         per_update = meta.get("update_time_ms", {}).get(name)
         steps = meta.get("steps_per_update", {}).get(name)
@@ -206,8 +154,7 @@ def comparisons(results: dict, methods, reference: str = "pgsd", bin: int = BIN)
         return []
 
     def curve(name):
-        cost = np.array(results[f"{name}_cost"], np.float64)
-        cost[np.asarray(results[f"{name}_diverged"], bool)] = np.nan
+        cost, _ = stats.masked_cost(results, name)
         return cost, stats.mean_ci(stats.binned(cost, bin))
 
     ref_cost, (ref_mean, _, _) = curve(reference)
@@ -236,11 +183,3 @@ def _is_controller(meta: dict, name: str) -> bool:
 def _horizon(meta) -> str:
     H = meta["config"].get("problem", {}).get("H")
     return str(H) if H is not None else "the task's"
-
-
-def report(out: str | Path, seeds: int, last: int) -> list[Path]:
-    """fig4.png, fig5.png and summary.md for a finished run of ``seeds`` seeds in ``out``;
-    ``last``: the steps of one evaluation pass (the summary's "last pass")."""
-    paths = figures(out, seeds)
-    paths.append(write_summary(out, last))
-    return paths
