@@ -1,5 +1,12 @@
 """pgsd-jax: policy search with the signed derivative (Kolter & Ng, RSS 2009) on MJX.
 
+The public face, in optax's manner: the estimators are factories returning interchangeable
+:class:`Estimator` values (``pgsd_jax.pgsd()``, ``pgsd_jax.exact(mode="auto")``,
+``pgsd_jax.reinforce(sigma=0.1)``, ...; by name: ``pgsd_jax.estimators.make("pgsd")``, and
+``pgsd_jax.estimators.register(name, factory)`` for your own); the learner is
+``make_learner(estimator, optimizer, n_updates)`` with ``init``, ``advance`` and ``run``;
+problems are ``make_problem(task, cost, ...)`` or a task's ``build(config)`` (``pgsd_jax.envs``).
+
 The library in layers, each importing only from those before it (``lint-imports`` checks it):
 
     _checks, stats, files, plotting/   field checks, Student-t CIs, atomic files, figures
@@ -15,19 +22,21 @@ The library in layers, each importing only from those before it (``lint-imports`
 
 from importlib import metadata as _metadata
 
+from pgsd_jax import estimators
 from pgsd_jax.core import costs
 from pgsd_jax.core.costs import Cost
 from pgsd_jax.core.policy import Policy
 from pgsd_jax.core.problem import Problem, Task, make_problem
 from pgsd_jax.core.rollout import Trace, replay, rollout
 from pgsd_jax.estimators import Estimator
-from pgsd_jax.estimators import make as make_estimator
-from pgsd_jax.estimators import register as register_estimator
-from pgsd_jax.estimators.exact import exact_gradient
-from pgsd_jax.estimators.pgsd import pgsd_gradient, policy_gradient, signed_control_gradients
+from pgsd_jax.estimators.exact import exact
+from pgsd_jax.estimators.finite_diff import finite_diff
+from pgsd_jax.estimators.model import model
+from pgsd_jax.estimators.pgsd import pgsd
+from pgsd_jax.estimators.reinforce import reinforce, reinforce_noreset
 from pgsd_jax.interop.asktell import AskTell
 from pgsd_jax.interop.trace_api import TraceUpdater
-from pgsd_jax.learning.learn import init_state, make_learner, update
+from pgsd_jax.learning.learn import Learner, make_learner
 
 try:
     __version__ = _metadata.version("pgsd-jax")
@@ -38,6 +47,7 @@ __all__ = [
     "AskTell",
     "Cost",
     "Estimator",
+    "Learner",
     "Policy",
     "Problem",
     "Task",
@@ -45,16 +55,15 @@ __all__ = [
     "TraceUpdater",
     "__version__",
     "costs",
-    "exact_gradient",
-    "init_state",
-    "make_estimator",
+    "estimators",
+    "exact",
+    "finite_diff",
     "make_learner",
     "make_problem",
-    "pgsd_gradient",
-    "policy_gradient",
-    "register_estimator",
+    "model",
+    "pgsd",
+    "reinforce",
+    "reinforce_noreset",
     "replay",
     "rollout",
-    "signed_control_gradients",
-    "update",
 ]

@@ -9,7 +9,7 @@ import numpy as np
 import optax
 
 import pgsd_jax.envs.mjcf as mj
-from pgsd_jax import make_estimator, make_learner
+from pgsd_jax import estimators, make_learner
 
 xml = sys.argv[1]
 alphas = [float(a) for a in sys.argv[2].split(",")] if len(sys.argv) > 2 else [0.1]
@@ -32,7 +32,7 @@ steps, seeds = int(extra.get("steps", 2000)), int(extra.get("seeds", 5))
 problem = mj.build(mj.Config(xml=xml, **kw))
 keys = jax.random.split(jax.random.PRNGKey(0), seeds)
 for alpha in [0.0] + alphas:
-    learner = make_learner(make_estimator("pgsd"), optax.sgd(alpha), n_updates=steps // problem.H)
+    learner = make_learner(estimators.make("pgsd"), optax.sgd(alpha), n_updates=steps // problem.H)
     t = time.time()
     r = jax.jit(jax.vmap(learner.run, in_axes=(0, None)))(keys, problem)
     c = np.asarray(r.cost)

@@ -13,7 +13,7 @@ import pytest
 
 import pgsd_jax.envs.arm as arm
 import pgsd_jax.envs.mjcf as mjcf
-from pgsd_jax import cli, make_estimator, make_learner
+from pgsd_jax import cli, make_learner, pgsd
 from pgsd_jax.core.rollout import replay_cost, rollout
 from pgsd_jax.envs import _mjx
 from pgsd_jax.estimators.exact import exact_gradient
@@ -292,7 +292,7 @@ def test_the_arm_through_the_generic_path_equals_the_arm_task(tmp_path):
             getattr(ta, field), getattr(tg, field), rtol=1e-5, atol=2e-6, err_msg=field
         )
     # PGSD learning: 40 updates of H = 5 from the same key, the arm's tuned step size.
-    learner = make_learner(make_estimator("pgsd"), optax.sgd(11.8921), n_updates=40)
+    learner = make_learner(pgsd(), optax.sgd(11.8921), n_updates=40)
     ra, rg = (jax.jit(learner.run)(jax.random.PRNGKey(0), p) for p in (a, g))
     np.testing.assert_allclose(ra.cost, rg.cost, rtol=1e-4, atol=1e-9)
     np.testing.assert_allclose(ra.theta, rg.theta, rtol=1e-4, atol=1e-5)

@@ -28,7 +28,7 @@ def test_a_registered_estimator_is_built_by_name_with_checked_options(linear_pro
     estimators.register("halved_test", halved)
     try:
         assert "halved_test" in estimators.names()
-        est = pgsd_jax.make_estimator("halved_test", scale=0.25)
+        est = estimators.make("halved_test", scale=0.25)
         p = linear_problem
         trace, _ = rollout(p, p.theta0, p.task.init(p.params, jax.random.PRNGKey(0)), 0,
                            np.zeros(p.task.m), jax.random.PRNGKey(1), p.H)  # fmt: skip
@@ -114,8 +114,17 @@ def test_the_public_face_lists_what_it_exports():
     assert pgsd_jax.__version__ and pgsd_jax.__version__ != "0+unknown"
     for name in pgsd_jax.__all__:
         assert hasattr(pgsd_jax, name), name
-    needed = {"Task", "Problem", "make_problem", "Cost", "Trace", "rollout", "replay",
-              "Estimator", "make_estimator", "register_estimator", "pgsd_gradient",
-              "exact_gradient", "make_learner", "init_state", "update", "TraceUpdater",
-              "AskTell"}  # fmt: skip
+    factories = ("pgsd", "exact", "model", "reinforce", "reinforce_noreset", "finite_diff")
+    needed = {"Task", "Problem", "make_problem", "Cost", "costs", "Trace", "rollout", "replay",
+              "Estimator", "estimators", "make_learner", "Learner", "TraceUpdater", "AskTell",
+              *factories}  # fmt: skip
     assert needed <= set(pgsd_jax.__all__)
+    # The estimators are their factories, the same as by name; Algorithm 1's internals and the
+    # second names of 0.2 are not part of the face.
+    for name in factories:
+        assert getattr(pgsd_jax, name) is estimators.factory(name)
+    for internal in ("signed_control_gradients", "policy_gradient", "pgsd_gradient",
+                     "exact_gradient", "make_estimator", "register_estimator", "init_state",
+                     "update"):  # fmt: skip
+        assert not hasattr(pgsd_jax, internal), internal
+    assert pgsd_jax.costs is importlib.import_module("pgsd_jax.core.costs")
