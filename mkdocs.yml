@@ -29,6 +29,13 @@ nav:
   - Performance: performance.md
   - Developer notes: developer.md
 
+plugins:
+  - search
+  - macros:
+      module_name: docs/macros
+      on_undefined: strict        # a missing record or key fails `mkdocs build --strict`
+      on_error_fail: true
+
 markdown_extensions:
   - tables
   - toc:

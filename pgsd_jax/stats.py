@@ -52,6 +52,30 @@ def mean_ci(x, level: float = 0.95, axis: int = 0):
     return mean, mean - half, mean + half
 
 
+def bootstrap_ci(x, level: float = 0.95, axis: int = 0, reps: int = 2000, seed: int = 0):
+    """(mean, lo, hi) over ``axis`` with the percentile bootstrap interval of the mean: the
+    (1 - level)/2 and (1 + level)/2 quantiles of the means of ``reps`` resamples of the finite
+    entries (with replacement, a fixed seed). Unlike the t interval it stays inside the data's
+    range, so it is the band drawn on a log axis (a t band's lower edge goes negative on
+    skewed costs). x: (seeds, ...) -> each (...); NaN bounds with fewer than two finite values.
+    Written by hand: scipy.stats.bootstrap handles neither NaN entries nor a batch of columns
+    with different counts."""
+    x = np.moveaxis(np.asarray(x, np.float64), axis, 0)
+    flat = x.reshape(x.shape[0], -1)
+    mean, lo, hi = (np.full(flat.shape[1], np.nan) for _ in range(3))
+    rng = np.random.default_rng(seed)
+    for j in range(flat.shape[1]):
+        v = flat[np.isfinite(flat[:, j]), j]
+        if v.size == 0:
+            continue
+        mean[j] = v.mean()
+        if v.size > 1:
+            means = v[rng.integers(0, v.size, (reps, v.size))].mean(axis=1)
+            lo[j], hi[j] = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+    shape = x.shape[1:]
+    return mean.reshape(shape), lo.reshape(shape), hi.reshape(shape)
+
+
 def inside_ci(x, y, width: int, level: float = 0.95):
     """Per bin of ``width`` steps: is the seed mean of x inside the CI of y? x, y: (seeds, T)
     -> (T // width,) bool. The check of two learning curves agreeing bin by bin."""

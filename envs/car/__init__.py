@@ -43,15 +43,15 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+
+from pgsd_jax._checks import check_positive, float_dtype
+from pgsd_jax.core import costs
+from pgsd_jax.core.problem import Problem, Task, make_problem
 from pgsd_jax.envs import _mjx
 from pgsd_jax.envs.car import bicycle, plots
 from pgsd_jax.envs.car import track as track_lib
 from pgsd_jax.envs.car.pose import car_pose, wrap
 from pgsd_jax.envs.car.pose import frame as _frame
-
-from pgsd_jax._checks import check_positive, float_dtype
-from pgsd_jax.core import costs
-from pgsd_jax.core.problem import Problem, Task, make_problem
 from pgsd_jax.interop.native import QPOS_QVEL, native_jacobians, native_step
 
 XML = Path(__file__).with_name("car.xml")

@@ -25,6 +25,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+
 from pgsd_jax.envs.car.pose import car_pose
 
 

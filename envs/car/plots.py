@@ -78,11 +78,7 @@ def fig9(results: dict, out: Path, dt: float, bin_s: float = 1.0) -> Path:
     width = max(1, int(round(bin_s / dt)))
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for name in method_names(results):
-        cost, diverged = stats.masked_cost(results, name)
-        mean, lo, hi = stats.mean_ci(stats.binned(cost, width))
-        t = (np.arange(mean.shape[0]) + 0.5) * width * dt
-        (line,) = ax.plot(t, mean, label=f"{name} ({int((~diverged).sum())} seeds)")
-        ax.fill_between(t, lo, hi, color=line.get_color(), alpha=0.25, linewidth=0)
+        band(ax, results[f"{name}_cost"], results[f"{name}_diverged"], name, width, dt)
     if "pd_eval_cost" in results:
         pd = float(np.mean(results["pd_eval_cost"]))
         ax.axhline(pd, color="gray", ls="--", lw=1, label=f"initial PD ({pd:.3f})")
@@ -91,7 +87,7 @@ def fig9(results: dict, out: Path, dt: float, bin_s: float = 1.0) -> Path:
     ax.set_yscale("log")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
-    ax.set_title("Fig. 9: RC car, average cost vs time, 95% CI over seeds", fontsize=10)
+    ax.set_title("Fig. 9: RC car, average cost vs time, 95% bootstrap band", fontsize=10)
     fig.tight_layout()
     fig.savefig(out / "fig9.png", dpi=120)
     plt.close(fig)

@@ -34,13 +34,13 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from pgsd_jax.envs import _mjx
-from pgsd_jax.envs.mjcf import model as mjcf_model
-from pgsd_jax.envs.mjcf.model import load_mujoco, resolve, structural_S, structure
 
 from pgsd_jax._checks import check_positive, float_dtype
 from pgsd_jax.core import costs
 from pgsd_jax.core.problem import Problem, Task, make_problem
+from pgsd_jax.envs import _mjx
+from pgsd_jax.envs.mjcf import model as mjcf_model
+from pgsd_jax.envs.mjcf.model import load_mujoco, resolve, structural_S, structure
 from pgsd_jax.interop.native import native_jacobians, native_step
 
 BACKENDS = ("mjx", "native")
@@ -62,7 +62,7 @@ class Config:
     PATH_FIELDS: ClassVar[tuple[str, ...]] = ("xml", "reference")
     """Fields naming files: in a config file, relative paths are relative to its folder."""
 
-    xml: str = "envs:arm/arm.xml"
+    xml: str = "pgsd_jax.envs:arm/arm.xml"
     """The MJCF: a path (in a config file, relative to the file's folder) or PKG:REL, REL
     inside the installed package PKG (``gymnasium:envs/mujoco/assets/reacher.xml``)."""
     joints: tuple[str, ...] = ()
@@ -500,3 +500,8 @@ def build(cfg: Config) -> Problem:
         noise_std=cfg.noise_std,
         diverge_cost=cfg.diverge_cost,
     )
+
+
+def display_name(cfg: Config) -> str:
+    """The model's name for titles: its MJCF file's name without the extension ("ant")."""
+    return Path(str(cfg.xml).partition(":")[2] or str(cfg.xml)).stem

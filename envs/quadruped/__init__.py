@@ -31,6 +31,7 @@ sign(e) dp/du phi (the l1 error of the failed jumps, through the contact simulat
 
 from pathlib import Path
 
+from pgsd_jax import files
 from pgsd_jax.envs.quadruped import report, survey
 from pgsd_jax.envs.quadruped.task import (
     BACKENDS,
@@ -52,8 +53,6 @@ from pgsd_jax.envs.quadruped.task import (
     simulate_native,
     start_features,
 )
-
-from pgsd_jax import files
 
 __all__ = [
     "BACKENDS",

@@ -13,10 +13,11 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import mujoco
 import numpy as np
-from pgsd_jax.envs.quadruped import jump
-from pgsd_jax.envs.quadruped import task as quadruped
+from matplotlib.colors import ListedColormap
 
 from pgsd_jax import stats
+from pgsd_jax.envs.quadruped import jump
+from pgsd_jax.envs.quadruped import task as quadruped
 
 BIN = 10
 
@@ -88,10 +89,12 @@ def replay_native(env_cfg, start, u):
         mujoco.mj_step(model, data)
         traj.append(data.qpos.copy())
         peak = max(peak, data.qpos[jump.Q_PITCH])
+    # after mj_step, geom_xpos is the kinematics of the state the last step started from,
+    # where MJX's last step reads it too
     foot = data.geom_xpos[model.geom("front_foot").id][::2]
-    nose = data.geom_xpos[model.geom("nose").id][::2]
+    bumpers = np.stack([data.geom_xpos[model.geom(g).id][::2] for g in ("nose", "rear")])
     riser = jump.STANCE + env_cfg.step_gap
-    label = int(jump.classify(peak, foot, nose, riser, env_cfg.step_height, env_cfg.flip_pitch))
+    label = int(jump.classify(peak, foot, bumpers, riser, env_cfg.step_height, env_cfg.flip_pitch))
     return np.array(traj), label, float(peak)
 
 
@@ -147,3 +150,26 @@ def strip(out: Path, results: dict, env_cfg, frames: int = 8) -> Path | None:
     fig.savefig(out / "jumps.png", dpi=100)
     plt.close(fig)
     return out / "jumps.png"
+
+
+def band_map(out, outcome, us, starts) -> Path:
+    """band.png: the outcome of every (start, u) jump of a survey, one row per start (sorted by
+    its COM shift b0), u (cm) across; green success, grey did not clear, red flipped."""
+    outcome, us, starts = np.asarray(outcome), np.asarray(us), np.asarray(starts)
+    order = np.lexsort((starts[:, 1], starts[:, 0]))
+    colors = ListedColormap(["tab:green", "0.8", "tab:red"])
+    fig, ax = plt.subplots(figsize=(8, 0.25 * len(starts) + 1.5))
+    du = us[1] - us[0]
+    ax.imshow(
+        outcome[order], cmap=colors, vmin=0, vmax=2, aspect="auto", interpolation="nearest",
+        extent=(100 * (us[0] - du / 2), 100 * (us[-1] + du / 2), len(starts) - 0.5, -0.5),
+    )  # fmt: skip
+    labels = [f"b0 {100 * b:.1f} cm, v0 {v:.2f} m/s" for b, v in starts[order]]
+    ax.set_yticks(range(len(starts)), labels, fontsize=7)
+    ax.set_xlabel("u: backward shift of the torso before the jump (cm)")
+    ax.set_title("Jump outcome by start and shift (green: front foot on the tread; grey: did "
+                 "not clear; red: flipped)", fontsize=9)  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(Path(out) / "band.png", dpi=120)
+    plt.close(fig)
+    return Path(out) / "band.png"

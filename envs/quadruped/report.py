@@ -23,10 +23,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from pgsd_jax.envs.quadruped import jump, plots
-from pgsd_jax.envs.quadruped import survey as sv
 
 from pgsd_jax import files, stats
+from pgsd_jax.envs.quadruped import jump, plots
+from pgsd_jax.envs.quadruped import survey as sv
 
 WINDOW = 20
 CONVERGED_OF = 16

@@ -18,9 +18,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-from pgsd_jax.envs.quadruped import task as quadruped
 
 from pgsd_jax import files
+from pgsd_jax.envs.quadruped import task as quadruped
 
 
 def jump_cost(params, start, u):
@@ -82,3 +82,41 @@ def describe(g: dict) -> str:
         f"{int((exact[~fail] == 0).sum())} of {n - nf}.",
     ]
     return "\n".join(lines) + "\n"
+
+
+def outcome_grid(params, starts, us) -> dict:
+    """Every start with every shift u, in MJX: {"outcome": (N, M) int (0 success, 1 did not
+    clear, 2 flipped), "peak": (N, M) peak pitch}. starts: (N, 2) = (b0, v0); us: (M,)."""
+    sim = jax.vmap(jax.vmap(lambda s, u: quadruped.simulate(params, s, u), (None, 0)), (0, None))
+    dtype = params.times.dtype
+    out = jax.jit(sim)(jnp.asarray(starts, dtype), jnp.asarray(us, dtype))
+    return {"outcome": np.asarray(out.outcome), "peak": np.asarray(out.peak)}
+
+
+def success_band(outcome, us) -> dict:
+    """Per start (row of ``outcome`` (N, M) over the shifts ``us`` (M,), evenly spaced): the
+    smallest and largest successful u (NaN when none), the successful width (successes x the
+    grid step) and whether the row is ordered as the sign rule assumes (every jump below the
+    first success did not clear, every jump above the last one flipped). And over the grid:
+    the fraction of starts with a success and the fraction of all jumps that succeed."""
+    outcome, us = np.asarray(outcome), np.asarray(us, float)
+    du = float(us[1] - us[0]) if us.size > 1 else 0.0
+    ok = outcome == 0
+    lo = np.array([us[r].min() if r.any() else np.nan for r in ok])
+    hi = np.array([us[r].max() if r.any() else np.nan for r in ok])
+    ordered = []
+    for row, r in zip(outcome, ok, strict=True):
+        if not r.any():
+            ordered.append(False)
+            continue
+        first, last = np.flatnonzero(r)[[0, -1]]
+        ordered.append(bool(np.all(row[:first] == 1) and np.all(row[last + 1 :] == 2)))
+    return {
+        "lo": lo,
+        "hi": hi,
+        "width": ok.sum(axis=1) * du,
+        "ordered": np.asarray(ordered),
+        "starts_with_success": float(ok.any(axis=1).mean()),
+        "success_fraction": float(ok.mean()),
+        "du": du,
+    }

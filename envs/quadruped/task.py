@@ -13,12 +13,12 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from pgsd_jax.envs import _mjx
-from pgsd_jax.envs.quadruped import jump
 
 from pgsd_jax._checks import check_positive, float_dtype
 from pgsd_jax.core import costs
 from pgsd_jax.core.problem import Problem, Task, make_problem
+from pgsd_jax.envs import _mjx
+from pgsd_jax.envs.quadruped import jump
 from pgsd_jax.interop.native import native_rollout
 
 XML = Path(__file__).with_name("quadruped.xml")

@@ -83,22 +83,21 @@ def run_mesh(devices: int | None):
 def run(args) -> int:
     path, cfg = resolve_config(args)
     out = check_out_dir(args.out if args.out else Path("runs") / path.stem)
-    start = time.perf_counter()
+    start, began = time.perf_counter(), time.time() - 1.0  # mtime granularity
     # Native MuJoCo's callback already steps all seeds on every core, from one device.
     mesh = run_mesh(1 if cfg.native and args.devices is None else args.devices)
     progress = Progress(cfg.task, enabled=not args.quiet)
     results = experiment.run_experiment(cfg, out, mesh=mesh, progress_fn=progress)
     for line in diverged_lines(results, cfg):
         err(line)
+    name = tasks.display_name(cfg)
     curves.curves(
-        out, cfg.methods, title=f"{cfg.task}: average cost, 95% CI over {cfg.seeds} seeds"
+        out, cfg.methods, title=f"{name}: average cost, 95% bootstrap band over {cfg.seeds} seeds"
     )
     curves.trajectories(out, cfg.methods, units=tasks.position_units(cfg.task))
     tasks.figures(cfg, out)  # a task's own figures and summaries, from the saved results
     for line in summary_lines(results, cfg.methods, min(cfg.steps, experiment.eval_steps(cfg))):
         print(line)
-    print(
-        f"wrote {out}/results.npz, meta.json, curves.png, trajectory.png "
-        f"in {time.perf_counter() - start:.1f} s"
-    )
+    written = sorted(p.name for p in out.iterdir() if p.is_file() and p.stat().st_mtime >= began)
+    print(f"wrote {out}/{', '.join(written)} in {time.perf_counter() - start:.1f} s")
     return 0

@@ -56,6 +56,13 @@ def register_brax() -> list[str]:
     return names
 
 
+def display_name(cfg) -> str:
+    """The task's name for titles: its module's ``display_name(env_config)`` where it has one
+    (the MJCF task: the model's file name, "ant" rather than "mjcf"), else the task name."""
+    hook = getattr(envs.load(cfg.task), "display_name", None)
+    return hook(cfg.env) if hook is not None else cfg.task
+
+
 def position_units(task: str) -> str | None:
     """The units of the task's 2-D positions (its module's ``POSITION_UNITS``), if it says."""
     return getattr(envs.load(task), "POSITION_UNITS", None)

@@ -24,14 +24,17 @@ def method_names(results: dict) -> list[str]:
     ]
 
 
-def band(ax, cost, diverged, label: str, bin: int = 20):
-    """One line of mean cost vs step with its 95% CI band over the seeds that did not diverge.
+def band(ax, cost, diverged, label: str, bin: int = 20, x_scale: float = 1.0):
+    """One line of mean cost vs step (times ``x_scale``: seconds for a step of ``x_scale`` s)
+    with its 95% band over the seeds that did not diverge: the percentile bootstrap interval of
+    the mean (:func:`pgsd_jax.stats.bootstrap_ci`), which stays positive on the log axis where
+    a Student t band's lower edge would not.
 
     cost: (seeds, T), diverged: (seeds,). Returns the line."""
     cost, diverged = stats.without_diverged(cost, diverged)
     per_seed = stats.binned(cost, bin)
-    mean, lo, hi = stats.mean_ci(per_seed)
-    t = (np.arange(per_seed.shape[-1]) + 0.5) * bin
+    mean, lo, hi = stats.bootstrap_ci(per_seed)
+    t = (np.arange(per_seed.shape[-1]) + 0.5) * bin * x_scale
     (line,) = ax.plot(t, mean, label=f"{label} ({int(np.sum(~diverged))} seeds)")
     ax.fill_between(t, lo, hi, color=line.get_color(), alpha=0.25, linewidth=0)
     return line

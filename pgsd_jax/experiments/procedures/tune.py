@@ -56,7 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from pgsd_jax import estimators, files
+from pgsd_jax import estimators, files, stats
 from pgsd_jax.experiments import experiment
 from pgsd_jax.learning.learn import finish, make_learner, with_learning_rate
 
@@ -530,3 +530,56 @@ def write_method_table(path: str | Path, name: str, values: dict, comment: list[
         body[insert_at:insert_at] = extra
         lines = lines[:top] + new_comment + [lines[start]] + body + lines[end:]
     files.write_atomic(path, ("\n".join(lines) + "\n").encode())
+
+
+def grid_curve(record: dict) -> dict:
+    """A tune.json record (``pgsd tune --out``) as the curve of the step-size figure, for the
+    option setting the choice was made in: {"method", "alpha": (A,), "final": (A, 3) [mean,
+    lo, hi] of the tuning seeds' final costs (the last FINAL_FRACTION of the run; diverged seeds
+    left out), "stable": (A,) bool (no tuning seed unstable), "chosen": the chosen alpha,
+    "reference": [mean, lo, hi] without learning (alpha = 0)}, alphas ascending."""
+    setting = next(
+        (s for s in record["cells"] if s["options"] == record["options"]), record["cells"][0]
+    )
+    cells = sorted(setting["cells"], key=lambda c: c["alpha"])
+
+    def ci(values):
+        return stats.mean_ci_floats([np.nan if v is None else v for v in values])
+
+    return {
+        "method": record["method"],
+        "alpha": [c["alpha"] for c in cells],
+        "final": [ci(c["final"]) for c in cells],
+        "stable": [not any(c["unstable"]) for c in cells],
+        "chosen": record["alpha"],
+        "reference": ci(setting["reference"]["final"]),
+    }
+
+
+def ranking(curves: list[dict]) -> dict:
+    """Does the ranking of the methods at their chosen step sizes hold over their whole stable
+    ranges? Per method: its final cost at the chosen step (mean of the tuning seeds) and the
+    best and worst mean over its stable step sizes. The order at the chosen points holds
+    everywhere when, for each method and the next-better one, the worse method's best stable
+    mean is above the better method's worst stable mean. Returns {"order": [methods, best
+    first], "chosen": {method: mean}, "stable_range": {method: [best, worst]}, "holds":
+    {"A>B": bool, ...} for consecutive pairs, "holds_all": bool}."""
+    chosen, ranges = {}, {}
+    for c in curves:
+        means = np.array([f[0] for f in c["final"]], float)
+        stable = np.asarray(c["stable"], bool) & np.isfinite(means)
+        at = int(np.argmin(np.abs(np.asarray(c["alpha"]) - c["chosen"])))
+        chosen[c["method"]] = float(means[at])
+        ranges[c["method"]] = [float(means[stable].min()), float(means[stable].max())]
+    order = sorted(chosen, key=chosen.get)
+    holds = {
+        f"{better}<{worse}": ranges[worse][0] > ranges[better][1]
+        for better, worse in zip(order, order[1:], strict=False)
+    }
+    return {
+        "order": order,
+        "chosen": chosen,
+        "stable_range": ranges,
+        "holds": holds,
+        "holds_all": all(holds.values()),
+    }

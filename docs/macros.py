@@ -1,0 +1,80 @@
+"""mkdocs-macros for the pages: the records under docs/results/ as ``rec``, and formatters.
+
+    {{ rec.arm_run.methods.pgsd.final | ci }}          "7.97e-05 [7.61e-05, 8.33e-05]"
+    {{ rec.arm_run.methods.pgsd.final[0] | num }}      "7.97e-05"
+    {{ rec.quadruped_run.methods.pgsd.first_climb | ci(".1f") }}
+    {{ command("arm_run") }}                           the command that wrote the record
+    {{ table("tune_arm_pgsd") }}                       a record's "table" (head + rows) as Markdown
+
+Every number a page shows comes from here (tests/test_records.py checks that no other measured
+number is typed into a page); ``scripts/docs_records.py`` regenerates the records.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def _records() -> dict:
+    out = {}
+    for path in sorted(RESULTS.glob("*.json")):
+        record = json.loads(path.read_text())
+        out[path.stem] = record
+    return out
+
+
+def num(x, fmt: str = ".3g") -> str:
+    """A number in ``fmt`` ("n/a" for None: a NaN in the record)."""
+    if x is None:
+        return "n/a"
+    if isinstance(x, int) and fmt == ".3g":
+        return f"{x:,}" if abs(x) >= 10000 else str(x)
+    return format(x, fmt)
+
+
+def ci(triple, fmt: str = ".3g") -> str:
+    """[mean, lo, hi] as "mean [lo, hi]" (the 95% CI over seeds)."""
+    mean, lo, hi = triple
+    if lo is None or hi is None:
+        return num(mean, fmt)
+    return f"{num(mean, fmt)} [{num(lo, fmt)}, {num(hi, fmt)}]"
+
+
+def pct(x, fmt: str = ".1f") -> str:
+    """A fraction as a percentage."""
+    return "n/a" if x is None else f"{format(100 * x, fmt)}%"
+
+
+def define_env(env):
+    records = _records()
+    env.variables["rec"] = {k: v["values"] for k, v in records.items()}
+    env.filter(num)
+    env.filter(ci)
+    env.filter(pct)
+
+    @env.macro
+    def command(name: str) -> str:
+        """The command line that wrote record ``name``, as inline code."""
+        return f"`{records[name]['provenance']['command']}`"
+
+    @env.macro
+    def provenance(name: str) -> str:
+        """One line: the command, commit, date and machine of record ``name``."""
+        p = records[name]["provenance"]
+        m = p.get("machine", {})
+        return (
+            f"`{p['command']}` (commit {p['git_commit'][:10]}, {p['date'][:10]}, "
+            f"{m.get('cores', '?')} cores, jax {p['versions'].get('jax')}, "
+            f"mujoco {p['versions'].get('mujoco')})"
+        )
+
+    @env.macro
+    def table(name: str, key: str = "table") -> str:
+        """The record's table ({"head": [...], "rows": [[...], ...]}) as Markdown."""
+        t = records[name]["values"][key]
+        lines = ["| " + " | ".join(t["head"]) + " |", "|" + "---|" * len(t["head"])]
+        lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in t["rows"]]
+        return "\n".join(lines)

@@ -1,0 +1,142 @@
+"""Records: the measured numbers the documentation shows, each stored with where it came from.
+
+A record is one JSON file, ``docs/results/NAME.json``::
+
+    {"name": NAME,
+     "values": {...},          # the numbers (nested dicts and lists; NaN as null)
+     "provenance": {...}}      # command, config and its hash, commit, date, versions, machine
+                               # (pgsd_jax.experiments.provenance.stamp)
+
+The command that measures a number writes it (``scripts/docs_records.py`` runs every such
+command and turns its output files into records); the pages include the values through
+mkdocs-macros (``docs/macros.py``: ``{{ rec.NAME.key }}``), never by hand, and
+``tests/test_records.py`` fails on a number in a page that no record backs. Paper numbers,
+constants and config values that pages state are listed in ``docs/results/constants.json``.
+
+The summaries below read a finished ``pgsd run`` directory (``results.npz``, ``meta.json``)
+into the values a page quotes; they compute nothing the run's own summary does not.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from pgsd_jax import files, stats
+from pgsd_jax.experiments.config import repo_root
+from pgsd_jax.experiments.provenance import stamp
+
+
+def results_dir() -> Path:
+    """``docs/results`` of this checkout."""
+    return repo_root() / "docs" / "results"
+
+
+def plain(obj):
+    """``obj`` as JSON data: arrays as lists, NumPy scalars as Python numbers, NaN and inf as
+    None (JSON has neither), tuples as lists."""
+    if isinstance(obj, dict):
+        return {str(k): plain(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return plain(obj.tolist())
+    if isinstance(obj, np.bool_ | bool):
+        return bool(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, float | np.floating):
+        return float(obj) if math.isfinite(obj) else None
+    return obj
+
+
+def write(
+    name: str,
+    values: dict,
+    *,
+    command: str,
+    config: dict | None = None,
+    root: str | Path | None = None,
+) -> Path:
+    """Write record ``name`` (``values`` with the provenance of ``command`` and ``config``)
+    atomically; returns its path. ValueError for a name that is not a file stem."""
+    if not isinstance(name, str) or not name or not name.replace("_", "").isalnum():
+        raise ValueError(f"record: expected a name of letters, digits and _, got {name!r}")
+    path = Path(root or results_dir()) / f"{name}.json"
+    record = {"name": name, "values": plain(values), "provenance": stamp(command, config)}
+    files.save_json(path, record)
+    return path
+
+
+def read(name: str, root: str | Path | None = None) -> dict:
+    """The record ``name`` (the whole file: name, values, provenance)."""
+    path = Path(root or results_dir()) / f"{name}.json"
+    if not path.exists():
+        raise ValueError(f"record: no record {name!r} ({path}); make it with its command")
+    return json.loads(path.read_text())
+
+
+def load_all(root: str | Path | None = None) -> dict[str, dict]:
+    """Every record under ``root`` (default docs/results), by name."""
+    root = Path(root or results_dir())
+    return {p.stem: json.loads(p.read_text()) for p in sorted(root.glob("*.json"))}
+
+
+def numbers(obj):
+    """Every finite number in ``obj`` (nested dicts and lists), booleans left out."""
+    if isinstance(obj, bool) or obj is None:
+        return
+    if isinstance(obj, int | float):
+        if math.isfinite(obj):
+            yield float(obj)
+    elif isinstance(obj, dict):
+        for v in obj.values():
+            yield from numbers(v)
+    elif isinstance(obj, list | tuple):
+        for v in obj:
+            yield from numbers(v)
+
+
+def ci(x) -> list[float | None]:
+    """[mean, lo, hi] of a sample over seeds (Student t 95%, NaN left out), for a record."""
+    return plain(list(stats.mean_ci_floats(x)))
+
+
+def run_summary(out: str | Path, last: int | None = None) -> dict:
+    """The numbers of a finished ``pgsd run`` in ``out`` that pages quote: per method, the mean
+    one-step cost over the last ``last`` steps (default: the evaluation pass's length, as
+    ``pgsd run`` prints it) per seed and its [mean, lo, hi]; the evaluation pass's cost; the
+    diverged seeds; the wall time, parameters and time per update from meta.json; and the
+    initial controller's evaluation cost ("pd")."""
+    out = Path(out)
+    results = files.load_npz(out / "results.npz")
+    meta = json.loads((out / "meta.json").read_text())
+    cfg = meta["config"]
+    steps = int(cfg["steps"])
+    if last is None:
+        env = cfg.get("env") or {}
+        last = min(steps, int(env.get("eval_steps", env.get("period", min(steps, 500)))))
+    values = {"seeds": cfg["seeds"], "steps": steps, "last": last, "methods": {}}
+    if "pd_eval_cost" in results:
+        values["pd"] = ci(results["pd_eval_cost"])
+    for name in cfg["methods"]:
+        cost, diverged = stats.masked_cost(results, name)
+        final = cost[:, -last:].mean(axis=1)
+        entry = {
+            "final": ci(final),
+            "final_seeds": final,
+            "diverged": int(diverged.sum()),
+            "wall_s": meta["wall_time_s"].get(name),
+            "n_params": meta.get("n_params", {}).get(name),
+            "update_time_ms": meta.get("update_time_ms", {}).get(name),
+            "alpha": (cfg["method"].get(name) or {}).get("alpha"),
+        }
+        if f"{name}_eval_cost" in results:
+            entry["eval"] = ci(results[f"{name}_eval_cost"])
+        if "pd_eval_cost" in results:
+            entry["ratio_to_pd"] = float(np.nanmean(final) / np.mean(results["pd_eval_cost"]))
+        values["methods"][name] = entry
+    return plain(values)

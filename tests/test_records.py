@@ -1,0 +1,144 @@
+"""Every number a page states comes from a record (DESIGN convention 13), or is listed as a
+paper number, constant or config value in docs/results/constants.json.
+
+A page's prose and tables are scanned with code blocks, inline code, HTML comments, links'
+targets and the mkdocs-macros expressions ``{{ ... }}`` (which read records) taken out. Every
+remaining number with a decimal point, an exponent or a percent sign, and every integer of two
+or more digits, must equal a number of some record (or of the constants file) at the precision
+it is printed with (``21.6`` is backed by 21.63; ``336`` by 335.7; ``75.9%`` by 0.759; ``1.5k`` by
+1,512). Single digits are structure (``H = 5``, ``Fig. 4``) and are not checked.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+
+import pytest
+
+from pgsd_jax.experiments import records
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "docs" / "results"
+PAGES = [REPO / "README.md", *sorted((REPO / "docs").rglob("*.md"))]
+
+_STRIP = [
+    re.compile(r"^(\s*)(`{3,}|~{3,}).*?^\1\2\s*$", re.S | re.M),  # fenced code blocks
+    re.compile(r"<!--.*?-->", re.S),  # HTML comments (doctest directives)
+    re.compile(r"\{\{.*?\}\}|\{%.*?%\}", re.S),  # macros: they read records
+    re.compile(r"`[^`\n]*`"),  # inline code: commands, paths, config keys
+    re.compile(r"\]\([^)]*\)"),  # link and image targets
+    re.compile(r"https?://\S+"),
+    re.compile(r"\b\d{4}-\d{2}-\d{2}\b"),  # dates
+]
+NUMBER = re.compile(
+    r"(?<![\w.\-])(?<!\d,)(\d{1,3}(?:,\d{3})+|\d+(?:\.\d+)?(?:e[-+]?\d+)?)"
+    r"(%|k\b|M\b)?(?![\w.]*\.\d)(?!\d)"
+)
+
+
+def prose(text: str) -> str:
+    """``text`` without the parts that are not stated numbers (module docstring)."""
+    for pattern in _STRIP:
+        text = pattern.sub(" ", text)
+    return text
+
+
+def stated_numbers(text: str):
+    """(token, value, significant digits) of every checked number of a page's ``text``."""
+    for m in NUMBER.finditer(prose(text)):
+        token, suffix = m.group(1), m.group(2) or ""
+        digits = token.replace(",", "")
+        if "." not in digits and "e" not in digits and not suffix and len(digits) < 2:
+            continue  # a single digit: structure, not a measurement
+        mantissa = digits.split("e")[0]
+        sig = len(mantissa.replace(".", "").lstrip("0")) or 1
+        value = float(digits)
+        value *= {"%": 0.01, "k": 1e3, "M": 1e6}.get(suffix, 1.0)
+        yield token + suffix, value, sig
+
+
+def _rounded(v: float, sig: int) -> float:
+    return float(f"{v:.{sig}g}")
+
+
+def backed_by(values, value: float, sig: int) -> bool:
+    """Whether some number of ``values`` prints as ``value`` with ``sig`` significant digits
+    (a percentage is also backed by its percent value)."""
+    target = _rounded(value, sig)
+    for v in values:
+        if v != 0 and (
+            _rounded(v, sig) == target or _rounded(100 * v, sig) == _rounded(100 * value, sig)
+        ):
+            return True
+        if v == 0 and value == 0:
+            return True
+    return False
+
+
+def all_record_numbers(root: Path = RESULTS) -> list[float]:
+    """Every number of every record under ``root``: values and provenance (whose config holds
+    the settings a page may state)."""
+    out = set()
+    for record in records.load_all(root).values():
+        out.update(records.numbers(record.get("values")))
+        out.update(records.numbers((record.get("provenance") or {}).get("config")))
+    return sorted(out)
+
+
+def unbacked(text: str, values) -> list[str]:
+    return [tok for tok, value, sig in stated_numbers(text) if not backed_by(values, value, sig)]
+
+
+@pytest.fixture(scope="module")
+def record_numbers():
+    return all_record_numbers()
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.relative_to(REPO)))
+def test_every_stated_number_comes_from_a_record(page, record_numbers):
+    missing = unbacked(page.read_text(), record_numbers)
+    assert not missing, (
+        f"{page.relative_to(REPO)}: numbers no record backs (write them from a record with "
+        f"mkdocs-macros, or list a paper number or constant in docs/results/constants.json): "
+        f"{missing[:40]}"
+    )
+
+
+def test_every_record_says_where_it_came_from():
+    found = records.load_all(RESULTS)
+    assert "constants" in found
+    for name, record in found.items():
+        assert record["name"] == name
+        p = record["provenance"]
+        assert p["command"], name
+        if name == "constants":
+            continue
+        for key in ("git_commit", "date", "versions", "machine"):
+            assert p.get(key), (name, key)
+        assert p["machine"]["cores"] >= 1 and p["versions"]["jax"], name
+        if "config" in p:
+            assert re.fullmatch(r"[0-9a-f]{16}", p["config_hash"]), name
+
+
+def test_the_check_catches_a_hand_typed_number(tmp_path):
+    """The scan must see numbers in prose and tables, and only there: a page that types a
+    measured number fails, one that reads it through a macro (or shows it in code) passes."""
+    records.write("probe", {"cost": 7.9734e-05, "seeds": 20}, command="test", root=tmp_path)
+    values = all_record_numbers(tmp_path)
+    assert unbacked("PGSD ends at 7.97e-5 over 20 seeds.", values) == []
+    assert unbacked("PGSD ends at 8.1e-5 (20 seeds) | 336 s |", values) == ["8.1e-5", "336"]
+    assert unbacked("ends at {{ rec.probe.cost | num }}; run `pgsd run --seeds 64`", values) == []
+    assert unbacked("```text\ncost 1.234\n```\nFig. 4, H = 5, jax 0.10.2", values) == []
+    assert unbacked("75.9% of trials; 1.5k steps/s", [0.759, 1512.0]) == []
+    assert unbacked("6.2k -> 15.7k", [6221.0]) == ["15.7k"]
+
+
+def test_records_write_json_with_nan_as_null_and_refuse_bad_names(tmp_path):
+    path = records.write("r", {"x": float("nan"), "y": [1.5, math.inf]}, command="c", root=tmp_path)
+    data = json.loads(path.read_text())
+    assert data["values"] == {"x": None, "y": [1.5, None]}
+    with pytest.raises(ValueError, match="record: expected a name"):
+        records.write("../x", {}, command="c", root=tmp_path)
