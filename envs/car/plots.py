@@ -15,8 +15,8 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from pgsd_jax import files, stats
-from pgsd_jax.plotting.curves import method_names
+from pgsd_jax import files
+from pgsd_jax.plotting.curves import band, method_names
 
 
 def _path_axes(ax, ref_xy, xy, label, title):

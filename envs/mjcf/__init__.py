@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import warnings
+from pathlib import Path
 from typing import ClassVar, NamedTuple
 
 import jax
