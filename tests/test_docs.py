@@ -8,6 +8,8 @@
 - An HTML comment on the line right before a block changes it:
       <!-- doctest: skip -->                       the block is not run or parsed
       <!-- doctest: replace "OLD" "NEW" ... -->    textual substitutions applied first
+      <!-- doctest: output "TEXT" ... -->           what the page says the block prints: each
+                                                   TEXT must appear in the block's output
 - The README stays a front page (at most 150 lines) and `mkdocs build --strict` passes.
 """
 
@@ -52,15 +54,17 @@ class Block:
     lang: str
     code: str
     skip: bool = False
+    output: tuple[str, ...] = ()  # what the page says it prints
 
 
 def _unescape(text: str) -> str:
     return re.sub(r"\\(.)", r"\1", text)
 
 
-def _directives(lines: list[str], fence_index: int) -> tuple[bool, list[tuple[str, str]], str]:
-    """(skip, replace pairs, where) from the comment lines right above line ``fence_index``."""
-    skip, pairs = False, []
+def _directives(lines: list[str], fence_index: int):
+    """(skip, replace pairs, where, expected outputs) from the comment lines right above line
+    ``fence_index``."""
+    skip, pairs, output = False, [], []
     i = fence_index - 1
     where = ""
     while i >= 0 and (m := DIRECTIVE.match(lines[i])):
@@ -73,10 +77,17 @@ def _directives(lines: list[str], fence_index: int) -> tuple[bool, list[tuple[st
             if not strings or len(strings) % 2:
                 raise ValueError(f'{where}: replace needs "OLD" "NEW" pairs, got {body!r}')
             pairs[:0] = list(zip(strings[::2], strings[1::2], strict=True))
+        elif body.startswith("output"):
+            strings = [_unescape(s) for s in QUOTED.findall(body[len("output") :])]
+            if not strings:
+                raise ValueError(f'{where}: output needs "TEXT" strings, got {body!r}')
+            output[:0] = strings
         else:
-            raise ValueError(f"{where}: unknown doctest directive {body!r} (skip or replace)")
+            raise ValueError(
+                f"{where}: unknown doctest directive {body!r} (skip, replace or output)"
+            )
         i -= 1
-    return skip, pairs, where
+    return skip, pairs, where, tuple(output)
 
 
 def blocks(page: Path) -> list[Block]:
@@ -90,7 +101,7 @@ def blocks(page: Path) -> list[Block]:
             continue
         indent, fence, lang = len(m["indent"]), m["fence"], m["lang"].lower()
         try:
-            skip, pairs, where = _directives(lines, i)
+            skip, pairs, where, output = _directives(lines, i)
         except ValueError as err:
             raise ValueError(f"{page.relative_to(REPO)}:{err}") from None
         j = i + 1
@@ -107,7 +118,7 @@ def blocks(page: Path) -> list[Block]:
                     f"{page.relative_to(REPO)}:{where}: replace {old!r}: not in the block below"
                 )
             code = code.replace(old, new)
-        out.append(Block(page, i + 2, lang, code, skip))
+        out.append(Block(page, i + 2, lang, code, skip, output))
         i = j + 1
     return out
 
@@ -150,12 +161,18 @@ def _shell_pages():
 # registers or sets (an estimator, a JAX flag) does not leak into the other tests. The processes
 # run one after another in the background (tests/conftest.py), started once collection is done.
 RUNNER = """
-import json, sys, types
+import contextlib, io, json, sys, types
 page = types.ModuleType("doc_page")
 sys.modules[page.__name__] = page
+printed = []
 for path, line, code in json.load(open(sys.argv[1])):
     # compiled under the page's path at the page's line numbers: tracebacks point there
-    exec(compile("\\n" * (line - 1) + code, path, "exec", dont_inherit=True), page.__dict__)
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        exec(compile("\\n" * (line - 1) + code, path, "exec", dont_inherit=True), page.__dict__)
+    printed.append(out.getvalue())
+    sys.stdout.write(out.getvalue())
+json.dump(printed, open(sys.argv[2], "w"))
 """
 
 
@@ -169,7 +186,10 @@ def _page_job(page: Path):
         spec = directory / "blocks.json"
         spec.write_text(json.dumps(code))
         env = {**os.environ, "MPLBACKEND": "Agg"}
-        return [([sys.executable, "-c", RUNNER, str(spec)], {"cwd": REPO, "env": env})]
+        printed = directory / "printed.json"
+        return [
+            ([sys.executable, "-c", RUNNER, str(spec), str(printed)], {"cwd": REPO, "env": env})
+        ]
 
     return make
 
@@ -187,6 +207,11 @@ def test_python_blocks_run(page):
     assert result.returncode == 0, (
         f"{_page_id(page)}: a python block failed\n{result.stdout[-2000:]}{result.stderr[-6000:]}"
     )
+    ran = [b for b in blocks(page) if b.lang == "python" and not b.skip]
+    printed = json.loads(Path(result.args[-1]).read_text())
+    for block, out in zip(ran, printed, strict=True):
+        for text in block.output:  # what the page says the block prints
+            assert text in out, f"{_page_id(page)}:{block.line}: expected {text!r} in {out!r}"
 
 
 # ---------------------------------------------------------------------------------------------

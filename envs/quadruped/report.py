@@ -145,6 +145,31 @@ def summary_markdown(results: dict, survey: str | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
+def values(results: dict, gradients: dict | None = None) -> dict:
+    """The numbers of summary.md as data (for a record), per method: the per-seed counts and
+    their [mean, lo, hi] (NaN left out), how many seeds reached each event, the success rate of
+    the first WINDOW trials and over all trials, the outcome counts; with ``gradients`` (the
+    arrays of gradients.npz) the exact-gradient survey's counts."""
+    out = {"paper": PAPER, "methods": {}}
+    for name in methods_in(results):
+        outcome = kept_outcomes(results, name)
+        entry = {"seeds": int(len(outcome)), "trials": int(outcome.shape[1]) if outcome.size else 0}
+        if len(outcome):
+            s = method_summary(outcome)
+            for key in ("first_climb", "converged", "climbs_after", "jumps_after"):
+                entry[key] = list(stats.mean_ci_floats(s[key]))
+                entry[f"{key}_reached"] = int(np.isfinite(s[key]).sum())
+            entry["early_success"] = list(
+                stats.mean_ci_floats(np.mean(outcome[:, :WINDOW] == jump.SUCCESS, axis=1))
+            )
+            entry["success_rate"] = float(np.mean(outcome == jump.SUCCESS))
+            entry["outcomes"] = [int(np.sum(outcome == k)) for k in range(3)]
+        out["methods"][name] = entry
+    if gradients is not None:
+        out["gradients"] = sv.counts(gradients)
+    return out
+
+
 def write_all(out: Path, cfg) -> None:
     """success_rate.png, failures_hist.png, jumps.png and summary.md in ``out``."""
     results = files.load_npz(out / "results.npz")

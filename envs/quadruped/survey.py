@@ -57,29 +57,45 @@ def run(out, problem, results: dict, method: str = "pgsd", trials: int = 10, h: 
     return e, exact, secant
 
 
-def describe(g: dict) -> str:
-    """A paragraph of counts from gradients.npz."""
+def counts(g: dict) -> dict:
+    """The counts of gradients.npz (:func:`describe` says them in words): trials, failures,
+    finite, informative / zero / wrong-sign exact derivatives on failures, the median and
+    largest |dJ/du| on failures, the secant's right signs, and exact zeros on successes."""
     e, exact, secant = (np.asarray(g[k], float) for k in ("e", "exact", "secant"))
     fail = e != 0
-    n, nf = e.size, int(fail.sum())
     finite = np.isfinite(exact)
     right = finite & (exact != 0) & (np.sign(exact) == np.sign(e))
     sec_right = np.isfinite(secant) & (secant != 0) & (np.sign(secant) == np.sign(e))
     mag = np.abs(exact[fail & finite])
+    return {
+        "trials": int(e.size),
+        "failures": int(fail.sum()),
+        "finite": int(finite.sum()),
+        "informative": int(right[fail].sum()),
+        "zero": int((exact[fail] == 0).sum()),
+        "wrong_sign": int((finite & fail & (exact != 0) & ~right).sum()),
+        "median_abs": float(np.median(mag)) if mag.size else float("nan"),
+        "max_abs": float(mag.max()) if mag.size else float("nan"),
+        "secant_right": int(sec_right[fail].sum()),
+        "zero_on_success": int((exact[~fail] == 0).sum()),
+        "h": float(g["h"]),
+    }
+
+
+def describe(g: dict) -> str:
+    """A paragraph of counts from gradients.npz."""
+    c = counts(g)
+    n, nf = c["trials"], c["failures"]
     lines = [
         f"{n} trials replayed (the first trials of every seed, as executed), {nf} of them "
         f"failures. Forward-mode dJ/du through the whole jump:",
-        f"- finite on {int(finite.sum())} of {n} trials;",
+        f"- finite on {c['finite']} of {n} trials;",
         f"- on failures, informative (finite, nonzero, the sign that fixes the outcome) on "
-        f"{int(right[fail].sum())} of {nf}; zero on {int((exact[fail] == 0).sum())}, "
-        f"the wrong sign on {int((finite & fail & (exact != 0) & ~right).sum())};",
-        f"- |dJ/du| on failures: median {np.median(mag) if mag.size else np.nan:.3g}, "
-        f"max {mag.max() if mag.size else np.nan:.3g} rad/m;",
-        f"- the secant over u +- {float(g['h'])} m has the right sign on "
-        f"{int(sec_right[fail].sum())} of {nf} failures; PGSD's sign(e) is right on all "
-        f"{nf} by construction;",
-        f"- on successes (J = 0) the exact derivative is 0 on "
-        f"{int((exact[~fail] == 0).sum())} of {n - nf}.",
+        f"{c['informative']} of {nf}; zero on {c['zero']}, the wrong sign on {c['wrong_sign']};",
+        f"- |dJ/du| on failures: median {c['median_abs']:.3g}, max {c['max_abs']:.3g} rad/m;",
+        f"- the secant over u +- {c['h']} m has the right sign on {c['secant_right']} of {nf} "
+        f"failures; PGSD's sign(e) is right on all {nf} by construction;",
+        f"- on successes (J = 0) the exact derivative is 0 on {c['zero_on_success']} of {n - nf}.",
     ]
     return "\n".join(lines) + "\n"
 

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pgsd_jax import files, stats
+from pgsd_jax import files, stats, summaries
 from pgsd_jax.experiments.config import repo_root
 from pgsd_jax.experiments.provenance import stamp
 
@@ -109,7 +109,9 @@ def run_summary(out: str | Path, last: int | None = None) -> dict:
     """The numbers of a finished ``pgsd run`` in ``out`` that pages quote: per method, the mean
     one-step cost over the last ``last`` steps (default: the evaluation pass's length, as
     ``pgsd run`` prints it) per seed and its [mean, lo, hi]; the evaluation pass's cost; the
-    diverged seeds; the wall time, parameters and time per update from meta.json; and the
+    diverged seeds; the mean cost over the run ("auc") and the steps to the run's common target
+    (:mod:`pgsd_jax.summaries`); the wall time, parameters and time per update from meta.json; and
+    the
     initial controller's evaluation cost ("pd")."""
     out = Path(out)
     results = files.load_npz(out / "results.npz")
@@ -122,10 +124,21 @@ def run_summary(out: str | Path, last: int | None = None) -> dict:
     values = {"seeds": cfg["seeds"], "steps": steps, "last": last, "methods": {}}
     if "pd_eval_cost" in results:
         values["pd"] = ci(results["pd_eval_cost"])
+    target = summaries.run_target(results, summaries.target_methods(meta), last)
+    values["target"] = target
     for name in cfg["methods"]:
         cost, diverged = stats.masked_cost(results, name)
         final = cost[:, -last:].mean(axis=1)
+        to_target = (
+            stats.time_to_target(cost, target, min(summaries.BIN, cost.shape[1]))
+            if np.isfinite(target)
+            else np.full(len(cost), np.nan)
+        )
         entry = {
+            "auc": ci(stats.area_under_curve(cost)),
+            "to_target": ci(to_target),
+            "never": int(np.sum(np.isnan(to_target) & ~diverged)),
+            "steps_per_update": meta.get("steps_per_update", {}).get(name),
             "final": ci(final),
             "final_seeds": final,
             "diverged": int(diverged.sum()),

@@ -1,0 +1,208 @@
+"""Regenerate every record, table and figure the README and docs/ show.
+
+    python scripts/docs_records.py [--only arm,car,...] [--list] [--slow]
+
+Each job runs the command a page opens with (into runs/docs/...), copies the figures it writes
+into docs/figures/ under the names the pages use, and turns its output files into records
+(docs/results/NAME.json: the numbers with the command's provenance, pgsd_jax.experiments.
+records), which the pages include through mkdocs-macros. Jobs marked slow (tens of minutes
+here) run only with --slow or when named by --only; their last records stay until then.
+``--list`` prints every job's command, its records and whether it is slow.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from pgsd_jax import files
+from pgsd_jax.envs.quadruped import report as quadruped_report
+from pgsd_jax.experiments import records
+from pgsd_jax.experiments.procedures import tune
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = Path("runs/docs")
+PGSD = [sys.executable, "-m", "pgsd_jax.cli"]
+PY = [sys.executable]
+
+
+def run_record(folder):
+    return lambda: records.run_summary(ROOT / OUT / folder)
+
+
+def tune_record(folder):
+    def make():
+        record = json.loads((ROOT / OUT / folder / "tune.json").read_text())
+        return {
+            "_command": record["provenance"]["command"],  # as it ran (--write, its --out)
+            "method": record["method"],
+            "alpha": record["alpha"],
+            "score": record["score"],
+            "cost": record["cost"],
+            "validation": record["validation"],
+            "edges": record["edges"],
+            "curve": tune.grid_curve(record),
+        }
+
+    return make
+
+
+def ranking_record(*folders):
+    def make():
+        curves = [
+            tune.grid_curve(json.loads((ROOT / OUT / f / "tune.json").read_text())) for f in folders
+        ]
+        return tune.ranking(curves)
+
+    return make
+
+
+def quadruped_record(folder):
+    def make():
+        results = files.load_npz(ROOT / OUT / folder / "results.npz")
+        path = ROOT / OUT / folder / "gradients.npz"
+        gradients = files.load_npz(path) if path.exists() else None
+        summary = records.run_summary(ROOT / OUT / folder)
+        return {**summary, "jumps": quadruped_report.values(results, gradients)}
+
+    return make
+
+
+def band_record(folder):
+    def make():
+        band = json.loads((ROOT / OUT / folder / "band.json").read_text())
+        return {**band, "_command": band.pop("provenance")["command"]}
+
+    return make
+
+
+def tune_job(config, method, folder, extra=()):
+    return {
+        "command": PGSD + ["tune", config, "--method", method, *extra, "--out", f"{OUT}/{folder}"],
+        "records": {folder: tune_record(folder)},
+        "slow": True,
+    }
+
+
+def step_sizes_job(name, folders, figure):
+    command = PGSD + ["plot", *(a for f in folders for a in ("--tune", f"{OUT}/{f}"))]
+    return {
+        "command": command + ["--out", f"{OUT}/{name}.png"],
+        "figures": {f"{name}.png": figure},
+        "records": {name: ranking_record(*folders)},
+        "needs": folders,
+    }
+
+
+# name: {command, figures {written file under runs/docs: name in docs/figures}, records {name:
+# maker}, slow, needs (jobs whose output it reads)}
+JOBS = {
+    "arm": {
+        "command": PGSD + ["run", "--out", f"{OUT}/arm"],
+        "figures": {"arm/curves.png": "arm_curves.png"},
+        "records": {"arm_run": run_record("arm")},
+    },
+    "arm_baselines": {
+        "command": PGSD
+        + ["run", "configs/arm.toml", "--methods"]
+        + ["pgsd,exact,reinforce,reinforce_noreset,finite_diff,lqr", "--out", f"{OUT}/arm_all"],
+        "figures": {"arm_all/fig4.png": "arm_fig4.png", "arm_all/fig5.png": "arm_fig5.png"},
+        "records": {"arm_baselines": run_record("arm_all")},
+    },
+    "tune_arm_pgsd": {**tune_job("configs/arm.toml", "pgsd", "tune_arm_pgsd"), "slow": False},
+    "tune_arm_exact": {**tune_job("configs/arm.toml", "exact", "tune_arm_exact"), "slow": False},
+    "arm_step_sizes": step_sizes_job(
+        "arm_step_sizes", ["tune_arm_pgsd", "tune_arm_exact"], "arm_step_sizes.png"
+    ),
+    "quadruped": {
+        "command": PGSD + ["run", "configs/quadruped.toml", "--out", f"{OUT}/quadruped"],
+        "figures": {
+            f"quadruped/{n}.png": f"quadruped_{n}.png"
+            for n in ("success_rate", "failures_hist", "jumps")
+        },
+        "records": {"quadruped_run": quadruped_record("quadruped")},
+        "slow": True,
+    },
+    "quadruped_band": {
+        "command": PY + ["scripts/quadruped_band.py", "--out", f"{OUT}/quadruped_band"],
+        "figures": {"quadruped_band/band.png": "quadruped_band.png"},
+        "records": {"quadruped_band": band_record("quadruped_band")},
+    },
+    "tune_quadruped_pgsd": tune_job("configs/quadruped.toml", "pgsd", "tune_quadruped_pgsd"),
+    "tune_quadruped_exact": tune_job("configs/quadruped.toml", "exact", "tune_quadruped_exact"),
+    "tune_quadruped_finite_diff": tune_job(
+        "configs/quadruped.toml", "finite_diff", "tune_quadruped_finite_diff"
+    ),
+    "quadruped_step_sizes": step_sizes_job(
+        "quadruped_step_sizes",
+        ["tune_quadruped_pgsd", "tune_quadruped_exact", "tune_quadruped_finite_diff"],
+        "quadruped_step_sizes.png",
+    ),
+}
+
+
+def shown(command) -> str:
+    """The command as a reader types it: `pgsd ...` or `python scripts/...`."""
+    if command[: len(PGSD)] == PGSD:
+        return shlex.join(["pgsd", *command[len(PGSD) :]])
+    return shlex.join(["python", *command[1:]])
+
+
+def run_job(name: str, records_only: bool = False) -> None:
+    """Run job ``name``, copy its figures, write its records. ``records_only``: the command ran
+    before (its outputs are in place): only the figures and records, without a wall time."""
+    job = JOBS[name]
+    command = shown(job["command"])
+    print(f"[{name}] {command}", flush=True)
+    wall = None
+    if not records_only:
+        start = time.perf_counter()
+        subprocess.run(job["command"], cwd=ROOT, check=True)
+        wall = round(time.perf_counter() - start, 1)
+    for source, target in job.get("figures", {}).items():
+        shutil.copyfile(ROOT / OUT / source, ROOT / "docs" / "figures" / target)
+        print(f"[{name}] docs/figures/{target}", flush=True)
+    for record, make in job.get("records", {}).items():
+        values = make()
+        ran = values.pop("_command", command)  # an output that says its own command line
+        values["command_wall_s"] = wall
+        path = records.write(record, values, command=ran)
+        print(f"[{name}] {path.relative_to(ROOT)}", flush=True)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--only", help=f"comma-separated jobs: {', '.join(JOBS)}")
+    p.add_argument("--slow", action="store_true", help="also run the slow jobs")
+    p.add_argument("--list", action="store_true", help="print the jobs and exit")
+    p.add_argument(
+        "--records-only",
+        action="store_true",
+        help="the commands ran before: copy their figures and write their records only",
+    )
+    args = p.parse_args(argv)
+    if args.only:
+        names = [n.strip() for n in args.only.split(",") if n.strip()]
+        unknown = sorted(set(names) - set(JOBS))
+        if unknown:
+            p.error(f"--only: unknown job(s) {unknown}; expected some of {list(JOBS)}")
+    else:
+        names = [n for n, job in JOBS.items() if args.slow or not job.get("slow")]
+    for name in names:
+        if args.list:
+            job = JOBS[name]
+            slow = " (slow)" if job.get("slow") else ""
+            print(f"[{name}]{slow} {shown(job['command'])} -> {', '.join(job.get('records', {}))}")
+            continue
+        run_job(name, args.records_only)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
