@@ -78,6 +78,23 @@ def save_json(path: str | Path, obj) -> None:
     write_atomic(path, (json.dumps(obj, indent=2, default=_plain) + "\n").encode())
 
 
+def json_safe(x):
+    """``x`` with every float that is NaN or infinite (a seed or candidate that diverged) as
+    None, recursively through dicts, lists and tuples: JSON has neither, and ``json.dumps``
+    would write the non-standard ``NaN``. NumPy arrays and scalars become lists and floats."""
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [json_safe(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return json_safe(x.tolist())
+    if isinstance(x, float | np.floating):
+        return float(x) if np.isfinite(x) else None
+    if isinstance(x, np.integer | np.bool_):
+        return x.item()
+    return x
+
+
 def _plain(o):
     if isinstance(o, np.ndarray | np.generic):
         return o.tolist()

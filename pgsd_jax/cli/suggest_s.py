@@ -89,17 +89,6 @@ def _matrix(text: str):
         ) from None
 
 
-def _json(x):
-    """inf and NaN (a candidate whose seeds all diverged) as null: JSON has neither."""
-    if isinstance(x, dict):
-        return {k: _json(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_json(v) for v in x]
-    if isinstance(x, float | np.floating):
-        return float(x) if np.isfinite(x) else None
-    return x
-
-
 def _fmt_S(S) -> str:
     return str(np.asarray(S).astype(int).tolist())
 
@@ -175,7 +164,7 @@ def run(args) -> int:
         keys = ("S", "cost", "ci", "diverged", "source", "sources", "rules", "alpha", "learned")
         files.save_json(
             Path(args.out) / "suggest_s.json",
-            _json(
+            files.json_safe(
                 {
                     "candidates": [
                         {k: c[k] for k in keys} | {"S_used": c["S_used"], "descent": c["descent"]}
