@@ -338,7 +338,7 @@ def test_a_short_pgsd_run_beats_pd_keeps_masked_parameters_zero_and_draws_the_fi
     through the trace API over the first 8 updates, and `pgsd run` with the learner's step on
     native MuJoCo C (env.backend = "native") for 1000 steps, which beats the PD controller and
     draws the figures. (`pgsd run` on MJX is the arm's CLI test; whole MJX and native runs are
-    compared by scripts/native_vs_mjx.py configs/car.toml.)"""
+    compared by `pgsd native-vs-mjx configs/car.toml`.)"""
     from pgsd_jax import cli, files, stats
     from pgsd_jax.experiments.tasks import native_model
     from pgsd_jax.interop.native import run_native_seeds

@@ -4,7 +4,6 @@ noise, any estimator list, Theorem 1's identity end to end."""
 from __future__ import annotations
 
 import json
-import runpy
 
 import jax
 import jax.numpy as jnp
@@ -121,18 +120,29 @@ def test_compare_and_suggest_s_commands(tmp_path, capsys):
     assert (out / "jacobians.png").stat().st_size > 0 and (out / "cosine.png").stat().st_size > 0
     np.testing.assert_allclose(r["D"], D, rtol=1e-4)  # J = D S exactly here
 
-    # scripts/theorem1.py on that compare: with B = D S the exact gradient of the Q/D cost is
-    # PGSD's estimate, so its learner at PGSD's step retraces PGSD's curve, and at other steps not
-    script = runpy.run_path(str(config.repo_root() / "scripts" / "theorem1.py"))
-    try:  # in this process: a subprocess would pay JAX's start-up again
-        assert script["main"]([str(path), "--compare", str(out), "--scales", "1,2"]) == 0
-    finally:
-        estimators.registry._added.pop("exact_QoverD", None)  # the script registers it
-    runs = json.loads((out / "theorem1.json").read_text())["runs"]
+    # `pgsd theorem1` on that compare: with B = D S the exact gradient of the Q/D cost is
+    # PGSD's estimate, so its learner at PGSD's step retraces PGSD's curve, step by step and
+    # seed by seed, and at other steps not; it registers nothing
+    names = estimators.names()
+    assert cli.main(["theorem1", str(path), "--compare", str(out), "--scales", "1,2"]) == 0
+    assert estimators.names() == names
+    record = json.loads((out / "theorem1.json").read_text())
+    runs = record["runs"]
     same, other = runs["exact_QoverD_a0.05"], runs["exact_QoverD_a0.1"]
     cost = runs["pgsd"]["mean_cost_all_steps"][0]
     np.testing.assert_allclose(same["mean_cost_all_steps"][0], cost, rtol=1e-5)
     assert abs(other["mean_cost_all_steps"][0] - cost) > 1e-3 * cost
+    curves = files.load_npz(out / "theorem1_results.npz")
+    np.testing.assert_allclose(curves["exact_QoverD_a0.05_cost"], curves["pgsd_cost"], rtol=1e-4)
+    np.testing.assert_allclose(record["D"], D, rtol=1e-4)
+    assert record["provenance"]["config"]["steps"] == 40 and record["provenance"]["config_hash"]
+    assert (out / "theorem1.md").read_text().startswith("# Theorem 1, second half: linear")
+    assert (out / "theorem1.png").stat().st_size > 0
+    capsys.readouterr()
+    assert cli.main(["theorem1", str(path), "--compare", str(tmp_path)]) == 2
+    assert "--compare: no compare.npz in" in capsys.readouterr().err
+    assert cli.main(["theorem1", str(path), "--compare", str(out), "--scales", "1,-2"]) == 2
+    assert "--scales: expected positive factors" in capsys.readouterr().err
 
     capsys.readouterr()
     for extra in ([], ["--perturb", "0.05"]):

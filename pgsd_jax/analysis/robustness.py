@@ -12,18 +12,18 @@ row of S multiplies a zero gradient, so changing it changes nothing (tests check
 ``Problem.S`` is a traced pytree leaf, so all variants learn in one ``jit(vmap(vmap(run)))``
 (variants x seeds) without recompiling. The final cost of a seed is its mean one-step cost over
 the last ``last`` steps of the online run; a diverged seed counts as diverged, not as a cost.
+``summarise`` gives per variant the mean over its seeds and per number of wrong entries the
+median over variants, which the figure (:mod:`pgsd_jax.plotting.wrong_s`) draws.
 """
 
 from __future__ import annotations
 
 import warnings
-from pathlib import Path
 
 import jax
-import matplotlib.pyplot as plt
 import numpy as np
 
-from pgsd_jax import files, stats
+from pgsd_jax import stats
 from pgsd_jax.learning.learn import make_learner
 
 
@@ -75,55 +75,36 @@ def learn_with_each_s(problem, estimator, optimizer, keys, S_stack, steps: int, 
     return np.where(diverged, np.nan, final), diverged
 
 
-def plot(out: str | Path, name: str = "s_robustness.png") -> Path:
-    """Final cost against the number of wrong entries, from s_robustness.npz in ``out``."""
-    out = Path(out)
-    r = files.load_npz(out / "s_robustness.npz")
-    final, kind, n_wrong = r["final"], r["kind"], r["n_wrong"]
+def summarise(final, diverged, kind, n_wrong) -> dict:
+    """What the figure and the record show, from :func:`learn_with_each_s`'s output and
+    :func:`s_variants`' labels. final, diverged: (V, seeds); kind, n_wrong: (V,).
+
+    Returns {"per_variant": (V,) mean final cost over the seeds that did not diverge (NaN where
+    all did), "diverged_fraction": (V,), "n_wrong": (K,) the distinct numbers of wrong entries,
+    "median": (K,) the median over variants with that many wrong entries of per_variant
+    (variants whose seeds all diverged left out; NaN if that is all of them),
+    "random_median", "random_diverged": (K,) the same over the "random" variants only (NaN
+    where none), "original": (mean, lo, hi) of the task's S over seeds}."""
+    final = np.asarray(final, np.float64)
+    diverged = np.asarray(diverged, bool)
+    kind, n_wrong = np.asarray(kind), np.asarray(n_wrong)
+    ks = np.unique(n_wrong)
     with warnings.catch_warnings():  # variants whose seeds all diverged have no cost (NaN)
         warnings.simplefilter("ignore", RuntimeWarning)
         per_variant = np.nanmean(final, axis=1)
-        med = [np.nanmedian(per_variant[n_wrong == k]) for k in np.unique(n_wrong)]
-    frac_div = r["diverged"].mean(axis=1)
-    fig, (ax, ax2) = plt.subplots(
-        2, 1, figsize=(7, 6.5), sharex=True, gridspec_kw={"height_ratios": [3, 1]}
-    )
-    markers = {"original": "*", "flip": "v", "zero": "o", "add": "^", "random": "."}
-    jitter = np.random.default_rng(0).uniform(-0.15, 0.15, len(kind))
-    for k, mk in markers.items():
-        sel = kind == k
-        if sel.any():
-            ax.scatter(
-                n_wrong[sel] + jitter[sel],
-                per_variant[sel],
-                marker=mk,
-                s=40 if k != "random" else 25,
-                label=k,
-                alpha=0.8,
-            )
-    ax.plot(np.unique(n_wrong), med, "k-", lw=1, label="median over variants")
-    base = final[kind == "original"][0]
-    mean, lo, hi = stats.mean_ci(base)
-    ax.axhspan(lo, hi, color="gray", alpha=0.2, label="task's S, 95% CI over seeds")
-    if "pd_cost" in r:
-        ax.axhline(float(r["pd_cost"]), color="gray", ls="--", lw=1, label="initial PD")
-    ax.set_yscale("log")
-    ax.set_ylabel(f"final cost (mean of the last {int(r['last'])} steps; seeds' mean)")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, ncol=2)
-    for k, mk in markers.items():
-        sel = kind == k
-        if sel.any():
-            ax2.scatter(n_wrong[sel] + jitter[sel], frac_div[sel], marker=mk, s=20)
-    ax2.set_ylabel("seeds diverged")
-    ax2.set_xlabel(f"wrong entries of S (of {int(r['n_cells'])} in the cost rows)")
-    ax2.set_ylim(-0.05, 1.05)
-    ax2.grid(True, alpha=0.3)
-    ax.set_title(
-        f"{r['task']}: PGSD with wrong signs, {final.shape[1]} seeds, {int(r['steps'])} steps",
-        fontsize=9,
-    )
-    fig.tight_layout()
-    fig.savefig(out / name, dpi=120)
-    plt.close(fig)
-    return out / name
+        median = np.array([np.nanmedian(per_variant[n_wrong == k]) for k in ks])
+        random = kind == "random"
+        r_med = np.array(
+            [np.nanmedian(per_variant[random & (n_wrong == k)]) for k in ks], np.float64
+        )
+        r_div = np.array([diverged[random & (n_wrong == k)].mean() for k in ks], np.float64)
+    original = final[np.flatnonzero(kind == "original")[0]]
+    return {
+        "per_variant": per_variant,
+        "diverged_fraction": diverged.mean(axis=1),
+        "n_wrong": ks,
+        "median": median,
+        "random_median": r_med,
+        "random_diverged": r_div,
+        "original": stats.mean_ci_floats(original),
+    }

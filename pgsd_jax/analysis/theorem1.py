@@ -18,7 +18,9 @@ What D does to the gradient (checked in tests/test_analysis.py): with J = D S ex
 estimate for a cost with state weights Q is the exact gradient of the cost with D^-1 Q (and the
 exact gradient for Q is the PGSD estimate for D Q). The paper writes Q~ = D Q; with D on the left
 of S, as in its equation (1), the identity that holds is Q~ = D^-1 Q, so the D-scaled gradient
-computed here scales each state's cost gradient by 1/d_i (``scaled_gradient``).
+computed here scales each state's cost gradient by 1/d_i (``scaled_gradient``), and
+``scaled_cost_exact(D)`` is the exact gradient of J_{D^-1 Q} as an estimator a learner can use
+(``pgsd theorem1`` learns with it beside PGSD and the exact gradient).
 
 Also here: the sign agreement between S and the dominant entry of each Jacobian row, a
 "descent margin" (the smallest eigenvalue of sym(S_C J_C^T) on the cost rows C, normalised: if
@@ -37,7 +39,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from pgsd_jax.core.rollout import replay
-from pgsd_jax.estimators.exact import exact_control_gradients
+from pgsd_jax.estimators.base import Estimator
+from pgsd_jax.estimators.exact import exact, exact_control_gradients
 from pgsd_jax.estimators.pgsd import policy_gradient
 
 Array = jax.Array
@@ -229,6 +232,46 @@ def scaled_gradient(ds_du, du_du, g_s, g_u, phi, weights) -> np.ndarray:
 def scaled_gradient_jax(ds_du, du_du, g_s, g_u, phi, weights) -> Array:
     """:func:`scaled_gradient` for one window inside jit (the same formula, with jnp)."""
     return policy_gradient(phi, exact_control_gradients(ds_du, du_du, g_s * weights, g_u))
+
+
+def check_D(D, n: int, field: str = "D") -> np.ndarray:
+    """Theorem 1's diagonal D as a float64 (n,) array of finite positive scales (what
+    :func:`fit_D` returns); ValueError naming ``field`` otherwise."""
+    arr = np.asarray(D, np.float64)
+    if arr.shape != (n,):
+        raise ValueError(f"{field}: expected shape ({n},) (one scale per state), got {arr.shape}")
+    if not np.all(np.isfinite(arr) & (arr > 0)):
+        raise ValueError(f"{field}: expected finite positive scales, got {arr.tolist()}")
+    return arr
+
+
+def scaled_cost_exact(D, mode: str = "auto") -> Estimator:
+    """The exact gradient of the D-scaled cost J_{Q/D} as an :class:`Estimator` named
+    ``exact_QoverD``: the exact estimator (``mode`` as its option) run on the problem with its
+    quadratic state weights Q ((n,) or (P, n)) divided by D ((n,), checked with
+    :func:`check_D`). With J = D S it is PGSD's direction, so a learner using it at PGSD's step
+    size retraces PGSD (tests/test_theorem1_cmd.py); what a learner logs is still the one-step
+    cost of the problem's own Q. Not registered: a value, like any estimator."""
+    D = np.asarray(D, np.float64)
+    base = exact(mode)
+
+    def scaled(problem):
+        cp = problem.cost_params
+        if not isinstance(cp, dict) or "Q" not in cp:
+            raise ValueError(
+                "problem.Q: the D-scaled cost divides quadratic state weights Q by D; this "
+                "task's cost has no Q"
+            )
+        Q = jnp.asarray(cp["Q"])
+        return problem.replace(cost_params={**cp, "Q": Q / jnp.asarray(D, Q.dtype)})
+
+    def gradient(problem, theta, trace, key):
+        return base.gradient(scaled(problem), theta, trace, key)
+
+    def window(problem, *args):  # the same executed window; only the gradient's cost differs
+        return base.window(scaled(problem), *args)
+
+    return Estimator("exact_QoverD", gradient, replays=base.replays, window=window)
 
 
 def perturbation_jacobians(problem, theta, trace, h) -> Array:

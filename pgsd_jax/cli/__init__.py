@@ -6,6 +6,10 @@ prints or picks a matplotlib backend (Agg, unless ``MPLBACKEND`` names one).
     pgsd tune CONFIG --method M    step sizes by a grid procedure             (cli/tune.py)
     pgsd compare [CONFIG] ...      every estimator against the exact gradient (cli/compare.py)
     pgsd suggest-s [CONFIG] ...    a sign matrix from Jacobians or probes     (cli/suggest_s.py)
+    pgsd theorem1 [CONFIG] ...     PGSD vs exact on Q and on Q/D (a compare's D)  (cli/theorem1.py)
+    pgsd s-robustness [CONFIG] ... PGSD with wrong entries of S              (cli/s_robustness.py)
+    pgsd varied-systems [CONFIG]   every seed on its own drawn system        (cli/varied_systems.py)
+    pgsd native-vs-mjx [CONFIG]    native MuJoCo C against the MJX learner   (cli/native_vs_mjx.py)
     pgsd sweep SWEEP.toml ...      grids of cells into a resumable store      (cli/sweep.py)
     pgsd table DIR, pgsd plot DIR  a store's summary table and curves         (cli/table.py,
     plot.py)
@@ -22,12 +26,36 @@ import sys
 
 import matplotlib
 
-from pgsd_jax.cli import compare, plot, run, suggest_s, sweep, table, tune
+from pgsd_jax.cli import (
+    compare,
+    native_vs_mjx,
+    plot,
+    run,
+    s_robustness,
+    suggest_s,
+    sweep,
+    table,
+    theorem1,
+    tune,
+    varied_systems,
+)
 from pgsd_jax.cli.common import resolve_config
 from pgsd_jax.experiments import runtime, tasks
 from pgsd_jax.experiments.sweeps import spec
 
-COMMANDS = (run, tune, compare, suggest_s, sweep, table, plot)
+COMMANDS = (
+    run,
+    tune,
+    compare,
+    suggest_s,
+    theorem1,
+    s_robustness,
+    varied_systems,
+    native_vs_mjx,
+    sweep,
+    table,
+    plot,
+)
 KEPT = "nothing partial was written (result files are written whole, at the end)"
 """What an interrupted command leaves, unless its parser sets ``kept_when_interrupted``."""
 

@@ -12,17 +12,27 @@ gradient (which reads ``params``) differentiates each seed's true system, and PG
 neither. The params pytree is traced, so the seeds' systems are one vmap. The draws come from
 each seed's key (``fold_in(key, 1)``, independent of the learner's own use of the key), so
 every method meets the same systems on the same seeds.
+
+``run(cfg, ranges, names)`` is ``pgsd varied-systems``: each method of ``names`` learns on the
+seeds' systems with the config's step sizes (``model`` borrows [method.exact]'s when it has no
+table), and the initial policy runs on the same systems for the cost it starts from.
 """
 
 from __future__ import annotations
+
+import dataclasses
+import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pgsd_jax import stats
 from pgsd_jax.core import mjx_model
 from pgsd_jax.core.problem import Problem
+from pgsd_jax.experiments import experiment
 from pgsd_jax.experiments.config import MethodConfig
+from pgsd_jax.learning import evaluation
 from pgsd_jax.learning.learn import make_learner
 from pgsd_jax.learning.seeds import over_seeds
 
@@ -81,3 +91,106 @@ def learn(problem: Problem, method: MethodConfig, keys, steps: int, factors: dic
     run = jax.jit(over_seeds(one, method.seed_batch))
     factors = {k: jnp.asarray(v) for k, v in factors.items()}
     return jax.device_get(run((keys, factors), problem))
+
+
+DEFAULT_RANGES = {"body_mass": (0.8, 1.25), "body_inertia": (0.8, 1.25)}
+"""What ``pgsd varied-systems`` varies by default: every body's mass and inertia (MJX tasks)."""
+
+
+def parse_ranges(items) -> dict:
+    """['body_mass=0.8,1.25', ...] -> {'body_mass': (0.8, 1.25), ...}; ValueError naming --vary
+    for an item that is not FIELD=LO,HI (the ranges themselves: :func:`check_ranges`)."""
+    out = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        try:
+            lo, hi = (float(v) for v in text.split(","))
+        except ValueError:
+            lo = None
+        if not sep or not name.strip() or lo is None:
+            raise ValueError(
+                f"--vary: expected FIELD=LO,HI (e.g. body_mass=0.8,1.25), got {item!r}"
+            )
+        out[name.strip()] = (lo, hi)
+    return out
+
+
+def method_for(cfg, name: str) -> MethodConfig:
+    """The config's [method.NAME]; for ``model`` without a table of its own, [method.exact]'s
+    step size (the nominal model's gradient has the exact gradient's scale). ValueError naming
+    --methods otherwise."""
+    if name in cfg.method:
+        return cfg.method[name]
+    if name == "model" and "exact" in cfg.method:
+        return dataclasses.replace(cfg.method["exact"], name="model", options={})
+    raise ValueError(
+        f"--methods: no [method.{name}] table in the config; expected some of {sorted(cfg.method)}"
+        + (" (model borrows [method.exact]'s)" if name == "model" else "")
+    )
+
+
+def start_costs(problem: Problem, keys, factors: dict, steps: int) -> np.ndarray:
+    """(seeds,) the initial policy's mean one-step cost over ``steps`` steps, each seed on its
+    own system (factors {field: (seeds,)}) from its own key (as :func:`learn`'s seeds start)."""
+    theta0 = jax.tree.map(lambda a: a[None], problem.theta0)
+
+    def one(key, f):
+        cost, _ = evaluation.evaluate_steps(seed_problem(problem, f), theta0, key[None], steps)
+        return cost[0].mean()
+
+    factors = {k: jnp.asarray(v) for k, v in factors.items()}
+    return np.asarray(jax.jit(jax.vmap(one))(keys, factors))
+
+
+def row(final, wall: float | None = None, alpha: float | None = None) -> dict:
+    """A method's final costs (seeds,) (NaN: diverged) as {mean_ci: (mean, lo, hi), sd, min,
+    max (over the seeds that did not diverge), diverged, alpha, wall_s}."""
+    final = np.asarray(final, np.float64)
+    ok = final[np.isfinite(final)]
+    spread = (float(np.std(ok)), float(ok.min()), float(ok.max())) if ok.size else (np.nan,) * 3
+    return {
+        "mean_ci": stats.mean_ci_floats(ok) if ok.size else (np.nan,) * 3,
+        "sd": spread[0],
+        "min": spread[1],
+        "max": spread[2],
+        "diverged": int(np.sum(~np.isfinite(final))),
+        "alpha": alpha,
+        "wall_s": None if wall is None else round(wall, 2),
+    }
+
+
+def run(cfg, ranges: dict, names, progress_fn=None) -> dict:
+    """Every method of ``names`` on every seed's own system (factors ~ U(lo, hi) per field of
+    ``ranges``), and the initial policy on the same systems. A seed's final cost: its mean
+    one-step cost over the last pass (one evaluation pass, at most the run), NaN if it
+    diverged. ``progress_fn(name, seconds)`` after each method.
+
+    Returns {"methods": [name], "final": {name: (seeds,)}, "rows": {name or "PD start": row},
+    "pd": (seeds,), "factors": {field: (seeds,)}, "ranges", "last"}."""
+    problem = experiment.build_problem(cfg)
+    ranges = check_ranges(problem, ranges)
+    methods = {name: method_for(cfg, name) for name in names}
+    keys = experiment.seed_keys(cfg)
+    factors = draw(keys, ranges)
+    last = min(cfg.steps, experiment.eval_steps(cfg))
+    finals, rows = {}, {}
+    for name, method in methods.items():
+        start = time.perf_counter()
+        res = learn(problem, method, keys, cfg.steps, factors)
+        cost, _ = stats.without_diverged(res.cost, res.diverged)
+        finals[name] = cost[:, -last:].mean(axis=1)
+        wall = time.perf_counter() - start
+        rows[name] = row(finals[name], wall, method.alpha)
+        if progress_fn:
+            progress_fn(name, wall)
+    pd = start_costs(problem, keys, factors, last)
+    rows["PD start"] = row(pd)
+    return {
+        "methods": list(methods),
+        "final": finals,
+        "rows": rows,
+        "pd": pd,
+        "factors": {k: np.asarray(v) for k, v in factors.items()},
+        "ranges": ranges,
+        "last": last,
+    }
