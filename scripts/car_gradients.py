@@ -16,7 +16,7 @@ import argparse
 import jax
 import numpy as np
 
-from pgsd_jax import stats
+from pgsd_jax import files, stats
 from pgsd_jax.envs.car import gradients
 from pgsd_jax.experiments import config, experiment
 
@@ -34,7 +34,7 @@ def main() -> None:
     keys = jax.random.split(jax.random.PRNGKey(cfg.seed), args.seeds)
     r = gradients.measure(problem, problem.theta0, keys, args.windows, 100, args.draws)
     if args.save:
-        np.savez(args.save, **r._asdict())
+        files.save_npz(args.save, r._asdict())
     n = r.finite.size
     print(f"{args.seeds} seeds x {args.windows} windows (H = {problem.H}) x {args.draws} draws")
     print(f"exact gradient finite: {r.finite.mean():.4f} of {n * args.draws} windows x draws")
@@ -48,7 +48,7 @@ def main() -> None:
     ):
         x = np.asarray(x, np.float64).ravel()
         x = x[np.isfinite(x)]
-        mean, lo, hi = stats.mean_ci(x)
+        mean, lo, hi = stats.mean_ci_floats(x)
         print(
             f"{name:>55}: median {np.median(x):9.3g}  mean {mean:9.3g} (95% CI {lo:.3g}..{hi:.3g})"
             f"  [{np.quantile(x, 0.1):.3g} .. {np.quantile(x, 0.9):.3g}] 10-90%"

@@ -23,7 +23,7 @@ from pgsd_jax.plotting import curves
 
 
 def ci(x) -> str:
-    mean, lo, hi = stats.mean_ci(np.asarray(x, np.float64))
+    mean, lo, hi = stats.mean_ci_floats(x)
     return f"{mean:.3e} [{lo:.3e}, {hi:.3e}]"
 
 
@@ -45,9 +45,7 @@ def main() -> None:
         meta = json.loads((Path(run) / "meta.json").read_text())
         loaded.append((label, results))
         for name in curves.method_names(results):
-            cost = np.array(results[f"{name}_cost"], np.float64)
-            diverged = np.asarray(results[f"{name}_diverged"], bool)
-            cost[diverged] = np.nan
+            cost, diverged = stats.masked_cost(results, name)
             T = cost.shape[1]
             print(
                 f"| {label} | {name} | {len(cost)} ({int(diverged.sum())}) "
