@@ -30,7 +30,10 @@ def _example_job(name: str, args: list[str]):
     return make
 
 
-JOBS_BY_NAME = {"gym_reacher.py": _example_job("gym_reacher.py", REACHER_ARGS)}
+JOBS_BY_NAME = {
+    "gym_reacher.py": _example_job("gym_reacher.py", REACHER_ARGS),
+    "own_task.py": _example_job("own_task.py", ["--seeds", "2", "--steps", "500"]),
+}
 
 
 def _start(items):
@@ -86,3 +89,29 @@ def test_gym_reacher_learns_on_every_seed_and_scores_as_gymnasium_does():
         returns.append(ret)
     # theta went through JSON (float64 repr of float32 values): the return to float tolerance
     np.testing.assert_allclose(np.mean(returns), per_seed["eval_return_learned"][-1], rtol=1e-4)
+
+
+@pytest.mark.slow  # `pgsd run` of a registered task: compiles and learns, about 40 s
+@background(_start)
+def test_own_task_learns_through_pgsd_run_and_steps_as_its_docstring_says():
+    """What examples/own_task.py claims: `pgsd run` on the task it registers lowers the
+    evaluation cost below theta0's on every seed. Then its dynamics, stepped by the Problem it
+    builds, against the docstring's equations in NumPy."""
+    out = _run("own_task.py")
+    results = np.load(out / "results.npz")
+    assert results["pgsd_cost"].shape == (2, 500) and not results["pgsd_diverged"].any()
+    assert np.all(results["pgsd_eval_cost"] < results["pd_eval_cost"])
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["config"]["task"] == "mass" and meta["git_commit"]
+
+    sys.path.insert(0, str(EXAMPLES))
+    try:
+        import own_task
+    finally:
+        sys.path.remove(str(EXAMPLES))
+    problem = own_task.build(own_task.Config(damping=0.9))
+    x, u = np.array([0.3, -0.2]), np.array([0.7])
+    step = np.asarray(problem.task.step(problem.params, x, u))
+    np.testing.assert_allclose(step, [0.3 + 0.05 * -0.2, 0.9 * -0.2 + 0.05 * 0.7], rtol=1e-6)
+    phi = np.asarray(problem.task.features(problem.params, x, 40))
+    np.testing.assert_allclose(phi, [0.3 - np.sin(2.0), -0.2, np.cos(2.0)], rtol=1e-6)
