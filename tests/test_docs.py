@@ -42,7 +42,16 @@ MJX_TASK = re.compile(
     r"|envs\.load\(\s*['\"](arm|car|quadruped)['\"]"
 )
 # Commands whose config (positional, default configs/arm.toml) is loaded and validated.
-CONFIG_COMMANDS = {"run", "compare", "tune", "suggest-s"}
+CONFIG_COMMANDS = {
+    "run",
+    "compare",
+    "tune",
+    "suggest-s",
+    "theorem1",
+    "s-robustness",
+    "varied-systems",
+    "native-vs-mjx",
+}
 # Placeholders of a usage synopsis: such lines belong in ```text blocks.
 SYNOPSIS = re.compile(r"\.\.\.|\[[A-Z-]+\]|\bSWEEP\.toml\b|(?<![\w/.-])DIR\b|\bCONFIG\b")
 
