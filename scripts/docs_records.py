@@ -84,7 +84,8 @@ def band_record(folder):
 
 def tune_job(config, method, folder, extra=()):
     return {
-        "command": PGSD + ["tune", config, "--method", method, *extra, "--out", f"{OUT}/{folder}"],
+        "command": PGSD
+        + ["tune", config, "--method", method, *extra, "--write", "--out", f"{OUT}/{folder}"],
         "records": {folder: tune_record(folder)},
         "slow": True,
     }

@@ -66,8 +66,13 @@ class Config:
     """Duration of the hind legs' push, s."""
     t_reach: float = 0.2412
     """Time from the lift to the start of the front legs' reach, s."""
-    t_jump: float = 0.7
-    """Time from the lift to the end of the trial (the outcome is read then), s."""
+    t_jump: float = 1.4
+    """Time from the lift to the end of the trial (the outcome is read then), s: long enough
+    for the robot to settle. At 0.7 s a jump that pitched too far was often still tipping back
+    at the end, neither flipped nor on the tread, and was read as "did not clear", so the sign
+    rule shifted more after it (on every start of a 10-start grid, between its success band
+    and its flips); at 1.4 s those jumps have flipped and every start's outcomes are ordered:
+    did not clear < success < flipped in u (``python scripts/quadruped_band.py``)."""
     push: tuple[float, float] = (0.0324, -0.5299)
     """Hind (hip, knee) targets of the push, rad."""
     kick: tuple[float, float] = (-0.8397, -0.1707)
