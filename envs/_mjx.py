@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import os
 
-from pgsd_jax.core.mjx_model import load, mjx
+from pgsd_jax.core.mjx_model import load, mjx, step
 
 __all__ = [
     "DEEP_TREE",
@@ -27,6 +27,7 @@ __all__ = [
     "load",
     "missing_flags",
     "mjx",
+    "step",
     "tree_depth",
     "xla_flags",
 ]

@@ -242,7 +242,7 @@ def make_task(substeps: int) -> Task:
     def step(params, x, u):
         qpos, qvel = x
         data = params.data0.replace(qpos=qpos, qvel=qvel, ctrl=actuator_controls(u))
-        data = jax.lax.fori_loop(0, substeps, lambda _, d: mjx.step(params.model, d), data)
+        data = jax.lax.fori_loop(0, substeps, lambda _, d: _mjx.step(params.model, d), data)
         return (data.qpos, data.qvel)
 
     def observe(params, x, t):

@@ -167,3 +167,15 @@ def with_model(params, model, data0, what: str = "method.model.xml"):
     """params with another MJX model and its blank data (checked to match the task's)."""
     check_same_structure(model_of(params, what), model, what)
     return params._replace(model=model, data0=data0)
+
+
+def step(model, data):
+    """``mjx.step(model, data)`` with every leaf of the new data in the dtype of ``data``'s.
+
+    Under ``jax.enable_x64``, MJX 3.17's step returns some integer fields (``ten_wrapadr``,
+    ``ten_wrapnum``, ``wrap_obj`` on the car) as int64 where ``make_data`` made them int32, so a
+    ``lax.scan`` or ``fori_loop`` over steps fails on the carry's types; casting back keeps
+    float64 checks of contact models possible. In float32 every dtype already matches and the
+    cast is the identity (bit-identical results)."""
+    new = mjx().step(model, data)
+    return jax.tree.map(lambda a, b: a.astype(b.dtype) if a.dtype != b.dtype else a, new, data)
