@@ -335,15 +335,69 @@ def tune(
     if n_updates < 1:
         raise ValueError(f"steps: expected at least H = {problem.H} steps, got {cfg.steps}")
     keys = jax.random.split(jax.random.PRNGKey(seed), seeds)
+    vkeys = None
+    if validate:
+        vkeys = jax.random.split(jax.random.PRNGKey(seed + TUNE_SEED_OFFSET), validate)
+
+    def make_run(options):
+        run = grid_learner(problem, method, options, n_updates)
+        return lambda alphas, keys: jax.device_get(run(jnp.asarray(alphas), keys))
+
+    res = search(
+        make_run, method.alpha, grid, keys, factors, method.options, extend, rule, margin,
+        worse_tol, vkeys, progress_fn, name,
+    )  # fmt: skip
+    checks, cells, steps = res.pop("validation"), res.pop("cells_run"), n_updates * problem.H
+    cost = {
+        "cells": cells,
+        "seeds": seeds,
+        "steps": steps,
+        "sim_steps": (cells * seeds + 2 * len(checks) * validate) * steps,
+        "wall_s": res.pop("wall_s"),
+        "calls": res.pop("calls"),
+    }
+    return {"method": name, **res, "cost": cost, "validation": checks}
+
+
+def search(
+    make_run,
+    alpha0: float,
+    grid: dict,
+    keys,
+    factors,
+    base_options: dict | None = None,
+    extend: int = 2,
+    rule: str = "region",
+    margin: float = 1.0,
+    worse_tol: float = 0.0,
+    validate_keys=None,
+    progress_fn=None,
+    label: str = "",
+) -> dict:
+    """The search of :func:`tune` (module docstring: bracket, edge, refine, choice, validate)
+    over step sizes alpha0 * 2^j and the option settings of ``grid``, for any learner that can
+    run a batch of step sizes: ``make_run(options)`` returns ``run(alphas (A,), keys) ->
+    (cost (A, S, T), diverged (A, S))`` (NumPy; S = len(keys), T points of each run's cost
+    curve, alpha = 0 in row 0: the same seeds without learning). :func:`tune` calls it with the
+    project's compiled learners; brax's trainers go through it too
+    (:mod:`pgsd_jax.experiments.procedures.peers`). factors: sorted distinct exponents (at
+    least two; :func:`check_arguments`); ``base_options`` are merged under each grid setting;
+    ``validate_keys`` (V keys, or None: no validation) the validation seeds; ``label`` names the
+    method in progress lines and errors.
+
+    Returns a dict: "alpha", "options", "score" (the choice), "rows", "cells", "edges", "grid",
+    "rule", "margin" (as :func:`tune` returns them), "validation" (alpha, unstable validation
+    seeds, mean cost) per step size validated, "cells_run" (cells run; the alpha = 0 rows not
+    counted), "n_cells" (the same), "calls" (run calls, validation included), "wall_s"."""
     width = len(factors)
     fine = np.asarray([(i - (width - 1) / 2) / 4 for i in range(width)])  # quarter octaves
     rows, best_rows, edges, grid_cells = [], [], [], []
     names = list(grid)
     begin, cells, calls = time.perf_counter(), 0, 0
     for combo in itertools.product(*(grid[k] for k in names)):
-        options = dict(method.options) | dict(zip(names, combo, strict=True))
+        options = dict(base_options or {}) | dict(zip(names, combo, strict=True))
         start = time.perf_counter()
-        run = grid_learner(problem, method, options, n_updates)
+        run = make_run(options)
         tried: dict[float, tuple] = {}
         per_seed: dict[float, dict] = {}
         reference: dict = {}
@@ -351,9 +405,9 @@ def tune(
         def evaluate(exps, run=run, tried=tried, per_seed=per_seed, reference=reference):
             nonlocal cells, calls
             exps = [float(e) for e in exps]
-            alphas = method.alpha * 2.0 ** np.asarray(exps, np.float64)
+            alphas = alpha0 * 2.0 ** np.asarray(exps, np.float64)
             # alpha = 0 leads every call (one compiled shape): the seeds' costs without learning
-            cost, bad = jax.device_get(run(jnp.asarray(np.r_[0.0, alphas]), keys))
+            cost, bad = run(np.r_[0.0, alphas], keys)
             score, n_bad = scores(cost[1:], bad[1:], cost[0], worse_tol)
             cells, calls = cells + len(exps), calls + 1
             seeds_of = seed_costs(cost, bad, worse_tol)
@@ -408,35 +462,26 @@ def tune(
         if best is not None:
             best_rows.append((tried[best][0], options, tried[best][1], best, tried, run))
         if progress_fn is not None:
+            shown = format_options(dict(zip(names, combo, strict=True))) or "alpha only"
             progress_fn(
-                f"[{name}] {format_options(dict(zip(names, combo, strict=True))) or 'alpha only'}: "
-                f"{len(tried)} step sizes x {seeds} seeds in {time.perf_counter() - start:.1f} s"
+                f"[{label}] {shown}: {len(tried)} step sizes x {len(keys)} seeds in "
+                f"{time.perf_counter() - start:.1f} s"
             )
     if not best_rows:
         raise ValueError(
-            f"tune: every setting of {name} diverged on some seed; widen the grid (--factors)"
+            f"tune: every setting of {label} diverged on some seed; widen the grid (--factors)"
         )
     alpha, options, score, best, tried, run = min(best_rows, key=lambda r: r[2])
     checks = []
-    if validate:
-        vkeys = jax.random.split(jax.random.PRNGKey(seed + TUNE_SEED_OFFSET), validate)
-        best, checks = validated(tried, best, run, vkeys, rule, margin, worse_tol)
+    if validate_keys is not None and len(validate_keys):
+        best, checks = validated(tried, best, run, validate_keys, rule, margin, worse_tol)
         alpha, score = tried[best][:2]
         if progress_fn is not None:
-            progress_fn(f"[{name}] validated on {validate} seeds: {checks}")
-    cost = {
-        "cells": cells,
-        "seeds": seeds,
-        "steps": n_updates * problem.H,
-        "sim_steps": (cells * seeds + 2 * len(checks) * validate) * n_updates * problem.H,
-        "wall_s": time.perf_counter() - begin,
-        "calls": calls + len(checks),
-    }
+            progress_fn(f"[{label}] validated on {len(validate_keys)} seeds: {checks}")
     for setting in grid_cells:
         for cell in setting["cells"]:
             cell["chosen"] = setting["options"] == options and cell["alpha"] == alpha
     return {
-        "method": name,
         "alpha": alpha,
         "options": options,
         "score": score,
@@ -446,8 +491,10 @@ def tune(
         "grid": grid,
         "rule": rule,
         "margin": margin,
-        "cost": cost,
         "validation": checks,
+        "cells_run": cells,
+        "calls": calls + len(checks),
+        "wall_s": time.perf_counter() - begin,
     }
 
 
@@ -455,13 +502,14 @@ def validated(tried, best, run, keys, rule="octaves", margin=1.0, worse_tol=0.0,
     """(exponent, checks): run the tried exponent ``best`` on the validation ``keys`` (with
     alpha = 0 beside it, as in the grid); while a validation seed is unstable, back off to the
     lowest-score exponent the rule allows at least one octave below, at most ``tries`` times.
-    ``run`` is the grid's compiled learner (alphas, keys) -> (cost, diverged). checks: (alpha,
-    unstable seeds, mean cost) per exponent run. ValueError when nothing survives: a choice
-    that the tuning seeds call stable and fresh seeds do not is not a choice."""
+    ``run`` is the grid's learner (alphas, keys) -> (cost, diverged), as :func:`search` takes
+    it. checks: (alpha, unstable seeds, mean cost) per exponent run. ValueError when nothing
+    survives: a choice that the tuning seeds call stable and fresh seeds do not is not a
+    choice."""
     checks = []
     for _ in range(tries):
         alpha = tried[best][0]
-        cost, bad = jax.device_get(run(jnp.asarray([0.0, alpha]), keys))
+        cost, bad = run(np.asarray([0.0, alpha]), keys)
         _, n_bad = scores(cost[1:], bad[1:], cost[0], worse_tol)
         checks.append((alpha, int(n_bad[0]), float(np.nanmean(cost[1]))))
         if n_bad[0] == 0:
