@@ -734,7 +734,7 @@ def section_peers(args) -> None:
     each, small budgets: a rate, not a result)."""
     import jax
 
-    from pgsd_jax.interop import brax_trainers
+    from pgsd_jax.experiments.procedures.peers_brax import BRAX, TRAINERS
 
     print("== peers (one seed each; brax: training/sps of the last epoch; PGSD: steady call) ==")
     runs = (  # name, config, budgets (ARS, PPO linear, PPO MLP)
@@ -750,12 +750,11 @@ def section_peers(args) -> None:
         rates = {"pgsd": pgsd.steps_per_s}
         # 4 training epochs: the first holds the compile, the last is steady
         shared = dict(eval_keys=keys, episode_length=episode, num_evals=5)
-        ppo = brax_trainers.PPO_CPU  # the comparison's settings (scripts/brax_peers.py)
-        trainers = (
-            ("ars", brax_trainers.run_ars, ars_n, brax_trainers.ARS_DIRECTIONS),
-            ("ppo linear", brax_trainers.run_ppo, ppo_n,
-             dict(policy="linear", **ppo, **brax_trainers.PPO_LINEAR)),
-            ("ppo mlp", brax_trainers.run_ppo, mlp_n, dict(policy="mlp", **ppo)),
+        # the comparison's fixed settings (pgsd peers)
+        trainers = tuple(
+            (label, TRAINERS[BRAX[method].trainer], n, BRAX[method].fixed)
+            for label, method, n in (("ars", "ars", ars_n), ("ppo linear", "ppo_linear", ppo_n),
+                                     ("ppo mlp", "ppo_mlp", mlp_n))
         )  # fmt: skip
         for label, train, n, kw in trainers:
             run = train(problem, 0, n, **shared, **kw)

@@ -3,6 +3,9 @@ reverse mode through the MJX arm (what brax's APG needs)."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -12,7 +15,7 @@ pytest.importorskip("brax")  # the [peers] extra (installed by [dev])
 
 from pgsd_jax.core.rollout import rollout, trace_costs
 from pgsd_jax.experiments import tasks
-from pgsd_jax.interop import brax_env
+from pgsd_jax.interop import brax as pgsd_brax
 
 
 def policy_rollout(env, theta, key, steps):
@@ -27,8 +30,35 @@ def policy_rollout(env, theta, key, steps):
     return rewards, jnp.concatenate([state.obs[None], obs])
 
 
+def test_importing_the_package_imports_no_brax():
+    # brax is optional: the library, its CLI and the brax subpackage import it on first use only
+    code = (
+        "import sys, pgsd_jax, pgsd_jax.cli, pgsd_jax.interop.brax;"
+        "from pgsd_jax.experiments.procedures import peers;"
+        "loaded = [m for m in sys.modules if m == 'brax' or m.startswith('brax.')];"
+        "assert not loaded, loaded"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr[-2000:]
+
+
+def test_the_jax_shim_is_there_only_while_a_trainer_runs():
+    if "device_put_replicated" in vars(jax):
+        pytest.skip("this jax still has device_put_replicated")
+    devices = jax.local_devices()
+    x = {"a": np.arange(3.0), "b": np.float32(2.0)}
+    with pgsd_brax.brax_jax_compat():
+        y = jax.device_put_replicated(x, devices)
+    assert "device_put_replicated" not in vars(jax)
+    # the migration guide's replacement: one copy per device along a new leading axis
+    assert y["a"].shape == (len(devices), 3) and y["b"].shape == (len(devices),)
+    for i in range(len(devices)):
+        np.testing.assert_array_equal(np.asarray(y["a"])[i], x["a"])
+    assert set(y["a"].sharding.device_set) == set(devices)
+
+
 def test_reset_and_step_shapes(linear_problem):
-    env = brax_env.make_env(problem=linear_problem)
+    env = pgsd_brax.make_env(problem=linear_problem)
     k, m = linear_problem.task.k, linear_problem.task.m
     assert (env.observation_size, env.action_size, env.backend) == (k, m, "mjx")
     state = env.reset(jax.random.PRNGKey(0))
@@ -37,7 +67,7 @@ def test_reset_and_step_shapes(linear_problem):
     assert nxt.obs.shape == (k,) and nxt.reward.shape == () and float(nxt.done) == 0.0
     assert int(nxt.pipeline_state["t"]) == 1
     assert not np.array_equal(nxt.info["noise_key"], state.info["noise_key"])
-    env_s = brax_env.make_env(problem=linear_problem, observation="state")
+    env_s = pgsd_brax.make_env(problem=linear_problem, observation="state")
     assert env_s.observation_size == linear_problem.task.n
     assert env_s.reset(jax.random.PRNGKey(0)).obs.shape == (linear_problem.task.n,)
 
@@ -45,7 +75,7 @@ def test_reset_and_step_shapes(linear_problem):
 def test_reward_is_minus_the_learners_cost_without_noise(linear_problem):
     # With no noise the env and the learner's rollout execute the same closed loop.
     problem = linear_problem.replace(noise_std=jnp.zeros(linear_problem.task.m))
-    env = brax_env.make_env(problem=problem)
+    env = pgsd_brax.make_env(problem=problem)
     theta = problem.theta0 + 0.05
     rewards, _ = jax.jit(lambda k: policy_rollout(env, theta, k, 30))(jax.random.PRNGKey(1))
     x0 = problem.task.init(problem.params, None)
@@ -56,7 +86,7 @@ def test_reward_is_minus_the_learners_cost_without_noise(linear_problem):
 
 
 def test_reward_is_minus_the_cost_by_hand_with_noise(linear_problem):
-    env = brax_env.make_env(problem=linear_problem, observation="state")
+    env = pgsd_brax.make_env(problem=linear_problem, observation="state")
     p = linear_problem
     Q, R = np.asarray(p.cost_params["Q"]), np.asarray(p.cost_params["R"])
     state = env.reset(jax.random.PRNGKey(3))
@@ -70,7 +100,7 @@ def test_reward_is_minus_the_cost_by_hand_with_noise(linear_problem):
 
 
 def test_jit_and_vmap_equal_a_loop(linear_problem):
-    env = brax_env.make_env(problem=linear_problem)
+    env = pgsd_brax.make_env(problem=linear_problem)
     keys = jax.random.split(jax.random.PRNGKey(4), 3)
     actions = jax.random.normal(jax.random.PRNGKey(5), (3, linear_problem.task.m))
     states = jax.jit(jax.vmap(env.reset))(keys)
@@ -85,22 +115,22 @@ def test_jit_and_vmap_equal_a_loop(linear_problem):
 def test_tasks_are_registered_with_brax_by_name():
     names = tasks.register_brax()
     assert {"pgsd-arm", "pgsd-linear"} <= set(names)
-    brax_envs, _ = brax_env.brax_modules()
-    env = brax_envs.get_environment("pgsd-linear")
+    registry, _ = pgsd_brax.brax_envs()
+    env = registry.get_environment("pgsd-linear")
     assert env.observation_size == 5 and env.action_size == 2
     with pytest.raises(ValueError, match="observation: expected one of"):
         tasks.brax_env("linear", observation="pixels")
     with pytest.raises(ValueError, match="unknown task"):
         tasks.brax_env("nope")
     with pytest.raises(ValueError, match="problem: expected a pgsd_jax.Problem"):
-        brax_env.make_env("linear")
+        pgsd_brax.make_env("linear")
 
 
 @pytest.mark.slow
 def test_reverse_mode_through_the_mjx_arm_matches_forward_mode(arm_problem):
     # APG backpropagates through env steps. The arm has no constraints (contacts off, no
     # joint limits), so MJX never enters its constraint solver's while_loop: reverse mode works.
-    env = brax_env.make_env(problem=arm_problem)
+    env = pgsd_brax.make_env(problem=arm_problem)
 
     def episode_return(theta):
         return jnp.sum(policy_rollout(env, theta, jax.random.PRNGKey(6), 10)[0])
@@ -123,7 +153,7 @@ def _conformance_run(problem, steps: int, episode: int):
     steps. Returns (rewards, dones, obs, reset obs, learner's one-step costs)."""
     from brax.envs.wrappers import training as wrappers
 
-    env = brax_env.make_env(problem=problem)
+    env = pgsd_brax.make_env(problem=problem)
     wrapped = wrappers.AutoResetWrapper(wrappers.EpisodeWrapper(env, episode, 1))
     theta = problem.theta0
 

@@ -1,7 +1,8 @@
-"""brax's PPO and ARS trainers through pgsd_jax.interop.brax_trainers on the linear task: two
-training iterations each return finite metrics of the stated structure, evaluation through
-brax's Evaluator equals the learner's ``evaluate`` at theta0, and the linear PPO policy's mean at
-initialisation is theta0^T phi."""
+"""brax's APG, PPO and ARS trainers through pgsd_jax.interop.brax on the linear task. Each
+returns one TrainerRun whose first and last evaluations are the learner's own ``evaluate`` of
+theta0 and of the returned theta on the same keys, and each trained: the learner's evaluation
+of the returned theta is below theta0's. The linear PPO policy's mean at initialisation is
+theta0^T phi, and the evaluation env's noise is the learner's."""
 
 from __future__ import annotations
 
@@ -12,18 +13,23 @@ import pytest
 
 pytest.importorskip("brax")  # the [peers] extra (installed by [dev])
 
-from pgsd_jax.interop import brax_env, brax_trainers
+from pgsd_jax.interop import brax as pgsd_brax
 from pgsd_jax.learning import evaluation
 
 EPISODE = 40
 N_EVAL = 3
-# Small everything: two training iterations, tiny critic (compiling PPO dominates the time).
+# Small everything (compiling a trainer dominates the time); step sizes at which two or four
+# updates visibly lower the cost of the linear task's PD start.
 PPO = dict(
-    num_envs=8, batch_size=8, unroll_length=5, num_minibatches=2, value_hidden=(8,), init_std=0.2
-)
-PPO_STEPS = 2 * 8 * 5 * 2  # 2 iterations of batch_size * unroll_length * num_minibatches
-ARS = dict(number_of_directions=2, top_directions=1)
+    num_envs=8, batch_size=8, unroll_length=5, num_minibatches=2, value_hidden=(8,), init_std=0.2,
+    learning_rate=1e-2,
+)  # fmt: skip
+PPO_STEPS = 8 * 2 * 8 * 5 * 2  # 16 iterations of batch_size * unroll_length * num_minibatches
+ARS = dict(number_of_directions=2, top_directions=1, step_size=0.05, exploration_noise_std=0.05)
 ARS_STEPS = 2 * (2 * 2 * EPISODE)  # 2 updates of 2 * directions episodes
+APG = dict(horizon=10, num_envs=2, learning_rate=0.03)
+APG_STEPS = 4 * 10 * 2  # 4 updates of num_envs * horizon steps
+FELL_TO = 0.8  # the learner's evaluation of the returned theta, at most this times theta0's
 
 
 @pytest.fixture(scope="module")
@@ -31,10 +37,15 @@ def keys():
     return jax.random.split(jax.random.PRNGKey(11), N_EVAL)
 
 
+def learner_cost(problem, theta, keys) -> float:
+    """The learner's own evaluation: mean one-step cost over the keys' EPISODE-step passes."""
+    theta = np.broadcast_to(np.asarray(theta), (len(keys), *np.shape(theta)))
+    return float(np.mean(evaluation.evaluate(problem, theta, keys, EPISODE)[0]))
+
+
 @pytest.fixture(scope="module")
 def pd_cost(linear_problem, keys):
-    theta0 = np.broadcast_to(linear_problem.theta0, (N_EVAL, *linear_problem.theta0.shape))
-    return float(np.mean(evaluation.evaluate(linear_problem, theta0, keys, EPISODE)[0]))
+    return learner_cost(linear_problem, linear_problem.theta0, keys)
 
 
 def _recorded(train, problem, steps, keys, options):
@@ -55,16 +66,21 @@ def _recorded(train, problem, steps, keys, options):
 
 @pytest.fixture(scope="module")
 def ppo_run(linear_problem, keys):
-    return _recorded(brax_trainers.run_ppo, linear_problem, PPO_STEPS, keys, PPO)
+    return _recorded(pgsd_brax.run_ppo, linear_problem, PPO_STEPS, keys, PPO)
 
 
 @pytest.fixture(scope="module")
 def ars_run(linear_problem, keys):
-    return _recorded(brax_trainers.run_ars, linear_problem, ARS_STEPS, keys, ARS)
+    return _recorded(pgsd_brax.run_ars, linear_problem, ARS_STEPS, keys, ARS)
 
 
-def check_structure(run, seen, problem, total):
-    assert isinstance(run, brax_trainers.TrainerRun)
+@pytest.fixture(scope="module")
+def apg_run(linear_problem, keys):
+    return _recorded(pgsd_brax.run_apg, linear_problem, APG_STEPS, keys, APG)
+
+
+def check_run(run, seen, problem, total, keys, pd_cost, fell_to):
+    assert isinstance(run, pgsd_brax.TrainerRun)
     assert run.steps.shape == run.cost.shape == run.train_s.shape == (3,)
     assert run.steps[0] == 0 and run.steps[-1] >= total
     assert np.all(np.diff(run.steps) > 0)
@@ -72,45 +88,56 @@ def check_structure(run, seen, problem, total):
     assert np.all(np.diff(run.train_s) >= 0) and run.train_s[-1] > 0
     assert run.total_s >= run.train_s[-1]
     assert run.theta.shape == problem.theta0.shape and np.all(np.isfinite(run.theta))
-    assert not np.allclose(run.theta, problem.theta0)  # it trained
-    # progress_fn saw every evaluation, with brax's metrics and the cost
+    # progress_fn saw every evaluation, with finite brax metrics
     assert [s for s, _ in seen] == list(run.steps)
-    for (_, m), cost in zip(seen, run.cost, strict=True):
-        assert m["eval/cost"] == cost
-        np.testing.assert_allclose(m["eval/cost"], -m["eval/episode_reward"] / EPISODE)
-        assert all(np.isfinite(v) for v in m.values())
+    assert all(np.isfinite(v) for _, m in seen for v in m.values())
     assert all("training/walltime" in m for _, m in seen[1:])
-
-
-def test_ppo_two_iterations(ppo_run, linear_problem, pd_cost):
-    run, seen = ppo_run
-    check_structure(run, seen, linear_problem, PPO_STEPS)
-    assert run.steps[-1] == PPO_STEPS
     # step 0 is theta0 through brax's Evaluator: the learner's evaluation, same keys and noise
     np.testing.assert_allclose(run.cost[0], pd_cost, rtol=1e-5)
-    # the summed one-step cost metric of the Env agrees with the reward
+    # the last point is brax's Evaluator on the returned theta: the learner's evaluation of it
+    final = learner_cost(problem, run.theta, keys)
+    np.testing.assert_allclose(run.cost[-1], final, rtol=1e-4)
+    # it trained: on the same keys, the learner's evaluation of theta is below theta0's
+    assert final < fell_to * pd_cost, (final, pd_cost)
+
+
+@pytest.mark.slow  # trains PPO (compiling it dominates)
+def test_ppo_trains_and_is_scored_by_the_learners_evaluation(
+    ppo_run, linear_problem, keys, pd_cost
+):
+    run, seen = ppo_run
+    check_run(run, seen, linear_problem, PPO_STEPS, keys, pd_cost, FELL_TO)
+    assert run.steps[-1] == PPO_STEPS
+    # the summed one-step cost metric of the Env agrees with the learner's evaluation
     np.testing.assert_allclose(seen[0][1]["eval/episode_cost"] / EPISODE, pd_cost, rtol=1e-5)
     normalizer, policy, value = run.params
     assert set(policy) == {"theta", "log_std"} and policy["log_std"].shape == (2,)
 
 
-def test_ars_two_iterations(ars_run, linear_problem, pd_cost):
+@pytest.mark.slow  # trains ARS
+def test_ars_trains_and_is_scored_by_the_learners_evaluation(
+    ars_run, linear_problem, keys, pd_cost
+):
     run, seen = ars_run
-    check_structure(run, seen, linear_problem, ARS_STEPS)
-    np.testing.assert_allclose(run.cost[0], pd_cost, rtol=1e-5)
-    # the final point is brax's Evaluator on the returned theta: the learner's evaluation of it
-    theta = np.broadcast_to(run.theta, (N_EVAL, *run.theta.shape))
-    keys = jax.random.split(jax.random.PRNGKey(11), N_EVAL)
-    final = float(np.mean(evaluation.evaluate(linear_problem, theta, keys, EPISODE)[0]))
-    np.testing.assert_allclose(run.cost[-1], final, rtol=1e-4)
+    check_run(run, seen, linear_problem, ARS_STEPS, keys, pd_cost, FELL_TO)
+
+
+@pytest.mark.slow  # trains APG (reverse mode through the linear task)
+def test_apg_trains_and_is_scored_by_the_learners_evaluation(
+    apg_run, linear_problem, keys, pd_cost
+):
+    run, seen = apg_run
+    check_run(run, seen, linear_problem, APG_STEPS, keys, pd_cost, FELL_TO)
+    # 4 updates in num_evals - 1 = 2 epochs of 2: evaluations after 0, 2 and 4 updates
+    np.testing.assert_array_equal(run.steps, [0, 2 * 10 * 2, 4 * 10 * 2])
 
 
 def test_linear_ppo_mean_at_init_is_theta0_phi(linear_problem):
     p = linear_problem
-    factory = brax_trainers.linear_ppo_networks(p.theta0, init_std=0.3, value_hidden=(4,))
+    factory = pgsd_brax.linear_ppo_networks(p.theta0, init_std=0.3, value_hidden=(4,))
     nets = factory(p.task.k, p.task.m)
     params = nets.policy_network.init(jax.random.PRNGKey(0))
-    env = brax_env.make_env(p)
+    env = pgsd_brax.make_env(p)
     state = env.step(env.reset(jax.random.PRNGKey(1)), jnp.array([0.2, -0.1]))
     phi = np.asarray(state.obs, np.float64)
     mean, std = nets.policy_network.apply(None, params, state.obs)
@@ -119,13 +146,15 @@ def test_linear_ppo_mean_at_init_is_theta0_phi(linear_problem):
     np.testing.assert_allclose(nets.parametric_action_distribution.mode((mean, std)), mean)
     with pytest.raises(ValueError, match="theta0: expected shape"):
         factory(p.task.k + 1, p.task.m)
+    with pytest.raises(ValueError, match="theta0: expected shape"):
+        pgsd_brax.linear_apg_networks(p.theta0)(p.task.k, p.task.m + 1)
 
 
 def test_eval_env_noise_is_the_learners(linear_problem, keys):
     # The evaluation env reproduces evaluate_steps' per-step costs for a theta other than theta0.
     p = linear_problem
     theta = np.asarray(p.theta0) + 0.05
-    env = brax_trainers.eval_env(p, EPISODE)
+    env = pgsd_brax.eval_env(p, EPISODE)
 
     def costs(key):
         def body(state, _):
@@ -143,10 +172,16 @@ def test_eval_env_noise_is_the_learners(linear_problem, keys):
 
 def test_bad_arguments(linear_problem, keys):
     with pytest.raises(ValueError, match="policy: expected one of"):
-        brax_trainers.run_ppo(linear_problem, 0, 10, eval_keys=keys, policy="cnn")
+        pgsd_brax.run_ppo(linear_problem, 0, 10, eval_keys=keys, policy="cnn")
     with pytest.raises(ValueError, match="eval_keys: expected PRNG keys"):
-        brax_trainers.run_ars(linear_problem, 0, 10, eval_keys=np.zeros(3))
+        pgsd_brax.run_ars(linear_problem, 0, 10, eval_keys=np.zeros(3))
     with pytest.raises(ValueError, match="num_evals: expected at least 2"):
-        brax_trainers.run_ars(linear_problem, 0, 10, eval_keys=keys, num_evals=1)
+        pgsd_brax.run_ars(linear_problem, 0, 10, eval_keys=keys, num_evals=1)
+    with pytest.raises(ValueError, match="num_timesteps: expected a positive step count"):
+        pgsd_brax.run_apg(linear_problem, 0, 0, eval_keys=keys)
+    with pytest.raises(ValueError, match="horizon: expected a positive integer"):
+        pgsd_brax.run_apg(linear_problem, 0, 10, eval_keys=keys, horizon=0)
+    with pytest.raises(ValueError, match="problem: expected a pgsd_jax.Problem"):
+        pgsd_brax.run_apg("linear", 0, 10, eval_keys=keys)
     with pytest.raises(ValueError, match="init_std"):
-        brax_trainers.linear_ppo_networks(linear_problem.theta0, init_std=0.0)
+        pgsd_brax.linear_ppo_networks(linear_problem.theta0, init_std=0.0)

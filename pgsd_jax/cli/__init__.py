@@ -9,6 +9,7 @@ prints or picks a matplotlib backend (Agg, unless ``MPLBACKEND`` names one).
     pgsd sweep SWEEP.toml ...      grids of cells into a resumable store      (cli/sweep.py)
     pgsd table DIR, pgsd plot DIR  a store's summary table and curves         (cli/table.py,
     plot.py)
+    pgsd peers [CONFIG] ...        the learners against brax's trainers       (cli/peers.py)
 
 Bad input is reported as ``pgsd: error: <field>: expected ..., got ...`` with exit status 2
 before anything is compiled.
@@ -22,12 +23,12 @@ import sys
 
 import matplotlib
 
-from pgsd_jax.cli import compare, plot, run, suggest_s, sweep, table, tune
+from pgsd_jax.cli import compare, peers, plot, run, suggest_s, sweep, table, tune
 from pgsd_jax.cli.common import resolve_config
 from pgsd_jax.experiments import runtime, tasks
 from pgsd_jax.experiments.sweeps import spec
 
-COMMANDS = (run, tune, compare, suggest_s, sweep, table, plot)
+COMMANDS = (run, tune, compare, suggest_s, sweep, table, plot, peers)
 KEPT = "nothing partial was written (result files are written whole, at the end)"
 """What an interrupted command leaves, unless its parser sets ``kept_when_interrupted``."""
 

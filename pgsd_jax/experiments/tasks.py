@@ -8,7 +8,7 @@ from __future__ import annotations
 import functools
 
 from pgsd_jax import envs
-from pgsd_jax.interop import brax_env as brax_lib
+from pgsd_jax.interop import brax as brax_lib
 from pgsd_jax.interop.native import QPOS_QVEL
 
 
@@ -41,17 +41,17 @@ def default_problem(task: str):
 
 
 def brax_env(task: str = "arm", observation: str = "features"):
-    """A brax Env of ``task`` under its default config (see :mod:`pgsd_jax.interop.brax_env`)."""
+    """A brax Env of ``task`` under its default config (see :mod:`pgsd_jax.interop.brax.env`)."""
     return brax_lib.make_env(default_problem(task), observation)
 
 
 def register_brax() -> list[str]:
     """Register every task of ``envs.names()`` with brax as ``"pgsd-<task>"`` (each built on
     first use); returns the names. Afterwards ``brax.envs.get_environment("pgsd-arm")`` works."""
-    brax_envs, _ = brax_lib.brax_modules()
+    registry, _ = brax_lib.brax_envs()
     names = []
     for name in envs.names():
-        brax_envs.register_environment(f"pgsd-{name}", functools.partial(brax_env, name))
+        registry.register_environment(f"pgsd-{name}", functools.partial(brax_env, name))
         names.append(f"pgsd-{name}")
     return names
 

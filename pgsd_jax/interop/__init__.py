@@ -1,6 +1,7 @@
 """PGSD outside the jitted learner: logged traces (``trace_api``), an ask/tell loop for your own
 system (``asktell``), native MuJoCo C (``native``), Gymnasium (``gym_adapter``) and brax
-(``brax_env``, ``apg``; brax and Gymnasium are the optional ``[peers]`` extra, imported on use).
+(``brax``: its Env, networks and trainers; brax and Gymnasium are the optional ``[peers]`` extra,
+imported on use).
 """
 
 from pgsd_jax.interop.asktell import AskTell

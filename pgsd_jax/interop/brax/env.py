@@ -1,4 +1,4 @@
-"""The tasks as brax environments (``brax.envs.Env``), and a linear policy for brax's trainers.
+"""The tasks as brax environments (``brax.envs.Env``), and the evaluation env of the trainers.
 
 For a task's Problem (dynamics, reference, features, cost, noise), one environment step is
 
@@ -11,45 +11,32 @@ comparable with its curves. ``done`` is always 0: the tasks have no terminal sta
 EpisodeWrapper ends episodes). ``pipeline_state`` holds x, t and the last action, so brax's
 AutoResetWrapper restarts all three; the noise key lives in ``info`` and keeps running.
 
-:func:`pgsd_jax.experiments.tasks.register_brax` registers every task of ``envs.names()`` with
-brax as ``"pgsd-<task>"``, after which ``brax.envs.get_environment("pgsd-arm")`` works (brax is an
-optional dependency, so nothing registers at import; ``pgsd_jax.brax_env.register_all`` is the
-deprecated name of the same call). Call it once before looking a task up by name.
+The evaluation env (:func:`eval_env`) is the same env with the learner's evaluation noise: at
+reset it draws the start from key_init and the whole noise sequence w (steps, m) from key_noise,
+(key_init, key_noise) = split(key), as ``learning.evaluation.evaluate_steps`` does, and applies
+w[t] at step t. With :func:`wrap_fn` replacing the reset keys of brax's Evaluator by fixed
+evaluation keys, ``-eval/episode_reward / steps`` is the learner's ``evaluate`` cost.
 
-With ``observation="features"`` a linear policy ``a = theta^T obs`` is exactly the PGSD policy;
-:func:`linear_apg_networks` gives brax's APG trainer that policy class, starting from theta0
-(:mod:`pgsd_jax.interop.brax_trainers` does the same for brax's PPO and ARS).
+:func:`pgsd_jax.experiments.tasks.register_brax` registers every task of ``envs.names()`` with
+brax as ``"pgsd-<task>"`` (brax is optional, so nothing registers at import).
 """
 
 from __future__ import annotations
 
-import contextlib
 import functools
-import io
 
 import jax
 import jax.numpy as jnp
-import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from pgsd_jax.core.problem import Problem
+from pgsd_jax.core.rollout import sample_noise
+from pgsd_jax.interop.brax.compat import brax_envs, brax_training
 
 OBSERVATIONS = ("features", "state")
 
 
-@functools.cache
-def brax_modules():
-    """(brax.envs, brax.envs.base). brax imports MJX, which prints "Failed to import warp";
-    swallow it as pgsd_jax.envs._mjx does."""
-    with contextlib.redirect_stdout(io.StringIO()):
-        # deferred import: brax is an optional dependency (the [peers] extra)
-        import brax.envs as brax_envs
-        from brax.envs import base
-    return brax_envs, base
-
-
 def _env_class():
-    _, base = brax_modules()
+    _, base = brax_envs()
 
     class TaskEnv(base.Env):
         """A task's Problem as a brax Env; observation: "features" (phi, k) or "state" (s, n)."""
@@ -137,70 +124,58 @@ def env_class():
 
 
 def make_env(problem: Problem, observation: str = "features"):
-    """A brax Env of a built ``problem`` (:func:`pgsd_jax.experiments.tasks.brax_env` builds
-    one from a task name)."""
+    """A brax Env of a built ``problem``: observations (k,) phi or (n,) s, actions (m,)
+    (:func:`pgsd_jax.experiments.tasks.brax_env` builds one from a task name)."""
     return env_class()(problem=problem, observation=observation)
 
 
-class _Deterministic:
-    """The action distribution of a deterministic policy: the action is the network output
-    (exploration, if any, is the environment's own noise). What APG's inference calls."""
+@functools.cache
+def _eval_env_class():
+    TaskEnv = env_class()
 
-    param_size = None
+    class EvalEnv(TaskEnv):
+        """TaskEnv whose noise is the learner's evaluation noise: w (steps, m) drawn at reset
+        from the noise key as ``rollout.sample_noise`` draws it, w[t] applied at step t."""
 
-    def sample(self, logits, key):
-        return logits
+        def __init__(self, problem: Problem, steps: int):
+            super().__init__(problem=problem)
+            self.steps = int(steps)
 
-    def mode(self, logits):
-        return logits
+        def _noise_info(self, k_noise):
+            return {"w": sample_noise(self.problem, k_noise, self.steps)[0]}
 
+        def _noise(self, state, dtype):
+            t = jnp.minimum(state.pipeline_state["t"], self.steps - 1)
+            return state.info["w"][t].astype(dtype), state.info
 
-def linear_apg_networks(theta0):
-    """A network_factory for ``brax.training.agents.apg.train``: the policy a = theta^T obs,
-    theta (k, m) starting at theta0 (no hidden layer, no tanh squashing)."""
-    with contextlib.redirect_stdout(io.StringIO()):
-        # deferred import: brax is an optional dependency (the [peers] extra)
-        from brax.training import networks
-        from brax.training.agents.apg import networks as apg_networks
-
-    theta0 = jnp.asarray(theta0)
-
-    def factory(observation_size, action_size, preprocess_observations_fn=None):
-        if (observation_size, action_size) != theta0.shape:
-            raise ValueError(
-                f"theta0: expected shape ({observation_size}, {action_size}) "
-                f"(observations, actions), got {tuple(theta0.shape)}"
-            )
-        policy = networks.FeedForwardNetwork(
-            init=lambda key: {"theta": theta0},
-            apply=lambda normalizer_params, params, obs: obs @ params["theta"],
-        )
-        return apg_networks.APGNetworks(
-            policy_network=policy, parametric_action_distribution=_Deterministic()
-        )
-
-    return factory
+    return EvalEnv
 
 
-def _device_put_replicated(x, devices):
-    """jax.device_put_replicated as the JAX pmap migration guide replaces it: stack one copy per
-    device along a new leading axis, sharded over the devices."""
-    sharding = NamedSharding(Mesh(np.array(devices), ("i",)), PartitionSpec("i"))
-    return jax.tree.map(
-        lambda a: jax.device_put(jnp.stack([jnp.asarray(a)] * len(devices)), sharding), x
-    )
+def eval_env(problem: Problem, steps: int):
+    """The evaluation Env: the task's brax Env with the learner's evaluation noise (module
+    docstring), for passes of ``steps`` steps."""
+    return _eval_env_class()(problem, steps)
 
 
-@contextlib.contextmanager
-def brax_jax_compat():
-    """Run brax 0.14.2's trainers on jax 0.10: they call ``jax.device_put_replicated``, which
-    jax 0.10 removed ("AttributeError: jax.device_put_replicated is deprecated; use
-    jax.device_put instead"). Supplies the replacement while the block runs, then removes it."""
-    added = "device_put_replicated" not in vars(jax)
-    if added:
-        jax.device_put_replicated = _device_put_replicated
-    try:
-        yield
-    finally:
-        if added:
-            del jax.device_put_replicated
+def wrap_fn(eval_keys):
+    """A ``wrap_env_fn`` for brax's trainers: brax's training wrappers for every env, and for
+    the evaluation env (:func:`eval_env`) a wrapper whose reset ignores the Evaluator's keys and
+    uses ``eval_keys`` (E, 2) (num_eval_envs must be E)."""
+    b = brax_training()
+    keys = jnp.asarray(eval_keys)
+    EvalEnv = _eval_env_class()
+
+    class FixedResetKeys(b.Wrapper):
+        def reset(self, rng):
+            if rng.shape[0] != keys.shape[0]:
+                raise ValueError(
+                    f"num_eval_envs: expected {keys.shape[0]} (one per evaluation key), "
+                    f"got {rng.shape[0]}"
+                )
+            return self.env.reset(keys)
+
+    def wrap(env, episode_length=1000, action_repeat=1, randomization_fn=None):
+        wrapped = b.wrap(env, episode_length, action_repeat, randomization_fn)
+        return FixedResetKeys(wrapped) if isinstance(env, EvalEnv) else wrapped
+
+    return wrap
