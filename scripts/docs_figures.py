@@ -73,9 +73,12 @@ JOBS = {
         ],
         {"native_vs_mjx_car/curves.png": "native_vs_mjx_car.png"},
     ),
-    "apg_vs_pgsd": (
-        PY + ["scripts/apg_vs_pgsd.py", "--out", f"{OUT}/apg_vs_pgsd"],
-        {"apg_vs_pgsd/apg_vs_pgsd.png": "apg_vs_pgsd.png"},
+    "apg_vs_pgsd": (  # PGSD at the config's step size, APG tuned by the same procedure
+        PGSD
+        + ["peers", "configs/arm.toml", "--methods", "pgsd,apg", "--fixed", "pgsd"]
+        + ["--budget", "apg=10240", "--seeds", "20", "--method-seeds", "apg=2"]
+        + ["--out", f"{OUT}/apg_vs_pgsd"],
+        {"apg_vs_pgsd/peers.png": "apg_vs_pgsd.png"},
     ),
     "mjcf_reacher": (
         PGSD
