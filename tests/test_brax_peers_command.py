@@ -152,6 +152,9 @@ def test_bad_input_is_an_error_before_anything_compiles(cfg_path, capsys):
         (["--methods", "ars", "--tune-frac", "0"], "tune_frac: expected a fraction in (0, 1]"),
         (["--methods", "ars", "--factors", "0"], "factors: expected at least 2 distinct"),
         (["--methods", "ars", "--alpha0", "ars=-1"], "alpha0.ars: expected a positive step"),
+        (["--methods", "ars", "--option", "ars.nope=1"], "ars: unknown setting(s) ['nope']"),
+        (["--methods", "ars", "--grid", "ars.step_size=1,2"], "(the step size 'step_size' is"),
+        (["--methods", "pgsd", "--grid", "pgsd.nope=1,2"], "unknown option(s) ['nope']"),
     ):
         assert cli.main(base + extra) == 2, extra
         assert message in capsys.readouterr().err, extra

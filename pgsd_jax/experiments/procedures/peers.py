@@ -151,6 +151,15 @@ def check(cfg, s: Settings) -> None:
     for name in s.options:
         if name not in BRAX:
             raise ValueError(f"option: {name} is a learner; set its options with --set")
+    for name in s.methods:
+        grid = s.grids.get(name, {})
+        for option, values in grid.items():
+            if not isinstance(values, list | tuple) or not values:
+                raise ValueError(f"grid.{name}.{option}: expected a list of values, got {values!r}")
+        if name in BRAX:  # brax's names are checked against its trainers (imports brax)
+            peers_brax.check_options(name, {**s.options.get(name, {}), **grid})
+        else:  # the estimator's own check of its options
+            estimators.make(name, **(cfg.method[name].options | {k: v[0] for k, v in grid.items()}))
     for field in ("eval_keys", "checkpoints"):
         _positive_int(field, getattr(s, field))
     if _positive_int("num_evals", s.num_evals) < 2:

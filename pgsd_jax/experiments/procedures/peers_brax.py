@@ -14,6 +14,7 @@ and :func:`tune.scores` also counts it unstable when mean(c) > c[0] (worse than 
 
 from __future__ import annotations
 
+import inspect
 from typing import NamedTuple
 
 import numpy as np
@@ -55,6 +56,32 @@ BRAX = {
 """The brax methods by name. The defaults reproduce docs/peers.md's grids with factors -2, 0, 2
 (ARS 0.03, 0.12, 0.48; PPO 3e-4, 1.2e-3, 4.8e-3) and its budgets."""
 TRAINERS = {"ars": pgsd_brax.run_ars, "ppo": pgsd_brax.run_ppo, "apg": pgsd_brax.run_apg}
+
+
+SET_HERE = ("problem", "seed", "num_timesteps", "eval_keys", "episode_length", "num_evals",
+            "progress_fn", "environment", "eval_env", "num_eval_envs", "wrap_env_fn",
+            "network_factory", "policy_updates")  # fmt: skip
+"""Trainer arguments ``pgsd peers`` sets itself (not options)."""
+
+
+def check_options(name: str, options) -> None:
+    """ValueError naming the field unless every name in ``options`` (a grid's or a fixed
+    setting's) is an argument of method ``name``'s trainer: of its ``pgsd_jax.interop.brax``
+    wrapper or of brax's ``train`` it passes them on to (not the step size, which is tuned,
+    nor what :data:`SET_HERE` lists)."""
+    spec = BRAX[name]
+    wrapper = TRAINERS[spec.trainer]
+    brax_train = getattr(pgsd_brax.brax_training(), spec.trainer).train
+    known = set(inspect.signature(wrapper).parameters) | set(
+        inspect.signature(brax_train).parameters
+    )
+    known -= {*SET_HERE, spec.alpha, "kwargs", "apg_kwargs", "ars_kwargs", "ppo_kwargs"}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise ValueError(
+            f"{name}: unknown setting(s) {unknown} (the step size {spec.alpha!r} is tuned); "
+            f"expected some of {sorted(known)}"
+        )
 
 
 def steady_wall(steps, train_s):

@@ -35,6 +35,9 @@ cause any divergence issues". Here that is a grid search:
     cost     cells x seeds x steps simulator steps and the wall time, returned and printed: a
              method that needs a bigger search is more expensive to use
 
+The procedure itself is :func:`search`, for any learner that runs a batch of step sizes;
+:func:`tune` gives it the project's compiled learners, ``pgsd peers`` brax's trainers.
+
 Tuning seeds come from root seed ``cfg.seed + 1000`` (``--seed``), not the experiment's, so the
 final run is not scored on the seeds it was tuned on. All alphas of one option setting share one
 compiled learner: ``optax.inject_hyperparams`` makes the learning rate part of the optimiser
