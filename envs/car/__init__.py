@@ -226,7 +226,6 @@ def actuator_controls(u):
 def make_task(substeps: int) -> Task:
     """The car's Task with ``substeps`` MJX steps per control step (cached: one Task, hence one
     compiled program, per value)."""
-    mjx = _mjx.mjx()
 
     def init(params, key):
         k_p, k_psi = jax.random.split(key)

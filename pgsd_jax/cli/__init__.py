@@ -13,6 +13,7 @@ prints or picks a matplotlib backend (Agg, unless ``MPLBACKEND`` names one).
     pgsd sweep SWEEP.toml ...      grids of cells into a resumable store      (cli/sweep.py)
     pgsd table DIR, pgsd plot DIR  a store's summary table and curves         (cli/table.py,
     plot.py)
+    pgsd peers [CONFIG] ...        the learners against brax's trainers       (cli/peers.py)
 
 Bad input is reported as ``pgsd: error: <field>: expected ..., got ...`` with exit status 2
 before anything is compiled.
@@ -29,6 +30,7 @@ import matplotlib
 from pgsd_jax.cli import (
     compare,
     native_vs_mjx,
+    peers,
     plot,
     run,
     s_robustness,
@@ -52,6 +54,7 @@ COMMANDS = (
     s_robustness,
     varied_systems,
     native_vs_mjx,
+    peers,
     sweep,
     table,
     plot,
