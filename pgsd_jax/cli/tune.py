@@ -103,9 +103,9 @@ def run(args) -> int:
         raise ValueError(
             f"--factors: expected integers like -2,-1,0,1,2, got {args.factors!r}"
         ) from None
-    tune.check_arguments(
-        args.seeds, factors, args.rule, args.margin, args.validate, args.worse_tol
-    )  # before anything compiles
+    tune.check_arguments(  # before anything compiles
+        args.seeds, factors, args.rule, args.margin, args.validate, args.worse_tol, flags=True
+    )
     out = check_out_dir(args.out) if args.out else None
     grid = tune.parse_grid(args.grid)
     estimators.make(name, **(cfg.method[name].options | {k: v[0] for k, v in grid.items()}))

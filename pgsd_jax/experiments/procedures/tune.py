@@ -276,20 +276,31 @@ def pick(tried: dict, rule: str = "octaves", margin: float = 1.0) -> float | Non
     return min(ok, key=lambda j: tried[j][1]) if ok else None
 
 
-def check_arguments(seeds, factors, rule="region", margin=1.0, validate=20, worse_tol=0.0):
-    """The tuning arguments checked (ValueError naming the argument, as its ``pgsd tune`` flag
-    is named), before anything compiles; returns the factors as sorted distinct floats."""
+def check_arguments(
+    seeds, factors, rule="region", margin=1.0, validate=20, worse_tol=0.0, flags: bool = False
+):
+    """The tuning arguments checked (ValueError naming the argument; as its ``pgsd tune`` flag,
+    ``--seeds``, when ``flags``), before anything compiles; returns the factors as sorted
+    distinct floats."""
+
+    def name(arg: str) -> str:
+        return "--" + arg.replace("_", "-") if flags else arg
+
     check_rule(rule, margin)
     if isinstance(validate, bool) or not isinstance(validate, int | np.integer) or validate < 0:
-        raise ValueError(f"validate: expected a number of validation seeds >= 0, got {validate!r}")
+        raise ValueError(
+            f"{name('validate')}: expected a number of validation seeds >= 0, got {validate!r}"
+        )
     if not (np.isfinite(worse_tol) and worse_tol >= 0):
-        raise ValueError(f"worse_tol: expected a fraction >= 0, got {worse_tol}")
+        raise ValueError(f"{name('worse_tol')}: expected a fraction >= 0, got {worse_tol}")
     if isinstance(seeds, bool) or not isinstance(seeds, int | np.integer) or seeds < 1:
-        raise ValueError(f"seeds: expected a positive number of tuning seeds, got {seeds!r}")
+        raise ValueError(
+            f"{name('seeds')}: expected a positive number of tuning seeds, got {seeds!r}"
+        )
     factors = sorted({float(f) for f in factors})
     if len(factors) < 2:
         raise ValueError(
-            f"factors: expected at least 2 distinct exponents (a grid of one step size "
+            f"{name('factors')}: expected at least 2 distinct exponents (a grid of one step size "
             f"cannot bracket anything), got {factors}"
         )
     return factors
