@@ -7,11 +7,13 @@ from __future__ import annotations
 
 import json
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 from conftest import ARM_METHODS, ARM_SEEDS, ARM_STEPS, background, start_arm_cli
 
 from pgsd_jax import files
+from pgsd_jax.plotting import paper
 
 METHODS = ARM_METHODS  # pgsd, exact, reinforce, reinforce_noreset, finite_diff, lqr
 
@@ -47,8 +49,26 @@ def test_pgsd_run_with_the_baselines_writes_figures_and_summary(arm_cli_run):
     # LQR on the model it linearised: far below the initial PD controller (noise floor).
     assert np.all(results["lqr_eval_cost"] < 0.01 * results["pd_eval_cost"])
     assert not results["lqr_diverged"].any()
-    for png in ("fig4.png", "fig5.png"):
+    # Every learner beats the PD start it began from (evaluation pass after learning, mean
+    # over seeds), as LQR does; none diverged.
+    pd = np.mean(results["pd_eval_cost"])
+    for m in METHODS:
+        assert not results[f"{m}_diverged"].any(), m
+        assert np.mean(results[f"{m}_eval_cost"]) < pd, (m, np.mean(results[f"{m}_eval_cost"]), pd)
+    # The figures draw results.npz: each curve is the seed mean of 20-step bin means, computed
+    # here by hand, and the PD line is the evaluation's mean.
+    for png, methods in (("fig4.png", paper.FIG4), ("fig5.png", paper.FIG5)):
         assert (out / png).stat().st_size > 10_000
+        fig = paper.figure(results, methods, "")
+        lines = {ln.get_label().split(" (")[0]: ln for ln in fig.axes[0].get_lines()}
+        for m in methods:
+            by_hand = results[f"{m}_cost"].reshape(seeds, -1, paper.BIN).mean(axis=2).mean(axis=0)
+            np.testing.assert_allclose(lines[m].get_ydata(), by_hand, rtol=1e-6, err_msg=m)
+            np.testing.assert_allclose(
+                lines[m].get_xdata(), (np.arange(steps // paper.BIN) + 0.5) * paper.BIN
+            )
+        assert lines["initial PD"].get_ydata()[0] == pytest.approx(pd)
+        plt.close(fig)
     summary = (out / "summary.md").read_text()
     for m in METHODS:
         assert f"| {m} |" in summary

@@ -17,15 +17,15 @@ from pgsd_jax import files
 from pgsd_jax.plotting import curves as plot
 
 FIG4 = ("pgsd", "reinforce", "reinforce_noreset", "finite_diff")
-
-
+"""The methods of the paper's Fig. 4 (PGSD against the model-free estimators)."""
 FIG5 = ("pgsd", "exact", "lqr")
-
-
+"""The methods of Fig. 5 (PGSD against the exact gradient and LQR)."""
 BIN = 20
 
 
-def _figure(out: Path, results, methods, name: str, title: str):
+def figure(results: dict, methods, title: str):
+    """The figure of ``methods`` (those of them in ``results``): one curve per method, mean
+    cost per BIN-step bin with its band, the PD start dashed; None with fewer than two."""
     present = [m for m in methods if f"{m}_cost" in results]
     if len(present) < 2:
         return None
@@ -33,29 +33,22 @@ def _figure(out: Path, results, methods, name: str, title: str):
     plot.plot_curves(ax, results, present, BIN)
     ax.set_title(title)
     fig.tight_layout()
-    fig.savefig(out / name, dpi=120)
-    plt.close(fig)
-    return out / name
+    return fig
 
 
 def figures(out: str | Path, seeds: int) -> list[Path]:
     """Write fig4.png and fig5.png (where their methods ran) from out/results.npz."""
     out = Path(out)
     results = files.load_npz(out / "results.npz")
-    made = [
-        _figure(
-            out,
-            results,
-            FIG4,
-            "fig4.png",
-            f"PGSD vs model-free estimators: average cost, 95% CI over {seeds} seeds",
-        ),
-        _figure(
-            out,
-            results,
-            FIG5,
-            "fig5.png",
-            f"PGSD vs model-based methods: average cost, 95% CI over {seeds} seeds",
-        ),
-    ]
-    return [p for p in made if p is not None]
+    band = f"average cost, 95% bootstrap band over {seeds} seeds"
+    made = []
+    for methods, name, title in (
+        (FIG4, "fig4.png", f"PGSD vs model-free estimators: {band}"),
+        (FIG5, "fig5.png", f"PGSD vs model-based methods: {band}"),
+    ):
+        fig = figure(results, methods, title)
+        if fig is not None:
+            fig.savefig(out / name, dpi=120)
+            plt.close(fig)
+            made.append(out / name)
+    return made
