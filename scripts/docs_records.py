@@ -21,9 +21,10 @@ import sys
 import time
 from pathlib import Path
 
+import pgsd_jax.envs.car as car
 from pgsd_jax import files
 from pgsd_jax.envs.quadruped import report as quadruped_report
-from pgsd_jax.experiments import records
+from pgsd_jax.experiments import config, records
 from pgsd_jax.experiments.procedures import tune
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -74,6 +75,40 @@ def quadruped_record(folder):
     return make
 
 
+def car_record(folder):
+    """The car run's numbers: the run summary, the mean cost over the first lap, 10-20 s,
+    20-30 s, the last lap and the whole run, and when each method's 1 s mean cost stays below
+    the initial PD controller's."""
+
+    def make():
+        out = ROOT / OUT / folder
+        meta = json.loads((out / "meta.json").read_text())
+        env = config.from_dict(meta["config"]).env
+        steps, lap, hz = meta["config"]["steps"], env.period, round(1 / env.control_dt)
+        spans = {
+            "first_lap": (0, lap),
+            "s10_20": (10 * hz, 20 * hz),
+            "s20_30": (20 * hz, 30 * hz),
+            "last_lap": (steps - lap, steps),
+            "whole": (0, steps),
+        }
+        summary = records.run_summary(out)
+        below = records.time_below(out, summary["pd"][0], hz)
+        return {
+            **summary,
+            "lap_steps": lap,
+            "lap_s": lap * env.control_dt,
+            "track_length_m": car.make_track(env).length,
+            "points": len(env.points),
+            "hz": hz,
+            "windows": records.windows(out, spans),
+            "below_pd_s": {m: {"s": [None if x is None else x / hz for x in v["steps"]],
+                               "never": v["never"]} for m, v in below.items()},
+        }  # fmt: skip
+
+    return make
+
+
 def band_record(folder):
     def make():
         band = json.loads((ROOT / OUT / folder / "band.json").read_text())
@@ -120,6 +155,21 @@ JOBS = {
     "tune_arm_exact": {**tune_job("configs/arm.toml", "exact", "tune_arm_exact"), "slow": False},
     "arm_step_sizes": step_sizes_job(
         "arm_step_sizes", ["tune_arm_pgsd", "tune_arm_exact"], "arm_step_sizes.png"
+    ),
+    "car": {
+        "command": PGSD + ["run", "configs/car.toml", "--out", f"{OUT}/car"],
+        "figures": {f"car/fig{i}.png": f"car_fig{i}.png" for i in (7, 8, 9)},
+        "records": {"car_run": car_record("car")},
+        "slow": True,
+    },
+    "tune_car_pgsd": tune_job(
+        "configs/car.toml", "pgsd", "tune_car_pgsd", ("--set", "env.backend=native")
+    ),
+    "tune_car_exact": tune_job(
+        "configs/car.toml", "exact", "tune_car_exact", ("--set", "env.backend=native")
+    ),
+    "car_step_sizes": step_sizes_job(
+        "car_step_sizes", ["tune_car_pgsd", "tune_car_exact"], "car_step_sizes.png"
     ),
     "quadruped": {
         "command": PGSD + ["run", "configs/quadruped.toml", "--out", f"{OUT}/quadruped"],

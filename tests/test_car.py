@@ -291,16 +291,22 @@ def test_the_exact_gradient_through_the_contacts_is_finite_and_the_cost_derivati
     )
     g = policy_gradient(window.phi, adjoint_control_gradients(jac1, g_s, g_u))
     assert np.all(np.isfinite(g)) and np.abs(g).max() > 0
-    d = jnp.asarray(np.random.default_rng(3).normal(size=theta.shape)) * problem.mask
-    d = d / jnp.linalg.norm(d)
 
     def J(theta):  # the first window's cost, rerun from the same start with the same noise
         return float(jnp.sum(trace_costs(problem, first(run(theta)[0]))))
 
-    h = 1e-2
-    fd = (J(theta + h * d) - J(theta - h * d)) / (2 * h)
-    ad = H * jnp.sum(g * d)
-    np.testing.assert_allclose(ad, fd, rtol=0.05)
+    # Three random directions (as tests/test_exact.py checks every entry in float64). float64
+    # is out of reach here: the car's float64 rollout alone took 625 s to compile on this
+    # machine (loaded), against the suite's 4 minutes; so the central differences run in
+    # float32 at two step sizes, which must agree with each other before they judge the
+    # gradient (their error, rounding over h plus h^2 truncation, then is below the tolerance).
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        d = jnp.asarray(rng.normal(size=theta.shape)) * problem.mask
+        d = d / jnp.linalg.norm(d)
+        fd = [(J(theta + h * d) - J(theta - h * d)) / (2 * h) for h in (2e-2, 1e-2)]
+        np.testing.assert_allclose(fd[0], fd[1], rtol=0.02)
+        np.testing.assert_allclose(H * jnp.sum(g * d), fd[1], rtol=0.03)
 
 
 @pytest.mark.slow

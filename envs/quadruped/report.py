@@ -150,7 +150,11 @@ def values(results: dict, gradients: dict | None = None) -> dict:
     their [mean, lo, hi] (NaN left out), how many seeds reached each event, the success rate of
     the first WINDOW trials and over all trials, the outcome counts; with ``gradients`` (the
     arrays of gradients.npz) the exact-gradient survey's counts."""
-    out = {"paper": PAPER, "methods": {}}
+    out = {
+        "paper": PAPER,
+        "definitions": {"window": WINDOW, "converged_of": CONVERGED_OF, "attempts": ATTEMPTS},
+        "methods": {},
+    }
     for name in methods_in(results):
         outcome = kept_outcomes(results, name)
         entry = {"seeds": int(len(outcome)), "trials": int(outcome.shape[1]) if outcome.size else 0}

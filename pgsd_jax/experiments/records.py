@@ -153,3 +153,32 @@ def run_summary(out: str | Path, last: int | None = None) -> dict:
             entry["ratio_to_pd"] = float(np.nanmean(final) / np.mean(results["pd_eval_cost"]))
         values["methods"][name] = entry
     return plain(values)
+
+
+def windows(out: str | Path, spans: dict[str, tuple[int, int]]) -> dict:
+    """Per method of a finished run in ``out``, per named span [start, stop) of steps: the
+    [mean, lo, hi] over seeds of each seed's mean one-step cost in it (diverged seeds left
+    out)."""
+    out = Path(out)
+    results = files.load_npz(out / "results.npz")
+    meta = json.loads((out / "meta.json").read_text())
+    values = {}
+    for name in meta["config"]["methods"]:
+        cost, _ = stats.masked_cost(results, name)
+        values[name] = {k: ci(cost[:, a:b].mean(axis=1)) for k, (a, b) in spans.items()}
+    return plain(values)
+
+
+def time_below(out: str | Path, level: float, bin: int) -> dict:
+    """Per method of a finished run in ``out``: [mean, lo, hi] over the seeds that get there of
+    the step after which the seed's ``bin``-step mean cost stays below ``level``
+    (:func:`pgsd_jax.stats.time_to_target`), and how many seeds never do."""
+    out = Path(out)
+    results = files.load_npz(out / "results.npz")
+    meta = json.loads((out / "meta.json").read_text())
+    values = {}
+    for name in meta["config"]["methods"]:
+        cost, diverged = stats.masked_cost(results, name)
+        steps = stats.time_to_target(cost, level, bin)
+        values[name] = {"steps": ci(steps), "never": int(np.sum(np.isnan(steps) & ~diverged))}
+    return plain(values)
