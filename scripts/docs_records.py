@@ -23,6 +23,7 @@ from pathlib import Path
 
 import pgsd_jax.envs.car as car
 from pgsd_jax import files
+from pgsd_jax.analysis import gradient_error
 from pgsd_jax.envs.quadruped import report as quadruped_report
 from pgsd_jax.experiments import config, records
 from pgsd_jax.experiments.procedures import tune
@@ -109,6 +110,22 @@ def car_record(folder):
     return make
 
 
+def compare_record(folder):
+    return lambda: gradient_error.values(files.load_npz(ROOT / OUT / folder / "compare.npz"))
+
+
+def json_record(path, drop=("provenance",)):
+    """A command's own JSON output (its provenance gives the record's command)."""
+
+    def make():
+        data = json.loads((ROOT / OUT / path).read_text())
+        ran = (data.get("provenance") or {}).get("command")
+        data = {k: v for k, v in data.items() if k not in drop}
+        return {**data, **({"_command": ran} if ran else {})}
+
+    return make
+
+
 def band_record(folder):
     def make():
         band = json.loads((ROOT / OUT / folder / "band.json").read_text())
@@ -156,6 +173,32 @@ JOBS = {
     "arm_step_sizes": step_sizes_job(
         "arm_step_sizes", ["tune_arm_pgsd", "tune_arm_exact"], "arm_step_sizes.png"
     ),
+    "arm_compare": {
+        "command": PGSD + ["compare", "--out", f"{OUT}/arm_compare"],
+        "figures": {
+            "arm_compare/cosine.png": "arm_compare_cosine.png",
+            "arm_compare/jacobians.png": "arm_jacobians.png",
+        },
+        "records": {"arm_compare": compare_record("arm_compare")},
+        "slow": True,
+    },
+    "arm_theorem1": {
+        "command": PGSD + ["theorem1", "--compare", f"{OUT}/arm_compare"],
+        "figures": {"arm_compare/theorem1.png": "arm_theorem1.png"},
+        "records": {"arm_theorem1": json_record("arm_compare/theorem1.json")},
+        "needs": ["arm_compare"],
+        "slow": True,
+    },
+    "arm_s_robustness": {
+        "command": PGSD + ["s-robustness", "--out", f"{OUT}/arm_s_robustness"],
+        "figures": {"arm_s_robustness/s_robustness.png": "arm_s_robustness.png"},
+        "records": {"arm_s_robustness": json_record("arm_s_robustness/s_robustness.json")},
+        "slow": True,
+    },
+    "arm_suggest_s": {
+        "command": PGSD + ["suggest-s", "--windows", "5", "--out", f"{OUT}/arm_suggest_s"],
+        "records": {"arm_suggest_s": json_record("arm_suggest_s/suggest_s.json")},
+    },
     "car": {
         "command": PGSD + ["run", "configs/car.toml", "--out", f"{OUT}/car"],
         "figures": {f"car/fig{i}.png": f"car_fig{i}.png" for i in (7, 8, 9)},

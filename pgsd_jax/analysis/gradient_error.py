@@ -480,3 +480,39 @@ def poor_lines(r: dict, level: float = 0.9) -> list[str]:
     else:
         out.append(f"- Negative descent margins in {100 * np.mean(neg):.1f}% of windows.")
     return out
+
+
+def values(r: dict) -> dict:
+    """The headline numbers of compare.npz as data (what a page quotes; compare.md has them all):
+    kappa(D) over the cost rows and all rows; epsilon (cost rows) per window, its median and
+    largest; per estimator and per stage, cos(g, exact) and the relative error as [mean, lo, hi]
+    over seeds of each seed's median (:func:`report`'s numbers), and the same for PGSD against
+    the gradients of the D-scaled costs Q/D and D Q; the sign agreement of S with each row's
+    dominant entry per row (fraction of Jacobians) and the fraction of windows where PGSD
+    points uphill for some pair."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        eps = np.asarray(r["eps_window"], float)
+        out = {
+            "kappa_cost": float(r["kappa_cost"]),
+            "kappa": float(r["kappa"]),
+            "eps_cost_median": float(np.nanmedian(eps)),
+            "eps_cost_max": float(np.nanmax(eps)),
+            "agree": [float(a) for a in np.nanmean(np.asarray(r["agree"]), axis=(0, 1, 2))],
+            "uphill_windows": float(np.nanmean(np.any(np.asarray(r["margin"]) < 0, axis=-1))),
+            "stages": {},
+        }
+        keys = [(str(n), f"cos_{n}", f"relerr_{n}") for n in r["names"]]
+        keys += [("pgsd_vs_q_over_d", "cos_pgsd_tilde", "relerr_pgsd_tilde")]
+        keys += [("pgsd_vs_d_q", "cos_pgsd_paper", None)]
+        for s, _, _ in STAGES:
+            idx = np.asarray(r[f"captures_{s}"])
+            out["stages"][s] = {
+                name: {
+                    "cos": list(_per_seed_median(r[c], idx)),
+                    **({"relerr": list(_per_seed_median(r[e], idx))} if e else {}),
+                }
+                for name, c, e in keys
+                if c in r
+            }
+    return out

@@ -21,6 +21,7 @@ import numpy as np
 
 from pgsd_jax import files
 from pgsd_jax.cli.common import add_config_arguments, check_out_dir, err, resolve_config
+from pgsd_jax.experiments import provenance
 from pgsd_jax.experiments.procedures.suggest_s import suggest
 
 
@@ -182,6 +183,7 @@ def run(args) -> int:
                     "task": cfg.task,
                     "config": str(path),
                     "H": problem.H,
+                    "provenance": provenance.stamp(config=cfg.to_dict()),
                 }
             ),
         )
