@@ -199,6 +199,11 @@ JOBS = {
         "command": PGSD + ["suggest-s", "--windows", "5", "--out", f"{OUT}/arm_suggest_s"],
         "records": {"arm_suggest_s": json_record("arm_suggest_s/suggest_s.json")},
     },
+    "test_suite": {
+        "command": PY + ["scripts/time_suite.py", "--out", f"{OUT}/test_suite"],
+        "records": {"test_suite": json_record("test_suite/suite.json")},
+        "slow": True,
+    },
     "car": {
         "command": PGSD + ["run", "configs/car.toml", "--out", f"{OUT}/car"],
         "figures": {f"car/fig{i}.png": f"car_fig{i}.png" for i in (7, 8, 9)},
