@@ -27,6 +27,7 @@ from pgsd_jax.analysis import gradient_error
 from pgsd_jax.envs.quadruped import report as quadruped_report
 from pgsd_jax.experiments import config, records
 from pgsd_jax.experiments.procedures import tune
+from pgsd_jax.experiments.sweeps import table, versus
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = Path("runs/docs")
@@ -126,6 +127,20 @@ def json_record(path, drop=("provenance",)):
     return make
 
 
+def sweep_record(folder, x=None):
+    """A sweep store's table (pgsd table's rows) and, with ``x``, the versus data of pgsd plot
+    --x (final cost and steps to target against that key, crossings with the reference)."""
+
+    def make():
+        root = ROOT / OUT / folder
+        values = {"rows": table.table_rows(root)}
+        if x is not None:
+            values["versus"] = versus.versus(root, x)
+        return values
+
+    return make
+
+
 def band_record(folder):
     def make():
         band = json.loads((ROOT / OUT / folder / "band.json").read_text())
@@ -198,6 +213,20 @@ JOBS = {
     "arm_suggest_s": {
         "command": PGSD + ["suggest-s", "--windows", "5", "--out", f"{OUT}/arm_suggest_s"],
         "records": {"arm_suggest_s": json_record("arm_suggest_s/suggest_s.json")},
+    },
+    "model_error_arm": {
+        "command": PGSD
+        + ["sweep", "configs/sweeps/model_error_arm.toml", "--quiet", "--out"]
+        + [f"{OUT}/model_error_arm"],
+        "records": {"model_error_arm": sweep_record("model_error_arm", "scale.body_mass")},
+        "slow": True,
+    },
+    "model_error_car": {
+        "command": PGSD
+        + ["sweep", "configs/sweeps/model_error_car.toml", "--quiet", "--out"]
+        + [f"{OUT}/model_error_car"],
+        "records": {"model_error_car": sweep_record("model_error_car", "scale.geom_friction")},
+        "slow": True,
     },
     "test_suite": {
         "command": PY + ["scripts/time_suite.py", "--out", f"{OUT}/test_suite"],
