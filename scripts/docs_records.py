@@ -141,6 +141,25 @@ def sweep_record(folder, x=None):
     return make
 
 
+def tuned(*pairs):
+    """``--set method.M.alpha=A`` for each (method, tune folder): the step its tune chose
+    (read when the job runs, after the tune jobs it needs)."""
+
+    def flags():
+        out = []
+        for method, folder in pairs:
+            alpha = json.loads((ROOT / OUT / folder / "tune.json").read_text())["alpha"]
+            out += ["--set", f"method.{method}.alpha={alpha!r}"]
+        return out
+
+    return flags
+
+
+def runs_record(**folders):
+    """run_summary of several runs, by label (the policies page's linear against residual)."""
+    return lambda: {label: records.run_summary(ROOT / OUT / f) for label, f in folders.items()}
+
+
 def band_record(folder):
     def make():
         band = json.loads((ROOT / OUT / folder / "band.json").read_text())
@@ -149,10 +168,16 @@ def band_record(folder):
     return make
 
 
-def tune_job(config, method, folder, extra=()):
+RESIDUAL = ("--set", "policy.kind=residual_mlp")
+
+
+def tune_job(config, method, folder, extra=(), write=True):
+    """``pgsd tune`` into runs/docs/FOLDER (``--write``: the choice into the config, as the
+    config's own step sizes are made; not for a variant such as another policy)."""
+    flags = ["--write"] if write else []
     return {
         "command": PGSD
-        + ["tune", config, "--method", method, *extra, "--write", "--out", f"{OUT}/{folder}"],
+        + ["tune", config, "--method", method, *extra, *flags, "--out", f"{OUT}/{folder}"],
         "records": {folder: tune_record(folder)},
         "slow": True,
     }
@@ -213,6 +238,22 @@ JOBS = {
     "arm_suggest_s": {
         "command": PGSD + ["suggest-s", "--windows", "5", "--out", f"{OUT}/arm_suggest_s"],
         "records": {"arm_suggest_s": json_record("arm_suggest_s/suggest_s.json")},
+    },
+    "tune_arm_residual_pgsd": tune_job(
+        "configs/arm.toml", "pgsd", "tune_arm_residual_pgsd", RESIDUAL, write=False
+    ),
+    "tune_arm_residual_exact": tune_job(
+        "configs/arm.toml", "exact", "tune_arm_residual_exact", RESIDUAL, write=False
+    ),
+    "policy_arm": {
+        "command": PGSD
+        + ["run", "configs/arm.toml", "--methods", "pgsd,exact", *RESIDUAL, "--quiet"]
+        + ["--out", f"{OUT}/policy_arm_residual"],
+        "extra": tuned(("pgsd", "tune_arm_residual_pgsd"), ("exact", "tune_arm_residual_exact")),
+        "figures": {},
+        "records": {"policy_arm": runs_record(linear="arm", residual_mlp="policy_arm_residual")},
+        "needs": ["arm", "tune_arm_residual_pgsd", "tune_arm_residual_exact"],
+        "slow": True,
     },
     "model_error_arm": {
         "command": PGSD
@@ -291,7 +332,11 @@ def run_job(name: str, records_only: bool = False) -> None:
     wall = None
     if not records_only:
         start = time.perf_counter()
-        subprocess.run(job["command"], cwd=ROOT, check=True)
+        extra = job["extra"]() if "extra" in job else []
+        if extra:
+            command = shown(job["command"] + extra)
+            print(f"[{name}] {command}", flush=True)
+        subprocess.run(job["command"] + extra, cwd=ROOT, check=True)
         wall = round(time.perf_counter() - start, 1)
     for source, target in job.get("figures", {}).items():
         shutil.copyfile(ROOT / OUT / source, ROOT / "docs" / "figures" / target)
