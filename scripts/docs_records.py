@@ -255,6 +255,27 @@ JOBS = {
         "needs": ["arm", "tune_arm_residual_pgsd", "tune_arm_residual_exact"],
         "slow": True,
     },
+    "peers_arm": {
+        "command": PGSD
+        + ["peers", "configs/arm.toml", "--seeds", "5"]
+        + ["--methods", "pgsd,exact,reinforce,ars,ppo_linear,ppo_mlp", "--fixed"]
+        + ["pgsd,exact,reinforce", "--budget", "ars=2000000,ppo_linear=1000000,ppo_mlp=300000"]
+        + ["--out", f"{OUT}/peers_arm"],
+        "figures": {"peers_arm/peers.png": "brax_peers.png"},
+        "records": {"peers_arm": json_record("peers_arm/peers.json")},
+        "slow": True,
+    },
+    "peers_car": {
+        "command": PGSD
+        + ["peers", "configs/car.toml", "--seeds", "5", "--eval-keys", "10"]
+        + ["--methods", "pgsd,exact,ars,ppo_linear,ppo_mlp", "--fixed", "pgsd,exact"]
+        + ["--budget", "ars=1000000,ppo_linear=1000000,ppo_mlp=500000"]
+        + ["--alpha0", "ars=0.015,ppo_linear=3e-4", "--grid", "ars.exploration_noise_std=0.1"]
+        + ["--tune-frac", "0.5", "--out", f"{OUT}/peers_car"],
+        "figures": {"peers_car/peers.png": "brax_peers_car.png"},
+        "records": {"peers_car": json_record("peers_car/peers.json")},
+        "slow": True,
+    },
     "model_error_arm": {
         "command": PGSD
         + ["sweep", "configs/sweeps/model_error_arm.toml", "--quiet", "--out"]

@@ -28,7 +28,7 @@ _STRIP = [
     re.compile(r"^(\s*)(`{3,}|~{3,}).*?^\1\2\s*$", re.S | re.M),  # fenced code blocks
     re.compile(r"<!--.*?-->", re.S),  # HTML comments (doctest directives)
     re.compile(r"\{\{.*?\}\}|\{%.*?%\}", re.S),  # macros: they read records
-    re.compile(r"`[^`\n]*`"),  # inline code: commands, paths, config keys
+    re.compile(r"`(?:[^`\n]|\n(?![ \t]*\n))*`"),  # inline code (may wrap a line): commands, keys
     re.compile(r"\]\([^)]*\)"),  # link and image targets
     re.compile(r"https?://\S+"),
     re.compile(r"\b\d{4}-\d{2}-\d{2}\b"),  # dates
