@@ -295,6 +295,23 @@ JOBS = {
         "records": {"test_suite": json_record("test_suite/suite.json")},
         "slow": True,
     },
+    "native_vs_mjx_arm": {
+        "command": PGSD + ["native-vs-mjx", "--out", f"{OUT}/native_vs_mjx"],
+        "figures": {"native_vs_mjx/curves.png": "native_vs_mjx.png"},
+        "records": {"native_vs_mjx_arm": json_record("native_vs_mjx/summary.json")},
+    },
+    "native_vs_mjx_car": {
+        "command": PGSD
+        + ["native-vs-mjx", "configs/car.toml", "--bin", "50", "--out", f"{OUT}/native_vs_mjx_car"],
+        "figures": {"native_vs_mjx_car/curves.png": "native_vs_mjx_car.png"},
+        "records": {"native_vs_mjx_car": json_record("native_vs_mjx_car/summary.json")},
+        "slow": True,
+    },
+    "gym_reacher": {
+        "command": PY + ["examples/gym_reacher.py", "--out", f"{OUT}/gym_reacher"],
+        "records": {"gym_reacher": json_record("gym_reacher/summary.json")},
+        "slow": True,
+    },
     "car": {
         "command": PGSD + ["run", "configs/car.toml", "--out", f"{OUT}/car"],
         "figures": {f"car/fig{i}.png": f"car_fig{i}.png" for i in (7, 8, 9)},
