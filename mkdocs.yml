@@ -10,6 +10,7 @@ theme:
 
 nav:
   - Overview: index.md
+  - The paper's claims: claims.md
   - Usage:
       - Python API: usage/api.md
       - The pgsd command: usage/cli.md

@@ -25,7 +25,7 @@ import pgsd_jax.envs.car as car
 from pgsd_jax import files
 from pgsd_jax.analysis import gradient_error
 from pgsd_jax.envs.quadruped import report as quadruped_report
-from pgsd_jax.experiments import config, records
+from pgsd_jax.experiments import claims, config, records
 from pgsd_jax.experiments.procedures import tune
 from pgsd_jax.experiments.sweeps import table, versus
 
@@ -160,6 +160,13 @@ def runs_record(**folders):
     return lambda: {label: records.run_summary(ROOT / OUT / f) for label, f in folders.items()}
 
 
+def claims_record():
+    """The paper's claims against the records already written (run it last)."""
+    found = records.load_all()
+    values = {k: v["values"] for k, v in found.items()}
+    return {"claims": claims.claims(values, values["constants"]["paper"])}
+
+
 def band_record(folder):
     def make():
         band = json.loads((ROOT / OUT / folder / "band.json").read_text())
@@ -289,6 +296,10 @@ JOBS = {
         + [f"{OUT}/model_error_car"],
         "records": {"model_error_car": sweep_record("model_error_car", "scale.geom_friction")},
         "slow": True,
+    },
+    "claims": {
+        "command": PY + ["-c", "pass"],  # reads the other records only
+        "records": {"claims": claims_record},
     },
     "test_suite": {
         "command": PY + ["scripts/time_suite.py", "--out", f"{OUT}/test_suite"],
