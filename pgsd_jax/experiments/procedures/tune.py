@@ -624,8 +624,9 @@ def ranking(curves: list[dict]) -> dict:
     best and worst mean over its stable step sizes. The order at the chosen points holds
     everywhere when, for each method and the next-better one, the worse method's best stable
     mean is above the better method's worst stable mean. Returns {"order": [methods, best
-    first], "chosen": {method: mean}, "stable_range": {method: [best, worst]}, "holds":
-    {"A>B": bool, ...} for consecutive pairs, "holds_all": bool}."""
+    first], "best_order": the methods by their best stable mean, "same_at_best": whether the
+    two orders agree, "chosen": {method: mean}, "stable_range": {method: [best, worst]},
+    "holds": {"A<B": bool, ...} for consecutive pairs, "holds_all": bool}."""
     chosen, ranges = {}, {}
     for c in curves:
         means = np.array([f[0] for f in c["final"]], float)
@@ -638,8 +639,11 @@ def ranking(curves: list[dict]) -> dict:
         f"{better}<{worse}": ranges[worse][0] > ranges[better][1]
         for better, worse in zip(order, order[1:], strict=False)
     }
+    best_order = sorted(ranges, key=lambda m: ranges[m][0])
     return {
         "order": order,
+        "best_order": best_order,
+        "same_at_best": best_order == order,
         "chosen": chosen,
         "stable_range": ranges,
         "holds": holds,
