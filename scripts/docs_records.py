@@ -36,7 +36,11 @@ PY = [sys.executable]
 
 
 def run_record(folder):
-    return lambda: records.run_summary(ROOT / OUT / folder)
+    def make():
+        out = ROOT / OUT / folder
+        return {**records.run_summary(out), "_measured": records.run_provenance(out)}
+
+    return make
 
 
 def tune_record(folder):
@@ -44,6 +48,7 @@ def tune_record(folder):
         record = json.loads((ROOT / OUT / folder / "tune.json").read_text())
         return {
             "_command": record["provenance"]["command"],  # as it ran (--write, its --out)
+            "_measured": record["provenance"],
             "method": record["method"],
             "alpha": record["alpha"],
             "score": record["score"],
@@ -72,7 +77,9 @@ def quadruped_record(folder):
         path = ROOT / OUT / folder / "gradients.npz"
         gradients = files.load_npz(path) if path.exists() else None
         summary = records.run_summary(ROOT / OUT / folder)
-        return {**summary, "jumps": quadruped_report.values(results, gradients)}
+        measured = records.run_provenance(ROOT / OUT / folder)
+        return {**summary, "jumps": quadruped_report.values(results, gradients),
+                "_measured": measured}  # fmt: skip
 
     return make
 
@@ -98,6 +105,7 @@ def car_record(folder):
         below = records.time_below(out, summary["pd"][0], hz)
         return {
             **summary,
+            "_measured": records.run_provenance(out),
             "lap_steps": lap,
             "lap_s": lap * env.control_dt,
             "track_length_m": car.make_track(env).length,
@@ -120,9 +128,10 @@ def json_record(path, drop=("provenance",)):
 
     def make():
         data = json.loads((ROOT / OUT / path).read_text())
-        ran = (data.get("provenance") or {}).get("command")
+        measured = data.get("provenance") or {}
+        ran = measured.get("command")
         data = {k: v for k, v in data.items() if k not in drop}
-        return {**data, **({"_command": ran} if ran else {})}
+        return {**data, **({"_command": ran, "_measured": measured} if ran else {})}
 
     return make
 
@@ -157,7 +166,12 @@ def tuned(*pairs):
 
 def runs_record(**folders):
     """run_summary of several runs, by label (the policies page's linear against residual)."""
-    return lambda: {label: records.run_summary(ROOT / OUT / f) for label, f in folders.items()}
+
+    def make():
+        out = {label: records.run_summary(ROOT / OUT / f) for label, f in folders.items()}
+        return {**out, "_measured": records.run_provenance(ROOT / OUT / list(folders.values())[-1])}
+
+    return make
 
 
 def claims_record():
@@ -170,7 +184,8 @@ def claims_record():
 def band_record(folder):
     def make():
         band = json.loads((ROOT / OUT / folder / "band.json").read_text())
-        return {**band, "_command": band.pop("provenance")["command"]}
+        measured = band.pop("provenance")
+        return {**band, "_command": measured["command"], "_measured": measured}
 
     return make
 
@@ -393,8 +408,11 @@ def run_job(name: str, records_only: bool = False) -> None:
     for record, make in job.get("records", {}).items():
         values = make()
         ran = values.pop("_command", command)  # an output that says its own command line
-        values["command_wall_s"] = wall
-        path = records.write(record, values, command=ran)
+        measured = values.pop("_measured", None)  # where a run says it was measured
+        values.pop("provenance", None)
+        if wall is not None or "command_wall_s" not in values:
+            values["command_wall_s"] = wall
+        path = records.write(record, values, command=ran, measured=measured)
         print(f"[{name}] {path.relative_to(ROOT)}", flush=True)
 
 

@@ -19,6 +19,7 @@ into the values a page quotes; they compute nothing the run's own summary does n
 
 from __future__ import annotations
 
+import datetime
 import json
 import math
 from pathlib import Path
@@ -27,7 +28,7 @@ import numpy as np
 
 from pgsd_jax import files, stats, summaries
 from pgsd_jax.experiments.config import repo_root
-from pgsd_jax.experiments.provenance import stamp
+from pgsd_jax.experiments.provenance import digest, stamp
 
 
 def results_dir() -> Path:
@@ -60,13 +61,21 @@ def write(
     command: str,
     config: dict | None = None,
     root: str | Path | None = None,
+    measured: dict | None = None,
 ) -> Path:
     """Write record ``name`` (``values`` with the provenance of ``command`` and ``config``)
-    atomically; returns its path. ValueError for a name that is not a file stem."""
+    atomically; returns its path. ``measured``: the provenance the measuring command wrote
+    itself (its commit, date, versions, machine), which replaces this process's: a record made
+    later from saved outputs says where the numbers were measured. ValueError for a name that
+    is not a file stem."""
     if not isinstance(name, str) or not name or not name.replace("_", "").isalnum():
         raise ValueError(f"record: expected a name of letters, digits and _, got {name!r}")
     path = Path(root or results_dir()) / f"{name}.json"
-    record = {"name": name, "values": plain(values), "provenance": stamp(command, config)}
+    provenance = stamp(command, config)
+    if measured:
+        provenance.update({k: v for k, v in measured.items() if v is not None})
+        provenance["command"] = command
+    record = {"name": name, "values": plain(values), "provenance": provenance}
     files.save_json(path, record)
     return path
 
@@ -103,6 +112,21 @@ def numbers(obj):
 def ci(x) -> list[float | None]:
     """[mean, lo, hi] of a sample over seeds (Student t 95%, NaN left out), for a record."""
     return plain(list(stats.mean_ci_floats(x)))
+
+
+def run_provenance(out: str | Path) -> dict:
+    """The provenance a finished ``pgsd run`` left in its meta.json: its config, commit,
+    versions and devices, and the date its results were written."""
+    out = Path(out)
+    meta = json.loads((out / "meta.json").read_text())
+    date = datetime.datetime.fromtimestamp((out / "results.npz").stat().st_mtime, datetime.UTC)
+    return {
+        "config": meta["config"],
+        "config_hash": digest(meta["config"]),
+        "git_commit": meta.get("git_commit"),
+        "versions": meta.get("versions"),
+        "date": date.strftime("%Y-%m-%dT%H:%M:%SZ"),
+    }
 
 
 def run_summary(out: str | Path, last: int | None = None) -> dict:
