@@ -56,6 +56,7 @@ def _check_unbiased(samples, expected):
     assert np.all(np.abs(mean - expected) <= z * se), (mean, expected, se)
 
 
+@pytest.mark.slow
 def test_reinforce_with_resets_is_unbiased():
     with jax.enable_x64(True):
         problem, theta, x0 = _setup()
@@ -69,6 +70,7 @@ def test_reinforce_with_resets_is_unbiased():
         _check_unbiased(g, g_star)
 
 
+@pytest.mark.slow
 def test_reinforce_without_resets_is_unbiased_from_the_executed_noisy_window():
     with jax.enable_x64(True):
         problem, theta, x0 = _setup()

@@ -64,6 +64,7 @@ def measured():
     return cfg, problem, states, run_cost, every, ests, q
 
 
+@pytest.mark.slow
 def test_windows_are_the_ones_the_learner_executed_with_common_noise(measured):
     cfg, problem, states, run_cost, every, ests, q = measured
     H = problem.H
@@ -157,6 +158,7 @@ def test_compare_and_suggest_s_commands(tmp_path, capsys):
     assert "--every: expected 1..8 updates, got 0" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_suggest_s_command_warns_on_equal_controls(tmp_path, capsys):
     path = tmp_path / "eq.toml"
     path.write_text(
@@ -169,6 +171,7 @@ def test_suggest_s_command_warns_on_equal_controls(tmp_path, capsys):
     assert "pgsd: warning: s[0]: two controls about equally dominant" in err
 
 
+@pytest.mark.slow
 def test_a_residual_mlp_policy_is_compared_on_its_flattened_gradients():
     """With a pytree policy the gradients are compared flattened, and Theorem 1's reweighted
     gradient g~ (state costs times weights) is the exact gradient of the reweighted cost: checked

@@ -41,6 +41,8 @@ MJX_TASK = re.compile(
     r"\benvs\.(arm|car|quadruped)\b|from\s+envs\s+import\s+[^\n]*\b(arm|car|quadruped)\b"
     r"|envs\.load\(\s*['\"](arm|car|quadruped)['\"]"
 )
+# A page whose Python runs a learner (a learning curve, however short) is slow too.
+LEARNS = re.compile(r"make_learner\(|AskTell\(|TraceUpdater\(|\.advance\(|register_brax\(")
 # Commands whose config (positional, default configs/arm.toml) is loaded and validated.
 CONFIG_COMMANDS = {
     "run",
@@ -145,7 +147,7 @@ def _python_pages():
             code = "broken"
         if not code:
             continue
-        marks = [pytest.mark.slow] if MJX_TASK.search(code) else []
+        marks = [pytest.mark.slow] if MJX_TASK.search(code) or LEARNS.search(code) else []
         params.append(pytest.param(page, marks=marks, id=_page_id(page)))
     return params
 

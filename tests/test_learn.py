@@ -41,6 +41,7 @@ def test_vmapped_learner_equals_a_loop_over_seeds(pgsd_run, linear_problem):
         np.testing.assert_allclose(batched.theta[i], one.theta, rtol=1e-5, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_jit_and_no_jit_agree(linear_problem):
     # Two updates: the second runs from the first's state and theta (eagerly: op by op, slow).
     learner = make_learner(estimators.make("pgsd"), optax.sgd(0.05), n_updates=2)

@@ -91,6 +91,7 @@ def test_noise_free_linear_plant_tracks_at_the_optimal_cost(R):
         assert ctrl.n_params(gains) == T * 2 * (2 + 1)
 
 
+@pytest.mark.slow
 def test_a_controller_sees_exactly_the_learners_noise():
     problem = linear.build(linear.Config())  # tracking features: theta0 is u = -S^T (s - s*)
     n_updates, n = 12, problem.task.n

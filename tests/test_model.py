@@ -127,6 +127,7 @@ def test_zero_error_and_linearized_equal_exact_on_linear(linear_case, options):
     np.testing.assert_allclose(g, g_ex, rtol=2e-4, atol=1e-6 * float(jnp.abs(g_ex).max()))
 
 
+@pytest.mark.slow
 def test_window_equals_gradient_on_the_same_trace(linear_problem):
     problem = linear_problem
     key = jax.random.PRNGKey(5)
@@ -141,6 +142,7 @@ def test_window_equals_gradient_on_the_same_trace(linear_problem):
         )
 
 
+@pytest.mark.slow
 def test_arm_zero_error_equals_exact_and_scale_changes_only_the_model(arm_problem, tmp_path):
     problem = arm_problem
     key = jax.random.PRNGKey(1)
@@ -175,6 +177,7 @@ ARM_THREE_JOINTS = """<mujoco><worldbody><body><joint name="shoulder" type="hing
 </worldbody><actuator><motor joint="shoulder"/><motor joint="elbow"/></actuator></mujoco>"""
 
 
+@pytest.mark.slow
 def test_errors_name_the_option(arm_problem, tmp_path):
     with pytest.raises(ValueError, match=r"method.model.at: expected one of"):
         estimators.make("model", at="future")
@@ -251,6 +254,7 @@ def test_config_table_and_relative_xml(tmp_path):
     estimators.make(name, **dict(options))  # the frozen pairs build the same estimator
 
 
+@pytest.mark.slow
 def test_seed_systems_draws_and_nominal_model(linear_problem):
     problem = linear_problem
     keys = jax.random.split(jax.random.PRNGKey(0), 4)

@@ -76,6 +76,7 @@ def perturbed(theta, key, scale=0.3):
 # --- the linear policy through the general path ----------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,opts", ESTIMATORS)
 def test_linear_policy_through_the_general_path_equals_the_linear_path(linear_problem, name, opts):
     problem = linear_problem
@@ -114,6 +115,7 @@ def test_linear_policy_through_the_general_path_on_the_arm(arm_jax_problem, name
 # --- PGSD with an MLP: a hand computation ---------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["mlp", "residual_mlp"])
 def test_pgsd_with_an_mlp_equals_the_hand_computation(kind):
     H, n, m, k = 5, 3, 2, 4
@@ -144,6 +146,7 @@ def test_pgsd_with_an_mlp_equals_the_hand_computation(kind):
 # --- exact with an MLP: float64 central differences ------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["per_step", "replay"])
 def test_exact_with_an_mlp_equals_central_differences(mode):
     with jax.enable_x64(True):
@@ -175,6 +178,7 @@ def test_exact_with_an_mlp_equals_central_differences(mode):
 # --- vmap and jit ---------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_mlp_learner_vmap_equals_a_loop_and_jit_equals_no_jit(linear_problem):
     problem = with_policy(linear_problem, P.residual_mlp(5, 2, (8,), "tanh"))
     learner = make_learner(estimators.make("pgsd"), optax.sgd(0.05), 6)
@@ -196,6 +200,7 @@ def test_mlp_learner_vmap_equals_a_loop_and_jit_equals_no_jit(linear_problem):
     assert np.abs(np.asarray(batched.theta["linear"]) - np.asarray(problem.theta0["linear"])).max()
 
 
+@pytest.mark.slow
 def test_every_estimator_runs_an_mlp(linear_problem):
     problem = with_policy(linear_problem, P.mlp(5, 2, (6,), "relu"))
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
@@ -213,6 +218,7 @@ def test_finite_differences_pick_random_directions_for_many_parameters(linear_pr
     assert estimators.steps_per_update(est, big) == (1 + 2 * 4) * big.H
 
 
+@pytest.mark.slow
 def test_action_noise_reinforce_follows_the_exact_gradient(linear_problem):
     problem = with_policy(linear_problem, P.residual_mlp(5, 2, (4,), "tanh"))
     theta = perturbed(problem.theta0, jax.random.PRNGKey(1), 0.2)
@@ -241,6 +247,7 @@ def test_residual_mlp_starts_at_the_linear_controller(linear_problem):
     assert P.residual_mlp(5, 2, (16, 16), "tanh") is problem.policy
 
 
+@pytest.mark.slow
 def test_flax_module_plugs_in(linear_problem):
     nn = pytest.importorskip("flax.linen")
 
@@ -345,6 +352,7 @@ def test_trace_updater_with_a_network_equals_the_learner(linear_problem):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_config_policy_table_and_results_keep_the_tree(tmp_path):
     from pgsd_jax.experiments import config, experiment
     from pgsd_jax.experiments.sweeps.store import Store

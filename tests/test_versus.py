@@ -47,6 +47,7 @@ def store(tmp_path_factory):
     return root, sw
 
 
+@pytest.mark.slow
 def test_tuned_cells_run_with_the_chosen_step_and_record_it(store):
     root, sw = store
     st = Store(root)
