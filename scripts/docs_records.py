@@ -362,6 +362,13 @@ JOBS = {
         "records": {"quadruped_run": quadruped_record("quadruped")},
         "slow": True,
     },
+    "quadruped_before": {  # 0.2's rule, run from 0.2's checkout (its last commit, f58c50f)
+        "command": PGSD + ["run", "configs/quadruped.toml", "--out", f"{OUT}/quadruped_before"],
+        "elsewhere": "git worktree add ../pgsd-0.2 f58c50f; cd ../pgsd-0.2; pgsd run "
+        "configs/quadruped.toml --out runs/before; copy runs/before to runs/docs/quadruped_before",
+        "records": {"quadruped_before": quadruped_record("quadruped_before")},
+        "slow": True,
+    },
     "quadruped_band": {
         "command": PY + ["scripts/quadruped_band.py", "--out", f"{OUT}/quadruped_band"],
         "figures": {"quadruped_band/band.png": "quadruped_band.png"},
@@ -394,6 +401,10 @@ def run_job(name: str, records_only: bool = False) -> None:
     command = shown(job["command"])
     print(f"[{name}] {command}", flush=True)
     wall = None
+    if "elsewhere" in job and not records_only:
+        raise SystemExit(
+            f"[{name}] runs in another checkout: {job['elsewhere']}; then --records-only"
+        )
     if not records_only:
         start = time.perf_counter()
         extra = job["extra"]() if "extra" in job else []
