@@ -179,30 +179,31 @@ def run_summary(out: str | Path, last: int | None = None) -> dict:
     return plain(values)
 
 
+def _per_method(out: str | Path, fn) -> dict:
+    """{method: fn(cost (seeds, T) with diverged seeds NaN, diverged (seeds,))} over the methods
+    of a finished run in ``out``, as JSON data."""
+    out = Path(out)
+    results = files.load_npz(out / "results.npz")
+    meta = json.loads((out / "meta.json").read_text())
+    return plain({m: fn(*stats.masked_cost(results, m)) for m in meta["config"]["methods"]})
+
+
 def windows(out: str | Path, spans: dict[str, tuple[int, int]]) -> dict:
     """Per method of a finished run in ``out``, per named span [start, stop) of steps: the
     [mean, lo, hi] over seeds of each seed's mean one-step cost in it (diverged seeds left
     out)."""
-    out = Path(out)
-    results = files.load_npz(out / "results.npz")
-    meta = json.loads((out / "meta.json").read_text())
-    values = {}
-    for name in meta["config"]["methods"]:
-        cost, _ = stats.masked_cost(results, name)
-        values[name] = {k: ci(cost[:, a:b].mean(axis=1)) for k, (a, b) in spans.items()}
-    return plain(values)
+    return _per_method(
+        out, lambda cost, _: {k: ci(cost[:, a:b].mean(axis=1)) for k, (a, b) in spans.items()}
+    )
 
 
 def time_below(out: str | Path, level: float, bin: int) -> dict:
     """Per method of a finished run in ``out``: [mean, lo, hi] over the seeds that get there of
     the step after which the seed's ``bin``-step mean cost stays below ``level``
     (:func:`pgsd_jax.stats.time_to_target`), and how many seeds never do."""
-    out = Path(out)
-    results = files.load_npz(out / "results.npz")
-    meta = json.loads((out / "meta.json").read_text())
-    values = {}
-    for name in meta["config"]["methods"]:
-        cost, diverged = stats.masked_cost(results, name)
+
+    def below(cost, diverged):
         steps = stats.time_to_target(cost, level, bin)
-        values[name] = {"steps": ci(steps), "never": int(np.sum(np.isnan(steps) & ~diverged))}
-    return plain(values)
+        return {"steps": ci(steps), "never": int(np.sum(np.isnan(steps) & ~diverged))}
+
+    return _per_method(out, below)
