@@ -16,6 +16,7 @@ import math
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from pgsd_jax.experiments import records
@@ -142,3 +143,40 @@ def test_records_write_json_with_nan_as_null_and_refuse_bad_names(tmp_path):
     assert data["values"] == {"x": None, "y": [1.5, None]}
     with pytest.raises(ValueError, match="record: expected a name"):
         records.write("../x", {}, command="c", root=tmp_path)
+
+
+def _fake_run(tmp_path):
+    """A finished run written by hand: 3 seeds x 40 steps of two methods, seed 2 of 'b'
+    diverged, and the meta.json fields run_summary reads."""
+    from pgsd_jax import files
+
+    rng = np.random.default_rng(0)
+    a = rng.uniform(0.5, 1.5, (3, 40)) * np.linspace(1.0, 0.1, 40)
+    b = rng.uniform(0.5, 1.5, (3, 40))
+    files.save_npz(tmp_path / "results.npz", {
+        "a_cost": a, "a_diverged": np.zeros(3, bool), "b_cost": b,
+        "b_diverged": np.array([False, False, True]), "pd_eval_cost": np.array([2.0, 2.2, 2.4]),
+    })  # fmt: skip
+    meta = {"config": {"steps": 40, "seeds": 3, "methods": ["a", "b"], "env": {},
+                       "method": {"a": {"alpha": 0.1}, "b": {"alpha": 0.2}}},
+            "wall_time_s": {"a": 1.0, "b": 2.0}, "n_params": {"a": 4, "b": 4},
+            "update_time_ms": {"a": 0.1, "b": 0.2}, "steps_per_update": {"a": 5, "b": 5}}  # fmt: skip
+    (tmp_path / "meta.json").write_text(json.dumps(meta))
+    return a, b
+
+
+def test_run_summary_and_windows_are_the_hand_computed_means_over_the_live_seeds(tmp_path):
+    import scipy.stats as st
+
+    a, b = _fake_run(tmp_path)
+    values = records.run_summary(tmp_path, last=10)
+    for name, cost, live in (("a", a, [0, 1, 2]), ("b", b, [0, 1])):
+        final = cost[live, -10:].mean(axis=1)
+        half = st.t.ppf(0.975, len(live) - 1) * final.std(ddof=1) / np.sqrt(len(live))
+        got = values["methods"][name]["final"]
+        np.testing.assert_allclose(got, [final.mean(), final.mean() - half, final.mean() + half])
+    assert values["methods"]["b"]["diverged"] == 1 and values["methods"]["a"]["diverged"] == 0
+    assert values["pd"][0] == pytest.approx(2.2)
+    spans = records.windows(tmp_path, {"early": (0, 8), "late": (30, 40)})
+    assert spans["a"]["early"][0] == pytest.approx(a[:, :8].mean())
+    assert spans["b"]["late"][0] == pytest.approx(b[:2, 30:].mean())
