@@ -160,7 +160,8 @@ def _fake_run(tmp_path):
     meta = {"config": {"steps": 40, "seeds": 3, "methods": ["a", "b"], "env": {},
                        "method": {"a": {"alpha": 0.1}, "b": {"alpha": 0.2}}},
             "wall_time_s": {"a": 1.0, "b": 2.0}, "n_params": {"a": 4, "b": 4},
-            "update_time_ms": {"a": 0.1, "b": 0.2}, "steps_per_update": {"a": 5, "b": 5}}  # fmt: skip
+            "update_time_ms": {"a": 0.1, "b": 0.2},
+            "steps_per_update": {"a": 5, "b": 5}}  # fmt: skip
     (tmp_path / "meta.json").write_text(json.dumps(meta))
     return a, b
 
