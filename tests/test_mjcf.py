@@ -4,6 +4,7 @@ exact gradient against float64 central differences."""
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -104,7 +105,28 @@ def test_pd_start_follows_the_inertia_rule(tmp_path):
             "actuator 'tm' transmits through a tendon",
         ),
         ("<mujoco><worldbody><body></mujoco>", "MuJoCo cannot load"),
-        (THREE, "actuator 'p1' is a servo"),
+        (
+            THREE.replace('kp="5"', 'kp="0"'),
+            r"actuator 'p1' is a servo \(biastype 'affine'\) without a gain",
+        ),
+        (
+            THREE.replace(
+                '<position name="p1" joint="j1" kp="5"/>',
+                '<general name="p1" joint="j1" biastype="affine" biasprm="0 2 0"/>',
+            ),
+            r"actuator 'p1' is a position servo .* whose bias pushes away from its setpoint",
+        ),
+        (
+            THREE.replace(
+                '<motor name="m2" joint="j2" gear="3"/>',
+                '<general name="m2" joint="j2" dyntype="integrator"/>',
+            ),
+            "actuator 'm2' is a motor with integrator dynamics",
+        ),
+        (
+            THREE.replace('gear="3"/>', 'dyntype="user"/>').replace("<motor", "<general", 1),
+            "actuator 'm2' has dyntype 'user'; expected 'none', 'filter'",
+        ),
     ],
 )
 def test_bad_models_are_value_errors_naming_the_element(tmp_path, text, match):
@@ -118,7 +140,7 @@ def test_bad_paths_and_joints(tmp_path):
     with pytest.raises(ValueError, match="no installed package 'no_such_pkg_xyz'"):
         mjcf.Config(xml="no_such_pkg_xyz:model.xml")
     path = _write(tmp_path, THREE.replace('<motor name="m2" joint="j2" gear="3"/>', ""))
-    with pytest.raises(ValueError, match="joint 'j2' has no actuator"):
+    with pytest.raises(ValueError, match="joint 'j2' has no actuator; a tracked joint needs one"):
         mjcf.build(mjcf.Config(xml=path, joints=("j0", "j1", "j2")))
     with pytest.raises(ValueError, match="actuator 'm2' drives joint 'j2', which is not tracked"):
         mjcf.build(mjcf.Config(xml=_write(tmp_path, THREE), joints=("j0", "j1")))
@@ -141,7 +163,8 @@ def test_bad_references_and_an_mjx_unsupported_model(tmp_path):
     with pytest.raises(ValueError, match=r"row 7 puts joint 'j2' at 0.25, outside its range"):
         mjcf.spec(mjcf.Config(xml=limited, reference=str(ref)))
     # the PGS solver is MuJoCo C's only: MJX refuses it when the model is put on the device
-    pgs = _write(tmp_path, open(path).read().replace("integrator=", 'solver="PGS" integrator='))
+    text = Path(path).read_text().replace("integrator=", 'solver="PGS" integrator=')
+    pgs = _write(tmp_path, text)
     with pytest.raises(ValueError, match=r"MJX does not support .*mjSOL_PGS.*backend = 'native'"):
         mjcf.build(mjcf.Config(xml=pgs))
 
@@ -262,6 +285,7 @@ def _arm_through_mjcf(tmp_path, **changes):
         normalize_cost=False,
         s_scale="sign",
         diverge_cost=10.0,
+        gravity_compensation=False,  # the arm task has no feedforward
         **changes,
     )
     return arm.build(acfg), mjcf.build(cfg)

@@ -211,3 +211,83 @@ def test_a_task_without_a_native_model_is_refused():
         native_model("linear")
     with pytest.raises(ValueError, match="unknown task 'nope'"):
         native_model("nope")
+
+
+SENSED = """<mujoco model="sensed">
+  <option timestep="0.005" integrator="Euler"/>
+  <worldbody>
+    <body name="a"><joint name="h" axis="0 1 0" damping="0.05"/>
+      <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.02" mass="0.4"/>
+      <site name="tip" pos="0.3 0 0"/>
+    </body>
+  </worldbody>
+  <actuator><general name="f" joint="h" dyntype="filter" dynprm="0.03" gainprm="1"/></actuator>
+  <sensor><jointpos joint="h"/><jointvel joint="h"/><framepos objtype="site" objname="tip"/>
+    <actuatorfrc actuator="f"/></sensor>
+</mujoco>"""
+
+
+def test_native_rollouts_run_models_with_sensors_and_activations():
+    """A model with <sensor> elements (mujoco.rollout once wanted a sensordata buffer: "sensordata
+    .size should be N, got 0") and an actuator activation (state (qpos, qvel, act)): the native
+    step is mj_step's, and the Jacobians are differences of mj_step made here by hand."""
+    import mujoco
+
+    from pgsd_jax.interop.native import native_jacobians
+
+    mj_model = mujoco.MjModel.from_xml_string(SENSED)
+    assert mj_model.nsensordata == 6 and mj_model.na == 1
+    x = (np.array([0.3]), np.array([-0.5]), np.array([0.2]))
+    u = np.array([0.7])
+
+    def mj(qpos, qvel, act, ctrl, n=2):
+        data = mujoco.MjData(mj_model)
+        data.qpos[:], data.qvel[:], data.act[:], data.ctrl[:] = qpos, qvel, act, ctrl
+        mujoco.mj_step(mj_model, data, nstep=n)
+        return np.concatenate([data.qpos, data.qvel, data.act])
+
+    with jax.enable_x64(True):
+        step = native_step(mj_model, substeps=2, threads=1)
+        got = np.concatenate(jax.jit(step)(x, u))
+        np.testing.assert_allclose(got, mj(*x, u), rtol=0, atol=1e-12)
+        jac = jax.jit(native_jacobians(mj_model, 2, eps=1e-6, threads=1))(x, u)
+        x_next, Fx, Fu = (np.asarray(a) for a in jac)
+        one = np.asarray(jax.jit(native_jacobians(mj_model, 1, eps=1e-6, threads=1))(x, u)[2])
+        with pytest.raises(ValueError, match="1 actuator activations; pass act"):
+            native_rollout(mj_model)(x[0], x[1], np.zeros((1, 1)))
+    np.testing.assert_allclose(x_next, mj(*x, u), rtol=0, atol=1e-12)
+    xf = np.concatenate(x)
+    hand = [(mj(*np.split(xf + 1e-6 * e, 3), u) - mj(*x, u)) / 1e-6 for e in np.eye(3)]
+    np.testing.assert_allclose(Fx, np.stack(hand, 1), rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(Fu[:, 0], (mj(*x, u + 1e-6) - mj(*x, u)) / 1e-6, atol=1e-9)
+    # One physics step: the control moves the activation alone; the joint follows a step later.
+    assert one[2, 0] > 0.1 and one[0, 0] == 0 and one[1, 0] == 0
+
+
+def test_a_failure_inside_the_native_callback_is_a_named_error(monkeypatch):
+    """mujoco.rollout failing inside a jitted call: JAX raises its JaxRuntimeError, from which
+    callback_failure recovers the NativeError naming the model and what failed; the same failure
+    when the step is made is a ValueError at once (the pool's probe), before anything
+    compiles."""
+    import mujoco
+
+    from pgsd_jax.interop import native
+
+    mj_model = mujoco.MjModel.from_xml_string(SENSED)
+    x = (np.zeros(1, np.float32), np.zeros(1, np.float32), np.zeros(1, np.float32))
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("simulated rollout failure")
+
+    monkeypatch.setattr(native._Pool, "_run", broken)
+    with pytest.raises(ValueError, match=r"mujoco.rollout cannot step 'sensed': RuntimeError: "):
+        native_step(mj_model)
+    monkeypatch.setattr(native._Pool, "probe", lambda self, label: None)
+    step = jax.jit(native_step(mj_model, name="robot.xml"))
+    with pytest.raises(jax.errors.JaxRuntimeError) as info:
+        step(x, np.zeros(1, np.float32))
+    failure = native.callback_failure(info.value)
+    assert isinstance(failure, ValueError)
+    assert str(failure).startswith("native MuJoCo: mujoco.rollout on robot.xml failed inside")
+    assert str(failure).endswith("RuntimeError: simulated rollout failure")
+    assert native.callback_failure(RuntimeError("something else")) is None

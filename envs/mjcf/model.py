@@ -1,12 +1,14 @@
 """Reading an MJCF for the generic task: where the file is, which joints are tracked, how each
 actuator drives them. Plain NumPy and MuJoCo C; nothing here compiles.
 
-    actuator a on joint j(a):  generalised force on j = G_a * ctrl_a + bias,
-                               G_a = gear_a * gainprm_a[0]          (fixed gain)
+    driven actuator a on joint j(a):  d (generalised force on j) / d ctrl_a = G_a
+                                      G_a = gear_a * gainprm_a[0]    (fixed gain; a servo's kp
+                                      or kv, :mod:`envs.mjcf.actuators`)
     S[j(a), a]      = sign(G_a)   (angle row),   S[nj + j(a), a] = sign(G_a)   (velocity row)
-    PD start        ctrl_a = -(Kp_j (q_j - q*_j) + Kd_j (dq_j - dq*_j)) / (c_j G_a)
-                    Kp_j = I_j w^2, Kd_j = 2 zeta I_j w, w = 2 pi f, I_j = 1 / (M^-1)_jj,
-                    M = mj_fullM at the reference's start, c_j = actuators on joint j
+    I_j             = 1 / (M^-1)_jj, M = mj_fullM (the PD start's inertia, envs.mjcf.start)
+
+Held actuators (``env.hold``) are not driven: they are no part of u or S, and may transmit
+through anything.
 """
 
 from __future__ import annotations
@@ -17,7 +19,10 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
+from pgsd_jax.envs.mjcf import actuators as actuators_lib
 from pgsd_jax.files import package_file
+
+A = mujoco.mjtObj.mjOBJ_ACTUATOR
 
 _JOINT = (int(mujoco.mjtTrn.mjTRN_JOINT), int(mujoco.mjtTrn.mjTRN_JOINTINPARENT))
 _TRN_NAMES = {int(v): k[6:].lower() for k, v in mujoco.mjtTrn.__members__.items()}  # mjTRN_
@@ -39,12 +44,22 @@ def resolve(path: str, field: str = "env.xml") -> Path:
     return file
 
 
-def load_mujoco(path: str, contacts: bool = True, field: str = "env.xml") -> mujoco.MjModel:
+def load_mujoco(
+    path: str, contacts: bool = True, field: str = "env.xml", sensors: bool = True
+) -> mujoco.MjModel:
     """The native model of the MJCF at ``path`` (see :func:`resolve`), contacts disabled unless
-    ``contacts``. ValueError with the path and MuJoCo's message if MuJoCo cannot parse it."""
+    ``contacts``; without ``sensors``, compiled with its ``<sensor>`` elements removed (through
+    ``mujoco.MjSpec``: sensors change no dynamics, and MJX refuses some types). ValueError with
+    the path and MuJoCo's message if MuJoCo cannot parse it."""
     file = resolve(path, field)
     try:
-        mj_model = mujoco.MjModel.from_xml_path(str(file))
+        if sensors:
+            mj_model = mujoco.MjModel.from_xml_path(str(file))
+        else:
+            spec = mujoco.MjSpec.from_file(str(file))
+            for sensor in list(spec.sensors):
+                spec.delete(sensor)
+            mj_model = spec.compile()
     except ValueError as err:
         raise ValueError(f"{field}: MuJoCo cannot load {str(file)!r}: {err}") from None
     if not contacts:
@@ -59,8 +74,11 @@ def _name(mj_model, kind, i: int) -> str:
 
 class Structure(NamedTuple):
     """What the task reads off the model. joints: (nj,) tracked joint ids; qadr, dadr: (nj,)
-    their qpos / qvel addresses; names: their names; act_joint: (nu,) row of each actuator's
-    joint among the tracked ones; G: (nu,) d force / d ctrl of each actuator (gear * gain)."""
+    their qpos / qvel addresses; names: their names. The m driven actuators (every actuator
+    but the held ones, in model order): actuators (m,) their ids; act_joint (m,) the row of
+    each one's joint among the tracked ones; G (m,) d force / d ctrl on its joint (gear *
+    gain); info: their :class:`envs.mjcf.actuators.Actuator` readings. held (nh,), held_ctrl
+    (nh,): the actuators ``env.hold`` keeps at a fixed control, and that control."""
 
     joints: np.ndarray
     qadr: np.ndarray
@@ -68,25 +86,35 @@ class Structure(NamedTuple):
     names: tuple[str, ...]
     act_joint: np.ndarray
     G: np.ndarray
+    actuators: np.ndarray
+    info: tuple[actuators_lib.Actuator, ...]
+    held: np.ndarray
+    held_ctrl: np.ndarray
 
 
-def structure(mj_model, joints: tuple[str, ...] = (), field: str = "env.xml") -> Structure:
-    """The tracked joints (``joints`` by name; () = every joint an actuator drives, in joint
-    order) and each actuator's joint and gain. ValueError naming the element for a model with
-    no actuators, an actuator not on a hinge or slide joint (tendon, site, free or ball
-    joint...), an actuator with its own dynamics, a tracked joint without an actuator, or an
-    actuator on a joint that is not tracked."""
-    A = mujoco.mjtObj.mjOBJ_ACTUATOR
+def structure(
+    mj_model, joints: tuple[str, ...] = (), field: str = "env.xml", hold: tuple = ()
+) -> Structure:
+    """The tracked joints (``joints`` by name; () = every joint a driven actuator drives, in
+    joint order), each driven actuator's joint, gain and kind, and the held actuators
+    (``hold`` = ((NAME, ctrl), ...), :func:`envs.mjcf.actuators.parse_hold`). ValueError
+    naming the element for a model with no actuators, a driven actuator not on a hinge or slide
+    joint (tendon, site, free or ball joint...) or one the task cannot drive
+    (:func:`envs.mjcf.actuators.read`), a tracked joint without a driven actuator, or a driven
+    actuator on a joint that is not tracked. Held actuators may transmit through anything."""
     J = mujoco.mjtObj.mjOBJ_JOINT
     if mj_model.nu == 0:
         raise ValueError(f"{field}: the model has no actuators; the task needs one per joint")
-    driven = []
-    for a in range(mj_model.nu):
+    held, held_ctrl = actuators_lib.parse_hold(mj_model, hold)
+    free = [a for a in range(mj_model.nu) if a not in set(held.tolist())]
+    driven, info = [], []
+    for a in free:
         trn = int(mj_model.actuator_trntype[a])
         if trn not in _JOINT:
             raise ValueError(
                 f"{field}: actuator {_name(mj_model, A, a)} transmits through a "
-                f"{_TRN_NAMES.get(trn, trn)}; expected a hinge or slide joint"
+                f"{_TRN_NAMES.get(trn, trn)}; expected a hinge or slide joint (or hold it at a "
+                "fixed control: env.hold)"
             )
         j = int(mj_model.actuator_trnid[a, 0])
         jtype = int(mj_model.jnt_type[j])
@@ -95,12 +123,13 @@ def structure(mj_model, joints: tuple[str, ...] = (), field: str = "env.xml") ->
                 f"{field}: actuator {_name(mj_model, A, a)} drives joint {_name(mj_model, J, j)}"
                 f", a {_JNT_NAMES.get(jtype, jtype)} joint; expected a hinge or slide joint"
             )
-        if int(mj_model.actuator_dyntype[a]) != int(mujoco.mjtDyn.mjDYN_NONE):
-            raise ValueError(
-                f"{field}: actuator {_name(mj_model, A, a)} has activation dynamics "
-                "(dyntype not 'none'); only direct actuators (motor, position) are supported"
-            )
+        info.append(actuators_lib.read(mj_model, a, field))
         driven.append(j)
+    held_joints = {
+        int(mj_model.actuator_trnid[a, 0])
+        for a in held
+        if int(mj_model.actuator_trntype[a]) in _JOINT
+    }
     if joints:
         ids = []
         for name in joints:
@@ -108,38 +137,42 @@ def structure(mj_model, joints: tuple[str, ...] = (), field: str = "env.xml") ->
             if j < 0:
                 raise ValueError(f"env.joints: no joint named {name!r} in the model")
             if j not in driven:
+                why = " the task drives (only held ones, env.hold)" if j in held_joints else ""
                 raise ValueError(
-                    f"env.joints: joint {name!r} has no actuator; a tracked joint needs one"
+                    f"env.joints: joint {name!r} has no actuator{why}; a tracked joint needs one"
                 )
             ids.append(j)
         if len(set(ids)) != len(ids):
             raise ValueError(f"env.joints: a joint is listed twice in {list(joints)}")
     else:
         ids = sorted(set(driven))
-    for a, j in enumerate(driven):
+    for a, j in zip(free, driven, strict=True):
         if j not in ids:
             raise ValueError(
                 f"env.joints: actuator {_name(mj_model, A, a)} drives joint "
-                f"{_name(mj_model, J, j)}, which is not tracked; add it to env.joints"
+                f"{_name(mj_model, J, j)}, which is not tracked; add it to env.joints (or hold "
+                "the actuator: env.hold)"
             )
     ids = np.asarray(ids, np.int64)
-    G = mj_model.actuator_gear[:, 0] * mj_model.actuator_gainprm[:, 0]
-    if np.any(G == 0):
-        a = int(np.flatnonzero(G == 0)[0])
-        raise ValueError(f"{field}: actuator {_name(mj_model, A, a)} has gear * gain = 0")
+    G = np.asarray([act.gear * act.gain for act in info], np.float64)
     return Structure(
         joints=ids,
         qadr=mj_model.jnt_qposadr[ids].astype(np.int64),
         dadr=mj_model.jnt_dofadr[ids].astype(np.int64),
         names=tuple(mujoco.mj_id2name(mj_model, J, int(j)) or f"#{j}" for j in ids),
         act_joint=np.asarray([int(np.flatnonzero(ids == j)[0]) for j in driven], np.int64),
-        G=np.asarray(G, np.float64),
+        G=G,
+        actuators=np.asarray(free, np.int64),
+        info=tuple(info),
+        held=held,
+        held_ctrl=held_ctrl,
     )
 
 
 def structural_S(st: Structure) -> np.ndarray:
-    """S (2 nj, nu): actuator a moves its own joint's angle and velocity with the sign of
-    gear * gain; every other entry 0 (the paper's "each joint driven by its own control")."""
+    """S (2 nj, m): driven actuator a moves its own joint's angle and velocity with the sign of
+    gear * gain (a servo's setpoint too: its bias restores, so d q / d setpoint has the sign of
+    gear * kp); every other entry 0 (the paper's "each joint driven by its own control")."""
     nj, nu = len(st.joints), len(st.G)
     S = np.zeros((2 * nj, nu), np.float32)
     for a in range(nu):

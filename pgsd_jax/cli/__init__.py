@@ -20,12 +20,14 @@ import argparse
 import os
 import sys
 
+import jax
 import matplotlib
 
 from pgsd_jax.cli import compare, plot, run, suggest_s, sweep, table, tune
 from pgsd_jax.cli.common import resolve_config
 from pgsd_jax.experiments import runtime, tasks
 from pgsd_jax.experiments.sweeps import spec
+from pgsd_jax.interop import native
 
 COMMANDS = (run, tune, compare, suggest_s, sweep, table, plot)
 KEPT = "nothing partial was written (result files are written whole, at the end)"
@@ -73,6 +75,12 @@ def main(argv=None, configure: bool = False) -> int:
         return args.handler(args)
     except ValueError as error:
         print(f"pgsd: error: {error}", file=sys.stderr)
+        return 2
+    except jax.errors.JaxRuntimeError as error:  # a native MuJoCo callback failed: its message
+        failure = native.callback_failure(error)
+        if failure is None:
+            raise
+        print(f"pgsd: error: {failure}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # Ctrl-C, often while XLA compiles: one line, not a traceback
         kept = getattr(args, "kept_when_interrupted", KEPT)

@@ -25,6 +25,16 @@ controls, two physics steps per control step).
 (``env.backend = "native"`` on the arm, the car and the quadruped). Under ``jax.vmap`` the
 callback receives every seed at once and steps them in one C call per control step (per jump on
 the quadruped), multi-threaded when the call is large enough (:class:`_Pool`).
+
+The state passed in and out is x = (qpos, qvel), or (qpos, qvel, act) for a model with actuator
+activations (``na > 0``: filter or integrator dynamics), in MuJoCo's own order
+(``mjSTATE_FULLPHYSICS``: time, qpos, qvel, act, ...). Sensors are neither computed nor returned
+inside the callbacks (``mjDSBL_SENSOR`` on their copy of the model, ``sensordata=None`` to
+``mujoco.rollout``): they change no dynamics, and nothing here reads them. Each callback's pool is
+tried once on the model's default state when it is made (:meth:`_Pool.probe`), so a model the
+rollout cannot run is a ValueError before anything compiles; a failure inside a callback later
+is recorded as a :class:`NativeError` naming the model and what failed, which
+:func:`callback_failure` recovers from the ``jax.errors.JaxRuntimeError`` JAX raises in its place.
 """
 
 from __future__ import annotations
@@ -61,9 +71,64 @@ class Bridge(NamedTuple):
 def _put_qpos_qvel(data, x) -> None:
     data.qpos[:] = np.asarray(x[0])
     data.qvel[:] = np.asarray(x[1])
+    if len(x) > 2:
+        data.act[:] = np.asarray(x[2])
 
 
 QPOS_QVEL = Bridge(lambda data: (data.qpos.copy(), data.qvel.copy()), _put_qpos_qvel)
+QPOS_QVEL_ACT = Bridge(
+    lambda data: (data.qpos.copy(), data.qvel.copy(), data.act.copy()), _put_qpos_qvel
+)
+"""x = (qpos, qvel, act): a model with actuator activations (``na > 0``)."""
+
+
+def state_bridge(mj_model) -> Bridge:
+    """:data:`QPOS_QVEL`, or :data:`QPOS_QVEL_ACT` for a model with activations."""
+    return QPOS_QVEL_ACT if mj_model.na else QPOS_QVEL
+
+
+class NativeError(ValueError):
+    """Native MuJoCo failed on a model: the message names the model and what failed."""
+
+
+_FAILURES: list[NativeError] = []  # the latest failures inside callbacks, newest last
+_FAILURES_LOCK = threading.Lock()
+
+
+def model_name(mj_model) -> str:
+    """The model's ``<mujoco model="...">`` name, or ``'the model'`` where it has none."""
+    name = bytes(mj_model.names).split(b"\0", 1)[0].decode(errors="replace")
+    return repr(name) if name else "the model"
+
+
+def callback_failure(error: BaseException) -> NativeError | None:
+    """The :class:`NativeError` a native callback raised inside the jitted call that failed
+    with ``error`` (JAX re-raises any exception of a host callback as a
+    ``jax.errors.JaxRuntimeError`` holding its text), or None if ``error`` is not one."""
+    text = str(error)
+    with _FAILURES_LOCK:
+        for failure in reversed(_FAILURES):
+            if str(failure) in text:
+                return failure
+    return None
+
+
+def _guarded(host: Callable, label: str, what: str) -> Callable:
+    """``host`` with any exception it raises turned into a recorded :class:`NativeError`."""
+
+    def call(packed):
+        try:
+            return host(packed)
+        except Exception as err:  # any failure in C or NumPy, named
+            failure = NativeError(
+                f"native MuJoCo: {what} on {label} failed inside the jitted learner "
+                f"(a host callback): {type(err).__name__}: {err}"
+            )
+            with _FAILURES_LOCK:
+                _FAILURES[:] = [*_FAILURES[-7:], failure]
+            raise failure from err
+
+    return call
 
 
 def host_call(host: Callable, out: jax.ShapeDtypeStruct, packed: jax.Array) -> jax.Array:
@@ -89,16 +154,15 @@ def host_call(host: Callable, out: jax.ShapeDtypeStruct, packed: jax.Array) -> j
 
 
 def _checked(mj_model):
-    """A copy of mj_model for callbacks: no auto-reset, (qpos, qvel) its whole state."""
+    """A copy of mj_model for callbacks: no auto-reset, no sensors; (qpos, qvel[, act]) is the
+    state passed in and out."""
     # An unstable step gives NaN states as in MJX (so the learner flags the seed diverged)
     # instead of MuJoCo's silent reset to qpos0, which would look like a finite, bad state.
-    if mj_model.na:  # the state passed in and out is (qpos, qvel) alone
-        raise ValueError(
-            f"native MuJoCo: the model has {mj_model.na} actuator activations; only models "
-            "whose state is (qpos, qvel) are supported"
-        )
+    # Sensors change no dynamics and nothing reads them here: not computing them saves their
+    # cost (and mujoco.rollout then needs no sensordata buffer).
     mj_model = copy.copy(mj_model)
     mj_model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+    mj_model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
     return mj_model
 
 
@@ -132,8 +196,23 @@ class _Pool:
         self.threads = threads or cores()
         self.lock, self.pool, self.free = threading.Lock(), {}, []
 
+    def probe(self, label: str) -> None:
+        """One step of the model's default state with zero controls, on both of this pool's
+        paths (the calling thread's and the threads'); NativeError naming ``label`` and
+        MuJoCo's message if the rollout cannot run the model."""
+        m = self.model
+        nx = m.nq + m.nv + m.na
+        x = np.tile(self.template[1 : 1 + nx], (2, 1))
+        try:
+            self(x[:1], np.zeros((1, 1, m.nu)))
+            self(x, np.zeros((2, self.MIN_STEPS_PER_THREAD * self.threads // 2 + 1, m.nu)))
+        except Exception as err:  # MuJoCo's own message, the model named
+            raise NativeError(
+                f"native MuJoCo: mujoco.rollout cannot step {label}: {type(err).__name__}: {err}"
+            ) from None
+
     def __call__(self, x: np.ndarray, control: np.ndarray) -> np.ndarray:
-        nx = self.model.nq + self.model.nv
+        nx = self.model.nq + self.model.nv + self.model.na
         B, T = control.shape[:2]
         state = np.tile(self.template, (B, 1))
         state[:, 1 : 1 + nx] = x
@@ -163,52 +242,74 @@ class _Pool:
         runner.rollout(
             [self.model] * B, datas, state, control,
             control_spec=mujoco.mjtState.mjSTATE_CTRL.value, skip_checks=True, nstep=T,
-            initial_warmstart=np.zeros((B, self.model.nv)), state=out,
-            sensordata=np.empty((B, T, 0)),
+            initial_warmstart=np.zeros((B, self.model.nv)), state=out, sensordata=None,
         )  # fmt: skip
 
 
-def native_rollout(mj_model, threads: int | None = None, record: bool = False) -> Callable:
-    """run(qpos (nq,), qvel (nv,), ctrl (T, nu)) -> (qpos, qvel) after T physics steps of
-    native MuJoCo C with data.ctrl = ctrl[j] at step j; with ``record``, the states after every
-    step, (T, nq) and (T, nv).
+def native_rollout(
+    mj_model, threads: int | None = None, record: bool = False, name: str | None = None
+) -> Callable:
+    """run(qpos (nq,), qvel (nv,), ctrl (T, nu)[, act (na,)]) -> (qpos, qvel[, act]) after T
+    physics steps of native MuJoCo C with data.ctrl = ctrl[j] at step j; with ``record``, the
+    states after every step, (T, nq), (T, nv)[, (T, na)]. ``act`` (the actuator activations) is
+    required, and returned, exactly when the model has some (``na > 0``).
 
     A ``jax.pure_callback`` into ``mujoco.rollout`` on ``threads`` threads (default: the cores
     this process may use), each rollout from a cold solver start (zero warm start, as MJX's step
     from blank data). Under ``jax.vmap`` all seeds go in one call (one C call per control step,
     or per trial). Not differentiable by JAX: :func:`native_jacobians` gives the step's
     Jacobians by finite differences. States come back in qpos's dtype (float32 unless x64 is
-    on), as MJX's.
+    on), as MJX's. ``name`` labels the model in errors (default its ``<mujoco model>`` name);
+    the model is stepped once here (:meth:`_Pool.probe`), so one the rollout cannot run is a
+    :class:`NativeError` (a ValueError) now, not inside a compiled call.
     """
     mj_model = _checked(mj_model)
-    nq, nv, nu = mj_model.nq, mj_model.nv, mj_model.nu
+    nq, nv, na, nu = mj_model.nq, mj_model.nv, mj_model.na, mj_model.nu
+    nx = nq + nv + na
+    label = name or model_name(mj_model)
     pool = _Pool(mj_model, threads)
+    pool.probe(label)
 
-    def host(packed):  # packed (..., nq + nv + T nu): one argument, one transfer
+    def host(packed):  # packed (..., nx + T nu): one argument, one transfer
         batch, flat = packed.shape[:-1], packed.reshape(-1, packed.shape[-1])
-        B, T = flat.shape[0], (flat.shape[1] - nq - nv) // nu
-        out = pool(flat[:, : nq + nv], flat[:, nq + nv :].reshape(B, T, nu))
-        out = out[:, :, 1 : 1 + nq + nv] if record else out[:, -1, 1 : 1 + nq + nv]
+        B, T = flat.shape[0], (flat.shape[1] - nx) // nu
+        out = pool(flat[:, :nx], flat[:, nx:].reshape(B, T, nu))
+        out = out[:, :, 1 : 1 + nx] if record else out[:, -1, 1 : 1 + nx]
         return out.reshape(*batch, *out.shape[1:]).astype(packed.dtype)
 
-    def run(qpos, qvel, ctrl):
-        packed = jnp.concatenate([qpos, qvel, ctrl.ravel().astype(qpos.dtype)])
-        shape = (ctrl.shape[0], nq + nv) if record else (nq + nv,)
+    host = _guarded(host, label, "mujoco.rollout")
+
+    def run(qpos, qvel, ctrl, act=None):
+        if (act is None) != (na == 0):
+            raise ValueError(
+                f"native MuJoCo: {label} has {na} actuator activations; pass act "
+                f"({'(na,)' if na else 'none'})"
+            )
+        state = [qpos, qvel] + ([act.astype(qpos.dtype)] if na else [])
+        packed = jnp.concatenate([*state, ctrl.ravel().astype(qpos.dtype)])
+        shape = (ctrl.shape[0], nx) if record else (nx,)
         out = host_call(host, jax.ShapeDtypeStruct(shape, qpos.dtype), packed)
-        return out[..., :nq], out[..., nq:]
+        parts = (out[..., :nq], out[..., nq : nq + nv])
+        return (*parts, out[..., nq + nv :]) if na else parts
 
     return run
 
 
-def native_step(mj_model, substeps: int = 1, ctrl: Callable | None = None, threads=None):
-    """step(x, u) -> x' on native MuJoCo C for x = (qpos, qvel), u (m,): ``substeps`` physics
-    steps with data.ctrl = ctrl(u) (a JAX function; default u itself). See
-    :func:`native_rollout`."""
-    run = native_rollout(mj_model, threads)
+def native_step(
+    mj_model,
+    substeps: int = 1,
+    ctrl: Callable | None = None,
+    threads=None,
+    name: str | None = None,
+):
+    """step(x, u) -> x' on native MuJoCo C for x = (qpos, qvel), or (qpos, qvel, act) on a
+    model with activations, u (m,): ``substeps`` physics steps with data.ctrl = ctrl(u) (a JAX
+    function; default u itself). See :func:`native_rollout`."""
+    run = native_rollout(mj_model, threads, name=name)
 
     def step(x, u):
         c = u if ctrl is None else ctrl(u)
-        return run(x[0], x[1], jnp.broadcast_to(c, (substeps, c.shape[-1])))
+        return run(x[0], x[1], jnp.broadcast_to(c, (substeps, c.shape[-1])), *x[2:])
 
     return step
 
@@ -220,10 +321,11 @@ def native_jacobians(
     eps: float = 1e-7,
     centered: bool = False,
     threads=None,
+    name: str | None = None,
 ) -> Callable:
     """jac(x, u) -> (x' (n_x,), F_x (n_x, n_x), F_u (n_x, m)): the step of :func:`native_step`
-    and its Jacobians on the flattened state x = (qpos, qvel) (n_x = nq + nv), by finite
-    differences of native MuJoCo C.
+    and its Jacobians on the flattened state x = (qpos, qvel[, act]) (n_x = nq + nv + na), by
+    finite differences of native MuJoCo C.
 
     Each of the n_x state entries and nu actuator controls is moved by ``eps`` (both ways with
     ``centered``) and the control step rerun from the same state: 1 + n_x + nu rollouts of
@@ -243,9 +345,12 @@ def native_jacobians(
     over seeds, which that function does not.
     """
     mj_model = _checked(mj_model)
-    nq, nv, nu = mj_model.nq, mj_model.nv, mj_model.nu
-    nx, ni = nq + nv, nq + nv + nu
+    nx = mj_model.nq + mj_model.nv + mj_model.na
+    nu = mj_model.nu
+    ni = nx + nu
+    label = name or model_name(mj_model)
     pool = _Pool(mj_model, threads)
+    pool.probe(label)
     signs = (1.0, -1.0) if centered else (1.0,)
     moves = np.concatenate([np.zeros((1, ni))] + [s * eps * np.eye(ni) for s in signs])
 
@@ -262,9 +367,11 @@ def native_jacobians(
         result = np.concatenate([x_next, J.reshape(len(flat), -1)], axis=1)
         return result.reshape(*batch, -1).astype(packed.dtype)
 
+    host = _guarded(host, label, "finite differences through mujoco.rollout")
+
     def jac(x, u):
         act = (lambda v: v) if ctrl is None else ctrl
-        xf = jnp.concatenate([x[0], x[1]])
+        xf = jnp.concatenate(list(x))
         c = act(u).astype(xf.dtype)
         out = host_call(
             host, jax.ShapeDtypeStruct((nx + ni * nx,), xf.dtype), jnp.concatenate([xf, c])
