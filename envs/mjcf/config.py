@@ -27,7 +27,8 @@ class Config:
     """The MJCF: a path (in a config file, relative to the file's folder) or PKG:REL, REL
     inside the installed package PKG (``gymnasium:envs/mujoco/assets/reacher.xml``)."""
     joints: tuple[str, ...] = ()
-    """Tracked joints by name; empty: every hinge/slide joint an actuator drives."""
+    """Tracked joints by name; empty: every hinge/slide joint a driven (not held) actuator
+    drives."""
     keyframe: str = ""
     """Keyframe whose qpos is the motion's centre and the other joints' start; empty: qpos0."""
     contacts: bool = True
@@ -54,9 +55,11 @@ class Config:
     """(a_q, a_v, a_a) for every joint, overriding the scales from the reference; empty: from
     the reference."""
     constant_feature: bool = True
-    """Append a constant feature 1 (k = 3 nj + 2); false: k = 3 nj + 1, as the arm."""
+    """Append a constant feature 1 (k = 3 nj + 2 + ke); false: k = 3 nj + 1 + ke, as the arm.
+    A servo's setpoint offset (its reference's centre) and a motor's constant bias need it."""
     pd_frequency: float = 2.0
-    """PD start's natural frequency f (Hz): Kp_j = I_j (2 pi f)^2, I_j = 1 / (M^-1)_jj."""
+    """Natural frequency f (Hz) of the PD start of motors: Kp_j = I_j (2 pi f)^2, I_j = 1 /
+    (M^-1)_jj. Servos keep their own gains (kp, kv from the model)."""
     pd_damping: float = 1.0
     """PD start's damping ratio zeta: Kd_j = 2 zeta I_j (2 pi f)."""
     pd_gains: tuple[float, ...] = ()
@@ -86,15 +89,18 @@ class Config:
     """Share of each joint's available actuator force ``feasible`` keeps free for feedback and
     noise: the reference may ask at most (1 - margin) of it (0 <= margin < 1)."""
     noise_std: float = 0.05
-    """Standard deviation of the Gaussian noise on each control, in ctrl units."""
+    """Standard deviation of the Gaussian noise on each driven control, in ctrl units (a
+    servo's: setpoint units, rad or m; a velocity servo's rad/s or m/s)."""
     normalize_cost: bool = True
-    """Divide Q by the PD start's mean one-step cost over one period (native MuJoCo, noise
+    """Divide Q by the start's mean one-step cost over one period (native MuJoCo, noise
     seed 0), so a step size carries over between models; false: Q = 1."""
     s_scale: str = "pd"
     """Magnitudes of S's entries (their signs are always sign(gear * gain)): 'sign' gives the
-    paper's +-1; 'pd' scales actuator a's column by |theta0's proportional entry| * sqrt(2 C0)
-    (C0 the PD start's mean cost), so each actuator's update is in its own PD units and one
-    step size serves models whose gears and inertias differ by orders of magnitude."""
+    paper's +-1; 'pd' scales actuator a's column by its control per feature unit of its own
+    signal * sqrt(2 C0) (C0 the start's mean cost; a motor's |theta0 proportional entry|, a
+    servo's |kappa| times the scale of the setpoint it is fed), so each actuator's update is in
+    its own units and one step size serves models whose gears and inertias differ by orders of
+    magnitude."""
     diverge_cost: float = 1000.0
     """A one-step cost above this marks a seed diverged (in Q's units)."""
     H: int = 5

@@ -148,7 +148,7 @@ def reference(mj_model, st, qpos0, cfg) -> Reference:
         f"{cfg.xml}: env.feasible = 'scale' shrank the generated reference to {s:.3g} of its "
         f"amplitude; at full amplitude {why}. env.feasible = 'check' refuses instead, 'off' "
         "keeps it",
-        stacklevel=3,
+        stacklevel=4,  # the caller of build (reference <- spec <- build)
     )
     qs = centre + s * (q - centre)
     return Reference(qs, s * v, s * a, centre, s * amp, s, best)

@@ -108,8 +108,8 @@ def time_columns(mj_model, st, qpos0, ref, gravity: bool) -> tuple[np.ndarray, t
     motor_joints = {int(st.act_joint[i]) for i, act in enumerate(st.info) if act.kind == "motor"}
     bias = None
     if gravity and motor_joints:
-        bias, gravity = feasible_lib.bias_torque(mj_model, qpos0, st, ref.q, ref.v)
-        need |= {("g", j) for j in motor_joints if gravity[j]}
+        bias, acts = feasible_lib.bias_torque(mj_model, qpos0, st, ref.q, ref.v)
+        need |= {("g", j) for j in motor_joints if acts[j]}  # where gravity acts
     cols, names, index = [], [], {}
     for what in ("q", "v", "g"):
         for j in range(nj):
