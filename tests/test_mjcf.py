@@ -258,16 +258,32 @@ def test_deep_trees_ask_for_the_xla_flag_and_the_command_sets_it(tmp_path, monke
         mjcf.build(mjcf.Config(xml=deep))
 
 
-def test_shipped_configs_load():
-    for name in ("mjcf_reacher", "mjcf_pusher", "mjcf_arm"):
-        cfg = experiment_config.load(experiment_config.repo_root() / "configs" / f"{name}.toml")
-        assert cfg.task == "mjcf"
+@pytest.mark.parametrize(
+    "name",
+    [
+        "mjcf_reacher",
+        "mjcf_pusher",
+        "mjcf_arm",
+        "mjcf_servo_arm",
+        "mjcf_manipulator",
+        "mjcf_finger",
+        "mjcf_shadow_hand",
+    ],
+)
+def test_shipped_configs_load(name):
+    cfg = experiment_config.load(experiment_config.repo_root() / "configs" / f"{name}.toml")
+    assert cfg.task == "mjcf"
+    with warnings.catch_warnings():
+        # the servo arm's reference is shrunk to its servos' torque (env.feasible = "scale")
+        warnings.filterwarnings("ignore", "(?s).*servo_arm.xml: env.feasible = 'scale' shrank")
         sp = mjcf.spec(cfg.env)  # NumPy only: structure, reference, S, theta0
-        assert sp.S.shape == (2 * len(sp.st.joints), sp.mj_model.nu)
-        lo, hi = sp.mj_model.jnt_range[sp.st.joints].T
-        limited = sp.mj_model.jnt_limited[sp.st.joints].astype(bool)
-        inside = (sp.ref_q >= lo) & (sp.ref_q <= hi)
-        assert inside[:, limited].all()
+    assert sp.S.shape == (2 * len(sp.st.joints), sp.mj_model.nu - len(sp.st.held))
+    lo, hi = sp.mj_model.jnt_range[sp.st.joints].T
+    limited = sp.mj_model.jnt_limited[sp.st.joints].astype(bool)
+    inside = (sp.ref_q >= lo) & (sp.ref_q <= hi)
+    assert inside[:, limited].all()
+    if cfg.env.feasible != "off":  # the reference fits what the actuators give
+        assert sp.ref.fit.fits
 
 
 def _arm_through_mjcf(tmp_path, **changes):
