@@ -197,15 +197,15 @@ class _Pool:
         self.lock, self.pool, self.free = threading.Lock(), {}, []
 
     def probe(self, label: str) -> None:
-        """One step of the model's default state with zero controls, on both of this pool's
-        paths (the calling thread's and the threads'); NativeError naming ``label`` and
-        MuJoCo's message if the rollout cannot run the model."""
+        """One step of the model's default state with zero controls, through the same
+        ``mujoco.rollout`` call as every batch (not counted as one: :meth:`__call__` is not
+        used); NativeError naming ``label`` and MuJoCo's message if it cannot run the model."""
         m = self.model
-        nx = m.nq + m.nv + m.na
-        x = np.tile(self.template[1 : 1 + nx], (2, 1))
+        out = np.empty((1, 1, len(self.template)))
         try:
-            self(x[:1], np.zeros((1, 1, m.nu)))
-            self(x, np.zeros((2, self.MIN_STEPS_PER_THREAD * self.threads // 2 + 1, m.nu)))
+            runner = rollout.Rollout(nthread=0)
+            self._run(runner, [mujoco.MjData(m)], self.template[None].copy(),
+                      np.zeros((1, 1, m.nu)), out)  # fmt: skip
         except Exception as err:  # MuJoCo's own message, the model named
             raise NativeError(
                 f"native MuJoCo: mujoco.rollout cannot step {label}: {type(err).__name__}: {err}"
