@@ -25,6 +25,7 @@ import argparse
 import os
 import sys
 
+import jax
 import matplotlib
 
 from pgsd_jax.cli import (
@@ -44,6 +45,7 @@ from pgsd_jax.cli import (
 from pgsd_jax.cli.common import resolve_config
 from pgsd_jax.experiments import runtime, tasks
 from pgsd_jax.experiments.sweeps import spec
+from pgsd_jax.interop import native
 
 COMMANDS = (
     run,
@@ -104,6 +106,12 @@ def main(argv=None, configure: bool = False) -> int:
         return args.handler(args)
     except ValueError as error:
         print(f"pgsd: error: {error}", file=sys.stderr)
+        return 2
+    except jax.errors.JaxRuntimeError as error:  # a native MuJoCo callback failed: its message
+        failure = native.callback_failure(error)
+        if failure is None:
+            raise
+        print(f"pgsd: error: {failure}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:  # Ctrl-C, often while XLA compiles: one line, not a traceback
         kept = getattr(args, "kept_when_interrupted", KEPT)
