@@ -52,7 +52,7 @@ SHARDED = """
 import dataclasses, json, jax, numpy as np
 from pgsd_jax.experiments import config
 from pgsd_jax.experiments import experiment
-from pgsd_jax.learning import shard
+from pgsd_jax.learning import evaluation, shard
 
 compiles = []
 jax.monitoring.register_event_duration_secs_listener(
@@ -101,8 +101,6 @@ out["linear evaluate"] = all(np.array_equal(x, y) for x, y in zip(a, b, strict=T
 # Native MuJoCo's step is a host callback XLA cannot split: each device must call it with its
 # own seeds (5 seeds padded to 6: 3 per call), not with all of them on every device.
 from pgsd_jax.interop import native
-from pgsd_jax.learning import evaluation
-from pgsd_jax.experiments.sweeps import spec
 
 batches, pool_call = [], native._Pool.__call__
 native._Pool.__call__ = lambda pool, x, c: batches.append(len(x)) or pool_call(pool, x, c)
@@ -197,7 +195,7 @@ def _sweep_cmd(sweep_file: Path) -> list[str]:
 
 def _one_process(directory: Path):
     """The sweep run by one process (the reference of both splits), as a background job."""
-    sweep_file = directory / "spec.toml"
+    sweep_file = directory / "sweep.toml"
     sweep_file.write_text(SWEEP_TOML)
     cmd = _sweep_cmd(sweep_file) + ["--out", str(directory / "one")]
     return [(cmd, {"env": _sweep_env()})]
@@ -209,7 +207,7 @@ def one_process():
     (one,) = JOBS.result("one process", _one_process)
     assert one.returncode == 0, one.stderr[-3000:]
     root = JOBS.dir("one process")
-    return root / "spec.toml", _sweep_env(), _store_arrays(root / "one")
+    return root / "sweep.toml", _sweep_env(), _store_arrays(root / "one")
 
 
 @pytest.mark.slow
