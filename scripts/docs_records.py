@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import shlex
 import shutil
 import subprocess
@@ -419,10 +420,13 @@ def run_job(name: str, records_only: bool = False) -> None:
     for record, make in job.get("records", {}).items():
         values = make()
         ran = values.pop("_command", command)  # an output that says its own command line
+        ran = re.sub(r"^__main__\.py\b", "pgsd", ran)  # `python -m pgsd_jax.cli` before 0.3
         measured = values.pop("_measured", None)  # where a run says it was measured
         values.pop("provenance", None)
         if wall is not None or "command_wall_s" not in values:
             values["command_wall_s"] = wall
+        if records_only:  # say so: the record was written after the run, from its outputs
+            measured = {**(measured or {}), "recorded_from_outputs": True}
         path = records.write(record, values, command=ran, measured=measured)
         print(f"[{name}] {path.relative_to(ROOT)}", flush=True)
 

@@ -488,17 +488,22 @@ def values(r: dict) -> dict:
     largest; per estimator and per stage, cos(g, exact) and the relative error as [mean, lo, hi]
     over seeds of each seed's median (:func:`report`'s numbers), and the same for PGSD against
     the gradients of the D-scaled costs Q/D and D Q; the sign agreement of S with each row's
-    dominant entry per row (fraction of Jacobians) and the fraction of windows where PGSD
-    points uphill for some pair."""
+    dominant entry per row (fraction of Jacobians, all lags and lag 1), the cost's rows, and
+    the fraction of windows where PGSD points uphill for some pair."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         eps = np.asarray(r["eps_window"], float)
+        agree = np.asarray(r["agree"])
         out = {
             "kappa_cost": float(r["kappa_cost"]),
             "kappa": float(r["kappa"]),
             "eps_cost_median": float(np.nanmedian(eps)),
             "eps_cost_max": float(np.nanmax(eps)),
-            "agree": [float(a) for a in np.nanmean(np.asarray(r["agree"]), axis=(0, 1, 2))],
+            "agree": [float(a) for a in np.nanmean(agree, axis=(0, 1, 2))],
+            "agree_lag1": [
+                float(a) for a in np.nanmean(agree[:, :, np.asarray(r["lag"]) == 1], (0, 1, 2))
+            ],
+            "cost_rows": np.flatnonzero(np.asarray(r["rows"], bool)).tolist(),
             "uphill_windows": float(np.nanmean(np.any(np.asarray(r["margin"]) < 0, axis=-1))),
             "stages": {},
         }

@@ -90,12 +90,25 @@ def machine() -> dict:
     }
 
 
+def program() -> str:
+    """This process's program as a reader types it: ``pgsd`` for the console command and for
+    ``python -m pgsd_jax.cli``, ``python -m MODULE`` for another module, else the script's name
+    without its folder."""
+    main = sys.modules.get("__main__")
+    spec = getattr(main, "__spec__", None)
+    if spec is not None and spec.name.startswith("pgsd_jax.cli"):
+        return "pgsd"
+    if spec is not None and spec.name:
+        return f"python -m {spec.name.removesuffix('.__main__')}"
+    return os.path.basename(sys.argv[0])
+
+
 def stamp(command: str | None = None, config: dict | None = None) -> dict:
     """Provenance of a result: the command line (default: this process's), the resolved config
     and its hash (:func:`digest`), git commit, UTC date,
     versions and machine."""
-    if command is None:  # the program's name without its folder: `pgsd run ...`, not a path
-        command = " ".join([os.path.basename(sys.argv[0]), *sys.argv[1:]])
+    if command is None:
+        command = " ".join([program(), *sys.argv[1:]])
     out = {"command": command}
     if config is not None:
         out["config"] = config
