@@ -423,6 +423,8 @@ def run_job(name: str, records_only: bool = False) -> None:
         ran = re.sub(r"^__main__\.py\b", "pgsd", ran)  # `python -m pgsd_jax.cli` before 0.3
         measured = values.pop("_measured", None)  # where a run says it was measured
         values.pop("provenance", None)
+        if wall is None and (ROOT / "docs" / "results" / f"{record}.json").exists():
+            wall = records.read(record)["values"].get("command_wall_s")  # the run's own time
         if wall is not None or "command_wall_s" not in values:
             values["command_wall_s"] = wall
         if records_only:  # say so: the record was written after the run, from its outputs
