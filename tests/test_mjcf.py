@@ -8,6 +8,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import optax
 import pytest
@@ -62,21 +63,38 @@ def test_structural_S_reads_gear_and_gain_signs(tmp_path):
 
 
 def test_pd_start_follows_the_inertia_rule(tmp_path):
+    """Every PD entry of theta0 from the rule, with the inertia computed here: MuJoCo's mass
+    matrix at the reference's start (mj_fullM), inverted in the test, I_j = 1 / (M^-1)_jj;
+    Kp = I w^2, Kd = 2 zeta I w; column c (gain G_c) drives its joint's row r with -Kp_r a_q_r /
+    G_c on the angle feature and -Kd_r a_v_r / G_c on the velocity feature, and nothing on the
+    other joints' rows."""
     cfg = mjcf.Config(
         xml=_write(
             tmp_path,
             THREE.replace('<position name="p1" joint="j1" kp="5"/>', '<motor joint="j1"/>'),
-        )
+        ),
+        gravity_compensation="off",
     )
     sp = mjcf.spec(cfg)
     qpos = sp.qpos0.copy()
     qpos[sp.st.qadr] = sp.ref_q[0]
-    M = mjcf.model.joint_inertia(sp.mj_model, qpos, sp.st)
+    data = mujoco.MjData(sp.mj_model)
+    data.qpos[:] = qpos
+    mujoco.mj_forward(sp.mj_model, data)
+    M = np.zeros((sp.mj_model.nv, sp.mj_model.nv))
+    mujoco.mj_fullM(sp.mj_model, data, M)
+    inertia = 1.0 / np.diag(np.linalg.inv(M))[sp.st.dadr]
     w = 2 * np.pi * cfg.pd_frequency
-    # column m0 (gear -2) drives j0 (row 0): -Kp a_q / G
-    np.testing.assert_allclose(sp.theta0[0, 1], -M[0] * w**2 * sp.scale[0, 0] / -2.0, rtol=1e-6)
-    np.testing.assert_allclose(sp.theta0[3, 1], -2 * M[0] * w * sp.scale[1, 0] / -2.0, rtol=1e-6)
-    lo, hi = sp.mj_model.jnt_range[sp.st.joints].T
+    Kp, Kd = inertia * w**2, 2 * cfg.pd_damping * inertia * w
+    nj = len(sp.st.joints)
+    assert sorted(sp.st.act_joint.tolist()) == list(range(nj))  # one motor per joint
+    for c, (r, G) in enumerate(zip(sp.st.act_joint, sp.st.G, strict=True)):
+        expected_q = np.zeros(nj)
+        expected_q[r] = -Kp[r] * sp.scale[0, r] / G
+        expected_v = np.zeros(nj)
+        expected_v[r] = -Kd[r] * sp.scale[1, r] / G
+        np.testing.assert_allclose(sp.theta0[:nj, c], expected_q, rtol=1e-6, atol=1e-12)
+        np.testing.assert_allclose(sp.theta0[nj : 2 * nj, c], expected_v, rtol=1e-6, atol=1e-12)
     assert np.isfinite(mjcf.pd_start_cost(sp, cfg))
 
 
