@@ -339,6 +339,22 @@ JOBS = {
         "records": {"gym_reacher": json_record("gym_reacher/summary.json")},
         "slow": True,
     },
+    "mjcf_reacher": {
+        "command": PGSD
+        + ["run", "configs/mjcf_reacher.toml", "--seeds", "20", "--methods", "pgsd,exact"]
+        + ["--out", f"{OUT}/mjcf_reacher"],
+        "figures": {"mjcf_reacher/curves.png": "mjcf_reacher_curves.png"},
+        "records": {"mjcf_reacher": run_record("mjcf_reacher")},
+        "slow": True,
+    },
+    "mjcf_pusher": {
+        "command": PGSD
+        + ["run", "configs/mjcf_pusher.toml", "--seeds", "20", "--methods", "pgsd,exact"]
+        + ["--set", "env.backend=native", "--out", f"{OUT}/mjcf_pusher_native"],
+        "figures": {"mjcf_pusher_native/curves.png": "mjcf_pusher_curves.png"},
+        "records": {"mjcf_pusher": run_record("mjcf_pusher_native")},
+        "slow": True,
+    },
     "car": {
         "command": PGSD + ["run", "configs/car.toml", "--out", f"{OUT}/car"],
         "figures": {f"car/fig{i}.png": f"car_fig{i}.png" for i in (7, 8, 9)},
