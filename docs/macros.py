@@ -4,7 +4,10 @@
     {{ rec.arm_run.methods.pgsd.final[0] | num }}      "7.97e-05"
     {{ rec.quadruped_run.methods.pgsd.first_climb | ci(".1f") }}
     {{ command("arm_run") }}                           the command that wrote the record
+    {{ pending("car_run", "car") }}                    the line shown while a record is missing
     {{ table("tune_arm_pgsd") }}                       a record's "table" (head + rows) as Markdown
+    {{ cfg.quadruped.env.t_jump }}                     a setting of configs/quadruped.toml (its
+                                                       defaults included), as the code loads it
 
 Every number a page shows comes from here (tests/test_records.py checks that no other measured
 number is typed into a page); ``scripts/docs_records.py`` regenerates the records.
@@ -15,7 +18,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from pgsd_jax.experiments import config
+
 RESULTS = Path(__file__).resolve().parent / "results"
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
 def _records() -> dict:
@@ -24,6 +30,11 @@ def _records() -> dict:
         record = json.loads(path.read_text())
         out[path.stem] = record
     return out
+
+
+def _configs() -> dict:
+    """configs/NAME.toml as loaded by the code (every default filled in), by NAME."""
+    return {path.stem: config.load(path).to_dict() for path in sorted(CONFIGS.glob("*.toml"))}
 
 
 def num(x, fmt: str = ".3g") -> str:
@@ -51,6 +62,7 @@ def pct(x, fmt: str = ".1f") -> str:
 def define_env(env):
     records = _records()
     env.variables["rec"] = {k: v["values"] for k, v in records.items()}
+    env.variables["cfg"] = _configs()
     env.filter(num)
     env.filter(ci)
     env.filter(pct)
@@ -59,6 +71,14 @@ def define_env(env):
     def command(name: str) -> str:
         """The command line that wrote record ``name``, as inline code."""
         return f"`{records[name]['provenance']['command']}`"
+
+    @env.macro
+    def pending(name: str, job: str) -> str:
+        """The line a page shows where record ``name`` is not in the checkout yet."""
+        return (
+            f"*Record `{name}` is not in this checkout yet: `python scripts/docs_records.py "
+            f"--only {job}` measures it and writes it.*"
+        )
 
     @env.macro
     def provenance(name: str) -> str:
