@@ -16,6 +16,8 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
+import importlib.util
 import json
 import os
 import re
@@ -24,6 +26,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jinja2
 import pytest
 from conftest import JOBS, background
 
@@ -357,10 +360,41 @@ def test_doctest_directives_are_well_formed():
             )
 
 
+@functools.cache
+def _jinja():
+    """docs/macros.py's variables, filters and macros in a strict Jinja environment."""
+    spec = importlib.util.spec_from_file_location("doc_macros", REPO / "docs" / "macros.py")
+    macros = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(macros)
+    jenv = jinja2.Environment(undefined=jinja2.StrictUndefined)
+
+    class Env:  # the part of mkdocs-macros' env object define_env uses
+        variables = jenv.globals
+
+        @staticmethod
+        def filter(fn):
+            jenv.filters[fn.__name__] = fn
+            return fn
+
+        @staticmethod
+        def macro(fn):
+            jenv.globals[fn.__name__] = fn
+            return fn
+
+    macros.define_env(Env)
+    return jenv
+
+
+def rendered(page: Path) -> str:
+    """``page`` as mkdocs-macros renders it (a section guarded by ``{% if rec.NAME is defined
+    %}`` shows only where record NAME exists)."""
+    return _jinja().from_string(page.read_text()).render()
+
+
 def test_images_exist():
     image = re.compile(r"!\[[^\]]*\]\(([^)\s]+)")
     for page in PAGES:
-        for target in image.findall(page.read_text()):
+        for target in image.findall(rendered(page)):
             if "://" in target:
                 continue
             assert (page.parent / target).is_file(), f"{_page_id(page)}: no such image {target}"
