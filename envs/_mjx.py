@@ -3,7 +3,7 @@
 
 XLA:CPU's fusion emitters (jax 0.10.2) fuse MJX's forward kinematics, a chain of quaternion
 products down the body tree, into kernels that recompute the chain, exponentially in its depth.
-Measured here (2 cores, quiet; ``python scripts/bench.py --only mjcf_chain``, once as is and
+Measured here (2 cores, quiet; ``pgsd bench --only mjcf_chain``, once as is and
 once with ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false``: a hinge chain's MJX step vmapped
 over 20 seeds, ms per step, default -> flag):
 

@@ -14,6 +14,7 @@ prints or picks a matplotlib backend (Agg, unless ``MPLBACKEND`` names one).
     pgsd table DIR, pgsd plot DIR  a store's summary table and curves         (cli/table.py,
     plot.py)
     pgsd peers [CONFIG] ...        the learners against brax's trainers       (cli/peers.py)
+    pgsd bench [--only arm,...]    throughput ratios measured side by side    (cli/bench/)
 
 Bad input is reported as ``pgsd: error: <field>: expected ..., got ...`` with exit status 2
 before anything is compiled.
@@ -29,6 +30,7 @@ import jax
 import matplotlib
 
 from pgsd_jax.cli import (
+    bench,
     compare,
     native_vs_mjx,
     peers,
@@ -60,6 +62,7 @@ COMMANDS = (
     sweep,
     table,
     plot,
+    bench,
 )
 KEPT = "nothing partial was written (result files are written whole, at the end)"
 """What an interrupted command leaves, unless its parser sets ``kept_when_interrupted``."""
@@ -102,7 +105,11 @@ def main(argv=None, configure: bool = False) -> int:
         matplotlib.use("Agg")  # figures go to files; a user's MPLBACKEND is honoured
     try:
         if configure:
-            runtime.setup(getattr(args, "devices", None), xla_flags=task_xla_flags(args))
+            runtime.setup(
+                getattr(args, "devices", None),
+                cache=getattr(args, "compile_cache", True),
+                xla_flags=task_xla_flags(args),
+            )
         return args.handler(args)
     except ValueError as error:
         print(f"pgsd: error: {error}", file=sys.stderr)

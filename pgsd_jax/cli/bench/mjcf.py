@@ -1,0 +1,103 @@
+"""The MJCF task on the shipped MJCF configs (each in its own process, with the XLA flags its
+task asks for), and a hinge chain's MJX step by tree depth.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import mujoco
+
+import pgsd_jax.envs.mjcf as mjcf
+from pgsd_jax.cli.bench import common
+from pgsd_jax.envs import _mjx
+from pgsd_jax.experiments import bench, config, experiment, tasks
+
+MJCF_CONFIGS = ("mjcf_arm", "mjcf_reacher", "mjcf_pusher")
+
+
+CHAIN_DEPTHS = (2, 4, 5, 6, 8, 10)
+
+
+def section_mjcf(args) -> None:
+    """Per shipped MJCF config, in its own process: compile time, PGSD env-steps/s against
+    native C, the exact learner's time per step; a hinge chain's MJX step by depth, with and
+    without the flag."""
+    print("== mjcf (the generic task; learners on one device per core, seeds sharded) ==")
+    for name in MJCF_CONFIGS:
+        cfg = config.load(config.repo_root() / "configs" / f"{name}.toml")
+        flags = tasks.xla_flags(cfg.task, cfg.env)
+        depth = _mjx.tree_depth(mjcf.load_native(cfg.env))
+        print(f"-- {name}: {cfg.env.xml}, tree depth {depth}, XLA flags {list(flags) or 'none'}")
+        print(common.child(["--only", "mjcf_model", "--model", name], flags), end="", flush=True)
+    print("-- hinge chain, MJX step vmapped over 20 seeds, ms per step (default -> flag)")
+    plain = common.child(["--only", "mjcf_chain"]).split()
+    flag = common.child(["--only", "mjcf_chain"], ("--xla_cpu_use_fusion_emitters=false",)).split()
+    for depth, a, b in zip(CHAIN_DEPTHS, map(float, plain), map(float, flag), strict=True):
+        print(f"depth {depth:2d}: {a:10.2f} -> {b:7.2f} ms  ({a / b:.1f}x)")
+
+
+def section_mjcf_model(args) -> None:
+    """One MJCF config (``--model``), in the process section_mjcf starts for it."""
+    cfg = config.load(config.repo_root() / "configs" / f"{args.model}.toml")
+    mesh = common.mesh()
+    problem = experiment.build_problem(cfg)
+    mj_model = mjcf.load_native(cfg.env)
+    method = cfg.method["pgsd"]
+    rates = {}
+    for seeds, steps in ((20, 2000), (1000, 200)):
+        native = bench.native_rate(mj_model, seeds, steps)
+        r = bench.learner_rate(problem, method, seeds, steps, repeats=2, mesh=mesh)
+        rates[seeds] = r.steps_per_s
+        print(
+            f"pgsd learner seeds={seeds:5d} {r.steps_per_s:12,.0f} env-steps/s (compile "
+            f"{r.compile_s:5.1f} s) = {r.steps_per_s / native:6.3f}x native forward "
+            f"({native:,.0f} steps/s)"
+        )
+    # time per step only: the step size does not matter (PGSD's where the config has none)
+    exact = cfg.method.get("exact") or dataclasses.replace(method, name="exact", options={})
+    # Both on native MuJoCo C first (the exact gradient's Jacobians by finite differences of
+    # MuJoCo C): MJX's forward-mode learner stalled on the Pusher here (docs/tasks/mjcf.md).
+    on_native = experiment.build_problem(
+        config.load(config.repo_root() / "configs" / f"{args.model}.toml", ("env.backend=native",))
+    )
+    pg = bench.learner_rate(on_native, method, 20, 200, repeats=2)
+    ex = bench.learner_rate(on_native, exact, 20, 200, repeats=2)
+    print(
+        f"on native C, seeds=20: pgsd {pg.steps_per_s:,.0f}, exact {ex.steps_per_s:,.0f} "
+        f"env-steps/s: exact time per step {pg.steps_per_s / ex.steps_per_s:.1f}x PGSD's"
+    )
+    ex = bench.learner_rate(problem, exact, 20, 200, repeats=1, mesh=mesh)
+    print(
+        f"exact learner seeds=   20 {ex.steps_per_s:12,.0f} env-steps/s (compile "
+        f"{ex.compile_s:5.1f} s): time per step {rates[20] / ex.steps_per_s:.1f}x PGSD's"
+    )
+
+
+def section_mjcf_chain(args) -> None:
+    """ms per vmapped (20) MJX step of a hinge chain at each CHAIN_DEPTHS, one per line."""
+    mjx = _mjx.mjx()
+    for n in CHAIN_DEPTHS:
+        bodies = "".join(
+            f"<body pos='0 0 -0.2'><joint name='j{i}' axis='0 1 0'/>"
+            "<geom type='capsule' fromto='0 0 0 0 0 -0.2' size='0.02'/>"
+            for i in range(n)
+        )
+        xml = (
+            "<mujoco><option><flag contact='disable'/></option><worldbody>"
+            f"{bodies}{'</body>' * n}</worldbody></mujoco>"
+        )
+        model = mjx.put_model(mujoco.MjModel.from_xml_string(xml))
+        data = jax.tree.map(lambda a: jax.numpy.stack([a] * 20), mjx.make_data(model))
+        step = jax.jit(jax.vmap(functools.partial(mjx.step, model)))
+        data = jax.block_until_ready(step(data))
+        reps = 3 if n >= 8 else 20
+
+        def many(data=data, step=step, reps=reps):
+            for _ in range(reps):
+                data = step(data)
+            return data
+
+        print(f"{bench.best_of(many, 2) / reps * 1e3:.3f}")

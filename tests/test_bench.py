@@ -1,0 +1,50 @@
+"""``pgsd bench``: its sections are reachable by name, bad input is refused before anything
+runs, and a section that needs other XLA flags runs in a child ``pgsd bench`` process. The
+measurements themselves are benchmarks (never asserted here)."""
+
+from __future__ import annotations
+
+import pytest
+
+from pgsd_jax import cli
+from pgsd_jax.cli import bench
+from pgsd_jax.cli.bench import common
+
+
+def test_list_names_every_section_and_its_measurement(capsys):
+    assert cli.main(["bench", "--list"]) == 0
+    out = capsys.readouterr().out
+    rows = [line.split()[0] for line in out.splitlines() if not line.startswith(" " * 12)]
+    assert rows == [*bench.SECTIONS, *bench.NAMED]
+    assert "(named only)" in out.split("gpu", 1)[1]  # gpu and peers run only when named
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--only", "arm,nope"], "--only: unknown ['nope']"),
+        (["--only", "profile", "--profile", "arm,moon"], "--profile: unknown ['moon']"),
+        (["--only", "emitters", "--emitters", "cart"], "--emitters: unknown ['cart']"),
+        (["--only", "emitters", "--rounds", "0"], "--rounds: expected an integer >= 1"),
+    ],
+)
+def test_bad_input_is_one_error_line_before_any_section_runs(argv, message, capsys, monkeypatch):
+    ran = []
+    for name in bench.SECTIONS:
+        monkeypatch.setitem(bench.SECTIONS, name, lambda args, name=name: ran.append(name))
+    assert cli.main(["bench", *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("pgsd: error: ") and message in err, err
+    assert ran == []  # "arm" of "arm,nope" did not run either
+
+
+def test_a_child_section_runs_in_a_fresh_pgsd_bench_process_with_the_flags_added():
+    """common.child starts ``python -m pgsd_jax.cli bench ARGV``: here --list, whose output the
+    parent reads; a failing child raises with its command and stderr."""
+    out = common.child(["--list"], ("--xla_cpu_use_fusion_emitters=false",))
+    assert [line.split()[0] for line in out.splitlines() if not line.startswith(" " * 12)] == [
+        *bench.SECTIONS,
+        *bench.NAMED,
+    ]
+    with pytest.raises(RuntimeError, match="bench --only nope"):
+        common.child(["--only", "nope"])
