@@ -206,6 +206,19 @@ def tune_job(config, method, folder, extra=(), write=True):
     }
 
 
+def mjcf_run_job(model, folder, *extra):
+    """PGSD and the exact gradient on configs/MODEL.toml, 20 seeds, into runs/docs/FOLDER: the
+    record MODEL and the figure MODEL_curves.png (docs/tasks/mjcf.md)."""
+    return {
+        "command": PGSD
+        + ["run", f"configs/{model}.toml", "--seeds", "20", "--methods", "pgsd,exact", *extra]
+        + ["--out", f"{OUT}/{folder}"],
+        "figures": {f"{folder}/curves.png": f"{model}_curves.png"},
+        "records": {model: run_record(folder)},
+        "slow": True,
+    }
+
+
 def step_sizes_job(name, folders, figure):
     command = PGSD + ["plot", *(a for f in folders for a in ("--tune", f"{OUT}/{f}"))]
     return {
@@ -339,22 +352,8 @@ JOBS = {
         "records": {"gym_reacher": json_record("gym_reacher/summary.json")},
         "slow": True,
     },
-    "mjcf_reacher": {
-        "command": PGSD
-        + ["run", "configs/mjcf_reacher.toml", "--seeds", "20", "--methods", "pgsd,exact"]
-        + ["--out", f"{OUT}/mjcf_reacher"],
-        "figures": {"mjcf_reacher/curves.png": "mjcf_reacher_curves.png"},
-        "records": {"mjcf_reacher": run_record("mjcf_reacher")},
-        "slow": True,
-    },
-    "mjcf_pusher": {
-        "command": PGSD
-        + ["run", "configs/mjcf_pusher.toml", "--seeds", "20", "--methods", "pgsd,exact"]
-        + ["--set", "env.backend=native", "--out", f"{OUT}/mjcf_pusher_native"],
-        "figures": {"mjcf_pusher_native/curves.png": "mjcf_pusher_curves.png"},
-        "records": {"mjcf_pusher": run_record("mjcf_pusher_native")},
-        "slow": True,
-    },
+    "mjcf_reacher": mjcf_run_job("mjcf_reacher", "mjcf_reacher"),
+    "mjcf_pusher": mjcf_run_job("mjcf_pusher", "mjcf_pusher_native", "--set", "env.backend=native"),
     "car": {
         "command": PGSD + ["run", "configs/car.toml", "--out", f"{OUT}/car"],
         "figures": {f"car/fig{i}.png": f"car_fig{i}.png" for i in (7, 8, 9)},

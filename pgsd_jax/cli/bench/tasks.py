@@ -21,6 +21,17 @@ from pgsd_jax.envs.quadruped import jump
 from pgsd_jax.experiments import bench, config, experiment
 
 
+def _print_run(path, what: str, target_s: float) -> None:
+    """Wall time and peak memory of ``pgsd run PATH`` (compile included), against ``target_s``."""
+    with tempfile.TemporaryDirectory() as out:
+        wall, mem = common.timed_run([str(path), "--out", out])
+    print(
+        f"`pgsd run configs/{path.name}` ({what}, compile included): {wall:.1f} s (target < "
+        f"{target_s} s); peak resident memory {mem:.2f} GiB; load average "
+        f"{os.getloadavg()[0]:.1f}"
+    )
+
+
 def section_arm(args) -> None:
     """Arm learners' env-steps/s (PGSD, exact on MJX; PGSD on the JAX arm) at 20 and 1000
     seeds against native MuJoCo C forward-only; the default `pgsd run`'s wall time and memory,
@@ -119,13 +130,7 @@ def section_car(args) -> None:
             f"{r.steps_per_s:10,.0f} control-steps/s = {r.steps_per_s / forward:6.3f}x native "
             f"forward ({forward:,.0f}) (target >= 0.5)"
         )
-    with tempfile.TemporaryDirectory() as out:
-        wall, mem = common.timed_run([str(path), "--out", out])
-    print(
-        f"`pgsd run configs/car.toml` ({cfg.seeds} seeds x {cfg.steps} steps x 2 methods, "
-        f"compile included): {wall:.1f} s (target < 300 s); peak resident memory {mem:.2f} GiB; "
-        f"load average {os.getloadavg()[0]:.1f}"
-    )
+    _print_run(path, f"{cfg.seeds} seeds x {cfg.steps} steps x 2 methods", 300)
 
 
 def section_quadruped(args) -> None:
@@ -172,9 +177,4 @@ def section_quadruped(args) -> None:
             f"{label:>18} learner seeds={seeds}  {r.steps_per_s:8.1f} trials/s  "
             f"(compile {r.compile_s:5.1f} s) = {r.steps_per_s / native_rate:.3f}x native"
         )
-    with tempfile.TemporaryDirectory() as out:
-        wall, mem = common.timed_run([str(path), "--out", out])
-    print(
-        f"`pgsd run configs/quadruped.toml` (20 seeds, compile included): {wall:.1f} s "
-        f"(target < 600 s); peak resident memory {mem:.2f} GiB"
-    )
+    _print_run(path, f"{cfg.seeds} seeds x {cfg.steps} trials x {len(cfg.methods)} methods", 600)
