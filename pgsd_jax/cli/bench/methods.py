@@ -112,7 +112,7 @@ def section_models(args) -> None:
 def section_peers(args) -> None:
     """brax's trainers' env-steps/s beside the PGSD learner's on the arm and the car (one seed
     each, small budgets: a rate, not a result)."""
-    # brax is optional (the [peers] extra): imported on first use, as by `pgsd peers`
+    # deferred import: brax is optional (the [peers] extra), imported on first use
     from pgsd_jax.experiments.procedures.peers_brax import BRAX, TRAINERS
 
     print("== peers (one seed each; brax: training/sps of the last epoch; PGSD: steady call) ==")
