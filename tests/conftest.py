@@ -333,27 +333,30 @@ def pytest_configure(config):
 # already runs tests, and a test reads its job when it runs.
 WORKER = os.environ.get("PYTEST_XDIST_WORKER")
 ARM_CLI_GROUP = "arm cli"
-# The groups workers take first, longest first (seconds measured in one cold run of the suite
-# here, two workers): a long group started last leaves the other core idle at the end (measured:
-# 36 s of one core at the end of a 426 s run). With --no-loadscope-reorder (pyproject's addopts)
+# The groups workers take first, longest first (seconds of test time measured in one cold run of
+# the suite here, two workers; re-measured after the robot-description and record tests came): a
+# long group started last leaves the other core idle at the end (measured once: 36 s of one core
+# at the end of a 426 s run). With --no-loadscope-reorder (pyproject's addopts)
 # xdist hands out the groups in this order, the other groups after them in file order. Only the
 # wall time depends on it.
-LONGEST_FIRST = [
-    "tests/test_brax_env.py",  # 87 s
-    "tests/test_car.py",  # 78
-    "tests/test_policy.py",  # 70 (37 s of it moved to the JAX arm since)
-    "tests/test_mjcf.py",  # 46
+LONGEST_FIRST = [  # seconds of test time per group, one cold run of the suite here (2 workers)
+    "tests/test_brax_env.py",  # 68
+    "tests/test_car.py",  # 68
     "tests/test_docs.py",  # 43
-    "tests/test_model.py",  # 42
-    "tests/test_shard.py",  # 31
-    "tests/test_compare.py",  # 28
-    "tests/test_store.py",  # 25
-    ARM_CLI_GROUP,  # 17 s of a subprocess
-    "tests/test_versus.py",  # 20
-    "tests/test_native.py",  # 19
-    "tests/test_quadruped.py",  # 15
-    "tests/test_exact.py",  # 13
-    "tests/test_learn.py",  # 12
+    "tests/test_policy.py",  # 42
+    "tests/test_mjcf_robots.py",  # 38
+    "tests/test_shard.py",  # 36
+    "tests/test_mjcf.py",  # 30
+    "tests/test_model.py",  # 25
+    ARM_CLI_GROUP,  # 20 s of a subprocess
+    "tests/test_quadruped.py",  # 20
+    "tests/test_compare.py",  # 19
+    "tests/test_store.py",  # 17
+    "tests/test_native.py",  # 12
+    "tests/test_arm.py",  # 12
+    "tests/test_examples.py",  # 10
+    "tests/test_exact.py",  # 9
+    "tests/test_baselines.py",  # 9
 ]
 
 
