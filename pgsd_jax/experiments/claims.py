@@ -21,6 +21,10 @@ REPRODUCED, DIFFERS, NOT_COMPARABLE, NOT_MEASURED = (
 )
 
 
+BEFORE = "pgsd at 0.2 (its rule counted chest landings)"
+"""The label of the quadruped rows' before-value (record quadruped_before)."""
+
+
 def ci_text(x, fmt: str = ".3g") -> str:
     """[mean, lo, hi] as "mean [lo, hi]" (a bare number as itself; None as n/a)."""
     if x is None:
@@ -99,10 +103,12 @@ def claims(records: dict, paper: dict) -> list[dict]:
 
     def dog(key, paper_key):
         def judge(r):
-            v = r["jumps"]["methods"]["pgsd"][key]
+            ours = {"pgsd": r["jumps"]["methods"]["pgsd"][key]}
+            if "quadruped_before" in records:  # the same command at 0.2, whose rule was wrong
+                ours[BEFORE] = records["quadruped_before"]["jumps"]["methods"]["pgsd"][key]
             why = ("a simulated sagittal robot, its own start distribution and tuned step, "
                    "against one run of LittleDog")  # fmt: skip
-            return {"pgsd": v, "paper": paper[paper_key]}, NOT_COMPARABLE, why
+            return {**ours, "paper": paper[paper_key]}, NOT_COMPARABLE, why
 
         return judge
 
