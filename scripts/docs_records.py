@@ -27,7 +27,7 @@ from pgsd_jax import files
 from pgsd_jax.analysis import gradient_error
 from pgsd_jax.envs.quadruped import report as quadruped_report
 from pgsd_jax.experiments import claims, config, records
-from pgsd_jax.experiments.procedures import tune
+from pgsd_jax.experiments.procedures import tune_record
 from pgsd_jax.experiments.sweeps import table, versus
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,7 +44,7 @@ def run_record(folder):
     return make
 
 
-def tune_record(folder):
+def tune_values(folder):
     def make():
         record = json.loads((ROOT / OUT / folder / "tune.json").read_text())
         return {
@@ -56,7 +56,7 @@ def tune_record(folder):
             "cost": record["cost"],
             "validation": record["validation"],
             "edges": record["edges"],
-            "curve": tune.grid_curve(record),
+            "curve": tune_record.grid_curve(record),
         }
 
     return make
@@ -64,10 +64,9 @@ def tune_record(folder):
 
 def ranking_record(*folders):
     def make():
-        curves = [
-            tune.grid_curve(json.loads((ROOT / OUT / f / "tune.json").read_text())) for f in folders
-        ]
-        return tune.ranking(curves)
+        grids = [json.loads((ROOT / OUT / f / "tune.json").read_text()) for f in folders]
+        curves = [tune_record.grid_curve(grid) for grid in grids]
+        return tune_record.ranking(curves)
 
     return make
 
@@ -201,7 +200,7 @@ def tune_job(config, method, folder, extra=(), write=True):
     return {
         "command": PGSD
         + ["tune", config, "--method", method, *extra, *flags, "--out", f"{OUT}/{folder}"],
-        "records": {folder: tune_record(folder)},
+        "records": {folder: tune_values(folder)},
         "slow": True,
     }
 

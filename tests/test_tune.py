@@ -10,7 +10,7 @@ import pytest
 
 from pgsd_jax import cli
 from pgsd_jax.experiments import config, experiment
-from pgsd_jax.experiments.procedures import tune
+from pgsd_jax.experiments.procedures import step_choice, tune
 
 CONFIG = """\
 # a linear test experiment
@@ -72,16 +72,17 @@ def test_grid_scores_equal_separate_runs_and_diverged_cells_are_out(tmp_path):
 
 def test_choice_rules_keep_their_stated_margin_below_the_first_divergence():
     tried = {0.0: (1.0, 0.5, 0), 1.0: (2.0, 0.3, 0), 2.0: (4.0, 0.2, 1), 3.0: (8.0, 0.1, 0)}
-    assert tune.pick(tried, "next") == 0.0  # 2.0 diverged, 1.0 is next to it, 3.0 above it
-    assert tune.pick(tried, "none") == 1.0
-    assert tune.pick(tried, "octaves", 1.0) == 0.0  # edge 1.0: at most 2^-1 of it
+    assert step_choice.pick(tried, "next") == 0.0  # 2.0 diverged, 1.0 is next to it, 3.0 above it
+    assert step_choice.pick(tried, "none") == 1.0
+    assert step_choice.pick(tried, "octaves", 1.0) == 0.0  # edge 1.0: at most 2^-1 of it
     tried[0.5] = (2**0.5, 0.4, 0)
-    assert tune.pick(tried, "octaves", 0.5) == 0.5 and tune.pick(tried, "octaves", 1.0) == 0.0
-    assert tune.pick(tried, "octaves", 2.0) is None  # nothing 2 octaves below the edge
-    assert tune.cap(tried, "octaves", 1.0) == 0.0 and tune.cap(tried, "next") == 0.5
+    assert step_choice.pick(tried, "octaves", 0.5) == 0.5
+    assert step_choice.pick(tried, "octaves", 1.0) == 0.0
+    assert step_choice.pick(tried, "octaves", 2.0) is None  # nothing 2 octaves below the edge
+    assert step_choice.cap(tried, "octaves", 1.0) == 0.0 and step_choice.cap(tried, "next") == 0.5
     tried[2.0] = (4.0, 0.2, 0)
-    assert tune.pick(tried) == 3.0  # nothing diverged: no edge, the lowest score wins
-    assert tune.pick({0.0: (1.0, np.inf, 2)}) is None
+    assert step_choice.pick(tried) == 3.0  # nothing diverged: no edge, the lowest score wins
+    assert step_choice.pick({0.0: (1.0, np.inf, 2)}) is None
 
 
 def test_region_rule_keeps_the_margin_inside_each_stable_run():
@@ -105,18 +106,19 @@ def test_region_rule_keeps_the_margin_inside_each_stable_run():
         1.5: 0.9,
     }
     tried = {j: (2.0**j, sc, int(j in bad_at)) for j, sc in score.items()}
-    assert tune.pick(tried, "octaves") is None  # the first step tried is unstable
+    assert step_choice.pick(tried, "octaves") is None  # the first step tried is unstable
     # runs: [-7..-4] (ended by -3: allows -7..-5), [-2..1] (ended by 1.5: allows -2..0)
-    assert tune._allowed(tried, "region", 1.0) == [-7.0, -6.0, -5.0, -2.0, -1.0, 0.0]
-    assert tune.pick(tried, "region", 1.0) == -1.0
-    assert tune.pick(tried, "region", 2.5) == -2.0  # margin 2.5: -1 is too close to 1
-    assert tune.cap(tried, "region", 1.0, at=-6.0) == -5.0 and tune.cap(tried, "region") == 0.0
-    assert tune._edge(tried, "region", -1.0) == (1.0, 1.5)
+    assert step_choice.allowed(tried, "region", 1.0) == [-7.0, -6.0, -5.0, -2.0, -1.0, 0.0]
+    assert step_choice.pick(tried, "region", 1.0) == -1.0
+    assert step_choice.pick(tried, "region", 2.5) == -2.0  # margin 2.5: -1 is too close to 1
+    assert step_choice.cap(tried, "region", 1.0, at=-6.0) == -5.0
+    assert step_choice.cap(tried, "region") == 0.0
+    assert step_choice.edge(tried, "region", -1.0) == (1.0, 1.5)
     # where instability only grows with the step, "region" is "octaves"
     mono = {j: (2.0**j, 1.0 - 0.1 * j, int(j >= 2.0)) for j in np.arange(-3.0, 4.0)}
     for margin in (0.0, 1.0, 2.0):
-        assert tune.pick(mono, "region", margin) == tune.pick(mono, "octaves", margin)
-        assert tune.cap(mono, "region", margin) == tune.cap(mono, "octaves", margin)
+        assert step_choice.pick(mono, "region", margin) == step_choice.pick(mono, "octaves", margin)
+        assert step_choice.cap(mono, "region", margin) == step_choice.cap(mono, "octaves", margin)
 
 
 def test_validation_backs_off_an_octave_until_every_fresh_seed_is_stable():
@@ -201,7 +203,7 @@ def test_tuned_step_is_the_stated_margin_below_the_closed_form_stability_limit(t
     assert alpha == res["alpha"] and unstable == 0 and res["cost"]["calls"] >= 4
     # the older rule ("next") would allow steps up to a grid point (here 1/8 octave) below it
     tried = {np.log2(a): (a, sc, bad) for a, _, sc, bad, _ in res["rows"]}
-    assert 0.85 * limit < 2.0 ** tune.cap(tried, "next") < limit
+    assert 0.85 * limit < 2.0 ** step_choice.cap(tried, "next") < limit
 
 
 @pytest.mark.slow  # learning runs over a grid of step sizes

@@ -24,7 +24,7 @@ from pathlib import Path
 from pgsd_jax import files
 from pgsd_jax.cli.common import add_config_arguments, check_out_dir, err, resolve_config
 from pgsd_jax.experiments import provenance
-from pgsd_jax.experiments.procedures import peers, tune
+from pgsd_jax.experiments.procedures import peers, step_choice, tune
 from pgsd_jax.plotting import peers as peers_plot
 
 
@@ -56,7 +56,7 @@ def add_parser(sub) -> None:
     p.add_argument("--tune-frac", type=float, default=1.0, help="tuning budget / final budget")
     p.add_argument("--factors", default="-2,0,2", help="exponents j of alpha0 * 2^j")
     p.add_argument("--extend", type=int, default=2, help="extensions of an edge optimum")
-    p.add_argument("--rule", choices=tune.RULES, default="region", help="the choice rule")
+    p.add_argument("--rule", choices=step_choice.RULES, default="region", help="the choice rule")
     p.add_argument("--margin", type=float, default=1.0, help="the rule's margin in octaves")
     p.add_argument("--worse-tol", type=float, default=0.0, help="as pgsd tune --worse-tol")
     p.add_argument("--validate", type=int, default=0, help="validation seeds (default 0)")

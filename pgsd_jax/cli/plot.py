@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from pgsd_jax.experiments.procedures import tune
+from pgsd_jax.experiments.procedures import tune_record
 from pgsd_jax.experiments.sweeps import table, versus
 from pgsd_jax.plotting.step_sizes import step_size_figure
 from pgsd_jax.plotting.sweeps import save
@@ -74,9 +74,9 @@ def _step_sizes(args) -> int:
         path = Path(folder) / "tune.json"
         if not path.is_file():
             raise ValueError(f"--tune: no tune.json in {folder} (write it with pgsd tune --out)")
-        curves.append(tune.grid_curve(json.loads(path.read_text())))
+        curves.append(tune_record.grid_curve(json.loads(path.read_text())))
     out = Path(args.out) if args.out else Path(args.tune[0]).parent / "step_sizes.png"
-    rank = tune.ranking(curves)
+    rank = tune_record.ranking(curves)
     fig = step_size_figure(curves, title="final cost against step size (tuning seeds)")
     save(fig, out)
     for name in rank["order"]:

@@ -16,7 +16,7 @@ import textwrap
 from pgsd_jax import estimators, files
 from pgsd_jax.cli.common import add_config_arguments, check_out_dir, err, resolve_config
 from pgsd_jax.experiments import config, provenance
-from pgsd_jax.experiments.procedures import tune
+from pgsd_jax.experiments.procedures import step_choice, tune, tune_record
 
 
 def add_parser(sub) -> None:
@@ -48,7 +48,7 @@ def add_parser(sub) -> None:
     )
     p.add_argument(
         "--rule",
-        choices=tune.RULES,
+        choices=step_choice.RULES,
         default="region",
         help="choice rule: 'region' (at most 2^-margin times the top of the run of stable "
         "steps it lies in; default), 'octaves' (the same below the first unstable step only), "
@@ -129,19 +129,19 @@ def run(args) -> int:
         + (f" by more than {args.worse_tol:g} of its cost)" if args.worse_tol else ")")
     )
     for alpha, options, score, bad, best in res["rows"]:
-        shown = tune.format_options({k: options[k] for k in grid})
+        shown = tune_record.format_options({k: options[k] for k in grid})
         mark = "  <- best of these options" if best else ""
         print(f"{alpha:12.5g} {shown:<28} {score:11.4e} {bad}/{args.seeds}{mark}")
     chosen = {"alpha": res["alpha"]} | {k: res["options"][k] for k in grid}
-    print(f"chosen for {name}: {tune.format_options(chosen)} (mean cost {res['score']:.4e})")
+    print(f"chosen for {name}: {tune_record.format_options(chosen)} (mean cost {res['score']:.4e})")
     for options, stable, bad in res["edges"]:
-        shown = tune.format_options({k: options[k] for k in grid}) or "alpha"
+        shown = tune_record.format_options({k: options[k] for k in grid}) or "alpha"
         if bad is None:
             print(f"edge ({shown}): no tuning seed was unstable at any step size tried")
         else:
             up_to = "no step size" if stable is None else f"{stable:.5g}"
             print(f"edge ({shown}): stable up to {up_to}, a seed unstable at {bad:.5g}")
-    print(f"rule: {tune.describe_rule(res['rule'], res['margin'])}")
+    print(f"rule: {step_choice.describe_rule(res['rule'], res['margin'])}")
     for alpha, bad, mean in res["validation"]:
         print(
             f"validation ({args.validate} seeds): alpha {alpha:.5g}: {bad} unstable, "
@@ -179,7 +179,7 @@ def run(args) -> int:
         text = (
             f"`{command}` chose these: the lowest mean cost over {cfg.steps} steps, averaged "
             f"over {args.seeds} tuning seeds (root seed {seed}), among stable settings "
-            f"({tune.describe_rule(args.rule, args.margin)}); step sizes "
+            f"({step_choice.describe_rule(args.rule, args.margin)}); step sizes "
             f"{cfg.method[name].alpha:g} * 2^j, j = {min(factors)}..{max(factors)}, extended "
             f"at an edge, the edge of stability located, then refined in quarter octaves"
             + (f"; {grid_text}" if grid_text else "")
@@ -194,7 +194,7 @@ def run(args) -> int:
             + f". Mean cost of the choice: {res['score']:.3e}. Tuning cost: "
             f"{res['cost']['sim_steps']:.3g} simulator steps, {res['cost']['wall_s']:.0f} s."
         )
-        comment = textwrap.wrap(text, 100 - len(tune.COMMENT))
-        tune.write_method_table(path, name, chosen, comment)
+        comment = textwrap.wrap(text, 100 - len(tune_record.COMMENT))
+        tune_record.write_method_table(path, name, chosen, comment)
         print(f"wrote [method.{name}] of {path}")
     return 0

@@ -4,7 +4,7 @@ One line per method (its own step sizes, log x): the mean final cost of the tuni
 its 95% CI (Student t) as error bars, filled markers where every tuning seed was stable, open
 where one was not (diverged or ended worse than without learning), the chosen step circled,
 and each method's cost without learning as a dotted line. Drawn from the curves of
-:func:`pgsd_jax.experiments.procedures.tune.grid_curve`; nothing is recomputed here.
+:func:`pgsd_jax.experiments.procedures.tune_record.grid_curve`; nothing is recomputed here.
 """
 
 from __future__ import annotations

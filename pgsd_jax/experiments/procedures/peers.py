@@ -78,7 +78,7 @@ class Settings:
     extend: int = 2
     """Extensions of a grid whose best step size is at its end (``pgsd tune --extend``)."""
     rule: str = "region"
-    """The choice rule (:func:`pgsd_jax.experiments.procedures.tune.pick`)."""
+    """The choice rule (:func:`pgsd_jax.experiments.procedures.step_choice.pick`)."""
     margin: float = 1.0
     """The rule's margin in octaves."""
     worse_tol: float = 0.0

@@ -48,23 +48,21 @@ state, and (alpha, seed) pairs are vmapped. ``--write`` puts the choice into the
 from __future__ import annotations
 
 import itertools
-import re
 import time
 import tomllib
 import warnings
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
-from pgsd_jax import estimators, files, stats
+from pgsd_jax import estimators
 from pgsd_jax.experiments import experiment
+from pgsd_jax.experiments.procedures import step_choice, tune_record
 from pgsd_jax.learning.learn import finish, make_learner, with_learning_rate
 
 TUNE_SEED_OFFSET = 1000
-COMMENT = "# tune: "
 
 
 def grid_learner(problem, method, options: dict, n_updates: int):
@@ -107,18 +105,14 @@ def scores(cost, diverged, reference=None, worse_tol: float = 0.0):
     return score, n_bad
 
 
-FINAL_FRACTION = 0.1
-"""A seed's final cost: its mean one-step cost over the last tenth of the run."""
-
-
 def seed_costs(cost, diverged, worse_tol: float = 0.0) -> list[dict]:
     """Per step size (A,), the seeds' numbers: {"mean": (S,) mean one-step cost over the run,
-    "final": (S,) over its last FINAL_FRACTION, "unstable": (S,) bool, as :func:`scores` counts
-    them against row 0 (alpha = 0)}; NaN (a diverged seed) as None, for JSON.
+    "final": (S,) over its last FINAL_FRACTION (tune_record), "unstable": (S,) bool, as
+    :func:`scores` counts them against row 0 (alpha = 0)}; NaN (a diverged seed) as None, for JSON.
 
     cost: (A, S, T) with alpha = 0 in row 0; diverged: (A, S)."""
     cost = np.asarray(cost, np.float64)
-    tail = max(1, int(round(cost.shape[2] * FINAL_FRACTION)))
+    tail = max(1, int(round(cost.shape[2] * tune_record.FINAL_FRACTION)))
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a diverged seed's all-NaN tail
         mean, final = cost.mean(axis=2), np.nanmean(cost[:, :, -tail:], axis=2)
@@ -157,125 +151,6 @@ def parse_grid(items) -> dict[str, list]:
     return grid
 
 
-RULES = ("octaves", "region", "next", "none")
-"""Choice rules: which tried step sizes count as stable (see :func:`pick`)."""
-
-
-def check_rule(rule: str, margin: float) -> None:
-    """ValueError naming the field for an unknown rule or a negative margin."""
-    if rule not in RULES:
-        raise ValueError(f"rule: expected one of {list(RULES)}, got {rule!r}")
-    if not (np.isfinite(margin) and margin >= 0):
-        raise ValueError(f"margin: expected a number of octaves >= 0, got {margin}")
-
-
-def _runs(tried: dict) -> list[tuple[list[float], float | None]]:
-    """The stable runs: maximal sets of consecutive tried exponents stable on every tuning seed,
-    each with the unstable exponent just above it (None for a run at the top of the grid)."""
-    runs, current = [], []
-    for j in sorted(tried):
-        if tried[j][2] > 0:
-            if current:
-                runs.append((current, j))
-            current = []
-        else:
-            current.append(j)
-    if current:
-        runs.append((current, None))
-    return runs
-
-
-def _edge(tried: dict, rule: str = "octaves", at=None) -> tuple[float | None, float | None]:
-    """(largest stable exponent below the edge, the unstable exponent above it); None where
-    there is none. The edge is the first unstable exponent, or for rule "region" the one above
-    the stable run holding exponent ``at`` (default: the run with the lowest score).
-    tried: exponent -> (alpha, score, unstable seeds)."""
-    if rule == "region":
-        runs = _runs(tried)
-        if not runs:
-            return None, min(tried) if tried else None
-        if at is None:
-            members, bad = min(runs, key=lambda r: min(tried[j][1] for j in r[0]))
-        else:
-            members, bad = next(r for r in runs if any(abs(j - at) < 1e-9 for j in r[0]))
-        return members[-1], bad
-    exps = sorted(tried)
-    bad = [j for j in exps if tried[j][2] > 0]
-    if not bad:
-        return (exps[-1] if exps else None), None
-    below = [j for j in exps if j < bad[0]]
-    return (below[-1] if below else None), bad[0]
-
-
-def describe_rule(rule: str, margin: float) -> str:
-    """The rule in words, for printing and for the config comment."""
-    if rule == "octaves":
-        return (
-            f"at most 2^-{margin:g} times the largest step size stable on every tuning seed "
-            "below the first one where a seed was unstable (diverged or worse than alpha 0)"
-        )
-    if rule == "region":
-        return (
-            f"at most 2^-{margin:g} times the largest step size of its stable region (step sizes "
-            "in a row stable on every tuning seed, ended by one where a seed was unstable: "
-            "diverged or worse than alpha 0)"
-        )
-    if rule == "next":
-        return "below the smallest step size where a seed diverged, less the largest of those"
-    return "below the smallest step size where a seed diverged"
-
-
-def _allowed(tried: dict, rule: str, margin: float) -> list[float]:
-    """The exponents the rule counts as stable (:func:`pick`), ascending."""
-    if rule == "region":
-        ok = []
-        for members, bad in _runs(tried):
-            top = np.inf if bad is None else members[-1] - margin
-            ok += [j for j in members if j <= top + 1e-9]
-        return ok
-    limit = cap(tried, rule, margin)
-    return [j for j in sorted(tried) if j <= limit + 1e-9]
-
-
-def cap(tried: dict, rule: str = "octaves", margin: float = 1.0, at=None) -> float:
-    """The largest exponent the rule allows (inf when no tuning seed was unstable above it);
-    for "region", in the stable run holding ``at`` (default: the one with the lowest score)."""
-    stable, first_bad = _edge(tried, rule, at)
-    if first_bad is None:
-        return np.inf
-    if stable is None:
-        return -np.inf
-    if rule in ("octaves", "region"):
-        return stable - margin
-    if rule == "next":
-        below = [j for j in sorted(tried) if j < first_bad]
-        return below[-2] if len(below) > 1 else -np.inf
-    return stable
-
-
-def pick(tried: dict, rule: str = "octaves", margin: float = 1.0) -> float | None:
-    """The exponent with the lowest score among those the rule counts as stable, or None.
-
-    tried: exponent -> (alpha, score, unstable seeds). Let e_d be the smallest exponent at which
-    any tuning seed was unstable and e_s the largest tried below it (the edge). Stable is
-
-        "octaves"  j <= e_s - margin: at most 2^-margin times the largest step size that was
-                   stable on every tuning seed (margin 1: half of it)
-        "region"   the same inside every stable run (consecutive tried exponents stable on
-                   every seed, ended by an unstable one): j <= top of its run - margin. Equal
-                   to "octaves" where instability only grows with the step size; where it does
-                   not (the quadruped: a band of unstable steps below stable ones), the regions
-                   above the first unstable step count too
-        "next"     j < e_s: below e_d, less the largest of those (one grid point of margin;
-                   the rule before the margin was explicit)
-        "none"     j <= e_s: anything below the first divergence
-
-    and every exponent of a run with no unstable one above it (no edge to keep a margin from)."""
-    check_rule(rule, margin)
-    ok = _allowed(tried, rule, margin)
-    return min(ok, key=lambda j: tried[j][1]) if ok else None
-
-
 def check_arguments(
     seeds, factors, rule="region", margin=1.0, validate=20, worse_tol=0.0, flags: bool = False
 ):
@@ -286,7 +161,7 @@ def check_arguments(
     def name(arg: str) -> str:
         return "--" + arg.replace("_", "-") if flags else arg
 
-    check_rule(rule, margin)
+    step_choice.check_rule(rule, margin)
     if isinstance(validate, bool) or not isinstance(validate, int | np.integer) or validate < 0:
         raise ValueError(
             f"{name('validate')}: expected a number of validation seeds >= 0, got {validate!r}"
@@ -434,24 +309,24 @@ def search(
         # the best stable cell so far: anywhere for "region", else below the first divergence
         anywhere = ("region", 0.0) if rule == "region" else ("none", 0.0)
         for _ in range(extend):  # bracket the optimum
-            best, exps = pick(tried, *anywhere), sorted(tried)
+            best, exps = step_choice.pick(tried, *anywhere), sorted(tried)
             if best is not None and best == exps[-1]:
                 evaluate([exps[-1] + i for i in range(1, width + 1)])
             elif best is None or best == exps[0]:  # best at the bottom, or all diverged
                 evaluate([exps[0] - i for i in range(width, 0, -1)])
             else:
                 break
-        stable, first_bad = _edge(tried, rule)
+        stable, first_bad = step_choice.edge(tried, rule)
         if stable is not None and first_bad is not None and first_bad - stable > 0.13:
             # locate the edge: `width` step sizes evenly inside the gap (one compiled shape)
             evaluate(stable + (first_bad - stable) * np.arange(1, width + 1) / (width + 1))
-        best = pick(tried, rule, margin)
+        best = step_choice.pick(tried, rule, margin)
         if best is not None:  # refine around it in quarter octaves, not above the rule's cap
             block = best + fine
             if rule != "next":
-                block = block - max(0.0, block[-1] - cap(tried, rule, margin, best))
+                block = block - max(0.0, block[-1] - step_choice.cap(tried, rule, margin, best))
             evaluate(block)
-            best = pick(tried, rule, margin)
+            best = step_choice.pick(tried, rule, margin)
         for j in sorted(tried):
             rows.append(tried[j][:1] + (options,) + tried[j][1:] + (j == best,))
         grid_cells.append(
@@ -465,7 +340,7 @@ def search(
                 ],
             }
         )  # fmt: skip
-        stable, first_bad = _edge(tried, rule, best)
+        stable, first_bad = step_choice.edge(tried, rule, best)
         edges.append(
             (
                 options,
@@ -476,7 +351,7 @@ def search(
         if best is not None:
             best_rows.append((tried[best][0], options, tried[best][1], best, tried, run))
         if progress_fn is not None:
-            shown = format_options(dict(zip(names, combo, strict=True))) or "alpha only"
+            shown = tune_record.format_options(dict(zip(names, combo, strict=True))) or "alpha only"
             progress_fn(
                 f"[{label}] {shown}: {len(tried)} step sizes x {len(keys)} seeds in "
                 f"{time.perf_counter() - start:.1f} s"
@@ -528,7 +403,7 @@ def validated(tried, best, run, keys, rule="octaves", margin=1.0, worse_tol=0.0,
         checks.append((alpha, int(n_bad[0]), float(np.nanmean(cost[1]))))
         if n_bad[0] == 0:
             return best, checks
-        lower = [j for j in _allowed(tried, rule, margin) if j <= best - 1 + 1e-9]
+        lower = [j for j in step_choice.allowed(tried, rule, margin) if j <= best - 1 + 1e-9]
         if not lower:
             break
         best = min(lower, key=lambda j: tried[j][1])
@@ -536,116 +411,3 @@ def validated(tried, best, run, keys, rule="octaves", margin=1.0, worse_tol=0.0,
         f"validate: no step size survived every validation seed (tried {checks} as (alpha, "
         f"unstable of {len(keys)}, mean cost)); extend the grid down (--factors)"
     )
-
-
-def format_options(options: dict) -> str:
-    return ", ".join(f"{k} = {_toml_value(v)}" for k, v in options.items())
-
-
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        text = f"{v:.6g}"
-        return text if any(c in text for c in ".ein") else text + ".0"  # stays a TOML float
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise ValueError(f"tune: cannot write {v!r} to TOML")
-
-
-def write_method_table(path: str | Path, name: str, values: dict, comment: list[str]) -> None:
-    """Set ``values`` in the ``[method.NAME]`` table of the TOML file at ``path``, keeping its
-    other keys and the rest of the file; replace the ``# tune:`` comment above the table by
-    ``comment`` (or append the table when it is missing). A text edit: tomllib cannot write."""
-    path = Path(path)
-    lines = path.read_text().splitlines()
-    header = re.compile(rf"^\[method\.{re.escape(name)}\]\s*(#.*)?$")
-    start = next((i for i, line in enumerate(lines) if header.match(line.strip())), None)
-    new_comment = [COMMENT + c for c in comment]
-    if start is None:
-        body = [f"{k} = {_toml_value(v)}" for k, v in values.items()]
-        lines += [""] + new_comment + [f"[method.{name}]"] + body
-    else:
-        end = next(
-            (i for i in range(start + 1, len(lines)) if lines[i].lstrip().startswith("[")),
-            len(lines),
-        )
-        top = start
-        while top > 0 and lines[top - 1].startswith(COMMENT):
-            top -= 1
-        body, done = [], set()
-        for line in lines[start + 1 : end]:
-            key = line.split("=", 1)[0].strip() if "=" in line else None
-            if key in values:
-                body.append(f"{key} = {_toml_value(values[key])}")
-                done.add(key)
-            else:
-                body.append(line)
-        extra = [f"{k} = {_toml_value(v)}" for k, v in values.items() if k not in done]
-        insert_at = len(body)  # new keys go before the table's trailing blank lines
-        while insert_at > 0 and not body[insert_at - 1].strip():
-            insert_at -= 1
-        body[insert_at:insert_at] = extra
-        lines = lines[:top] + new_comment + [lines[start]] + body + lines[end:]
-    files.write_atomic(path, ("\n".join(lines) + "\n").encode())
-
-
-def grid_curve(record: dict) -> dict:
-    """A tune.json record (``pgsd tune --out``) as the curve of the step-size figure, for the
-    option setting the choice was made in: {"method", "alpha": (A,), "final": (A, 3) [mean,
-    lo, hi] of the tuning seeds' final costs (the last FINAL_FRACTION of the run; diverged seeds
-    left out), "stable": (A,) bool (no tuning seed unstable), "chosen": the chosen alpha,
-    "reference": [mean, lo, hi] without learning (alpha = 0)}, alphas ascending."""
-    setting = next(
-        (s for s in record["cells"] if s["options"] == record["options"]), record["cells"][0]
-    )
-    cells = sorted(setting["cells"], key=lambda c: c["alpha"])
-
-    def ci(values):
-        return stats.mean_ci_floats([np.nan if v is None else v for v in values])
-
-    return {
-        "method": record["method"],
-        "alpha": [c["alpha"] for c in cells],
-        "final": [ci(c["final"]) for c in cells],
-        "stable": [not any(c["unstable"]) for c in cells],
-        "chosen": record["alpha"],
-        "reference": ci(setting["reference"]["final"]),
-    }
-
-
-def ranking(curves: list[dict]) -> dict:
-    """Does the ranking of the methods at their chosen step sizes hold over their whole stable
-    ranges? Per method: its final cost at the chosen step (mean of the tuning seeds) and the
-    best and worst mean over its stable step sizes. The order at the chosen points holds
-    everywhere when, for each method and the next-better one, the worse method's best stable
-    mean is above the better method's worst stable mean. Returns {"order": [methods, best
-    first], "best_order": the methods by their best stable mean, "same_at_best": whether the
-    two orders agree, "chosen": {method: mean}, "stable_range": {method: [best, worst]},
-    "holds": {"A<B": bool, ...} for consecutive pairs, "holds_all": bool}."""
-    chosen, ranges = {}, {}
-    for c in curves:
-        means = np.array([f[0] for f in c["final"]], float)
-        stable = np.asarray(c["stable"], bool) & np.isfinite(means)
-        at = int(np.argmin(np.abs(np.asarray(c["alpha"]) - c["chosen"])))
-        chosen[c["method"]] = float(means[at])
-        ranges[c["method"]] = [float(means[stable].min()), float(means[stable].max())]
-    order = sorted(chosen, key=chosen.get)
-    holds = {
-        f"{better}<{worse}": ranges[worse][0] > ranges[better][1]
-        for better, worse in zip(order, order[1:], strict=False)
-    }
-    best_order = sorted(ranges, key=lambda m: ranges[m][0])
-    return {
-        "order": order,
-        "best_order": best_order,
-        "same_at_best": best_order == order,
-        "chosen": chosen,
-        "stable_range": ranges,
-        "holds": holds,
-        "holds_all": all(holds.values()),
-    }

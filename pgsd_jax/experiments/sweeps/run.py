@@ -28,7 +28,7 @@ from pgsd_jax import envs
 from pgsd_jax.core.problem import Problem
 from pgsd_jax.experiments import config, experiment, provenance
 from pgsd_jax.experiments.config import ExperimentConfig
-from pgsd_jax.experiments.procedures import tune
+from pgsd_jax.experiments.procedures import step_choice, tune
 from pgsd_jax.experiments.sweeps.spec import Cell, Sweep, SweepOptions
 from pgsd_jax.experiments.sweeps.store import Store, done_record
 from pgsd_jax.learning import shard
@@ -127,7 +127,7 @@ def tuned_config(cfg: ExperimentConfig, method: str, seeds: int) -> tuple[Experi
         "score": float(res["score"]),
         "stable_up_to": stable,
         "first_unstable": first_bad,
-        "rule": tune.describe_rule(res["rule"], res["margin"]),
+        "rule": step_choice.describe_rule(res["rule"], res["margin"]),
         "validation": [list(v) for v in res["validation"]],  # (alpha, unstable, mean cost)
         "cost": {k: float(v) for k, v in res["cost"].items()},
     }
