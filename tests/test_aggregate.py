@@ -9,7 +9,7 @@ import pytest
 
 from pgsd_jax import summaries
 from pgsd_jax.analysis import aggregate as agg
-from pgsd_jax.experiments.sweeps import table
+from pgsd_jax.experiments.sweeps import over_tasks, table
 from pgsd_jax.experiments.sweeps.store import Store, config_hash, done_record
 
 # -- scores --------------------------------------------------------------------------------
@@ -230,7 +230,7 @@ def two_task_store(tmp_path):
 
 
 def test_aggregate_scores_a_store_by_hand(two_task_store):
-    a = table.aggregate(two_task_store.root, reps=200)
+    a = over_tasks.aggregate(two_task_store.root, reps=200)
     assert a.tasks == ["a", "b"] and a.methods == ["pgsd", "exact"]
     assert a.pd == {"a": 1.0, "b": 2.0}
     assert a.best["a"] == ("pgsd", pytest.approx(0.3)) and a.best["b"] == ("exact", 0.5)
@@ -249,7 +249,7 @@ def test_aggregate_scores_a_store_by_hand(two_task_store):
     # P(pgsd > exact): task a, pgsd's 8/7, 6/7, 1, 1 beat every one of exact's 0.5, 0.75, 0, -1
     # (1); task b, pgsd's 0.5 is below every one of exact's 1, 16/15, 14/15, 1 (0): mean 0.5.
     assert a.summary.improvement[("pgsd", "exact")][0] == pytest.approx(0.5)
-    text = table.aggregate_text(a)
+    text = over_tasks.aggregate_text(a)
     assert f"exact   {exact_iqm:.3f}" in text
     assert "1/8" in text  # exact's diverged seed is shown, not dropped
 
@@ -257,31 +257,31 @@ def test_aggregate_scores_a_store_by_hand(two_task_store):
 def test_aggregate_refuses_what_it_cannot_compare(two_task_store, tmp_path):
     root = two_task_store.root
     with pytest.raises(ValueError, match="method: an aggregate compares methods.*'pgsd'"):
-        table.aggregate(root, {"method": "pgsd"})
+        over_tasks.aggregate(root, {"method": "pgsd"})
     _write_cell(two_task_store, "finite_diff a", "a", "finite_diff", _flat([0.5] * 4), pd=1.0)
     with pytest.raises(ValueError, match=r"task: 'b' has no cell of \['finite_diff'\]"):
-        table.aggregate(root)
+        over_tasks.aggregate(root)
     other = Store(tmp_path / "no_pd")
     _write_cell(other, "pgsd a", "a", "pgsd", _flat([0.2, 0.3]))
     _write_cell(other, "exact a", "a", "exact", _flat([0.4, 0.3]))
     with pytest.raises(ValueError, match="task 'a': no cell holds pd_eval_cost"):
-        table.aggregate(other.root)
+        over_tasks.aggregate(other.root)
     twice = Store(tmp_path / "twice")
     _write_cell(twice, "pgsd a", "a", "pgsd", _flat([0.2, 0.3]), pd=1.0)
     _write_cell(twice, "pgsd a alpha 2", "a", "pgsd", _flat([0.2, 0.3]), pd=1.0, alpha=2.0)
     _write_cell(twice, "exact a", "a", "exact", _flat([0.4, 0.3]), pd=1.0)
     with pytest.raises(ValueError, match=r"2 cells of 'pgsd'.*differing in \['alpha'\]"):
-        table.aggregate(twice.root)
+        over_tasks.aggregate(twice.root)
     single = Store(tmp_path / "single")
     _write_cell(single, "pgsd a", "a", "pgsd", _flat([0.2]), pd=1.0)
     _write_cell(single, "exact a", "a", "exact", _flat([0.4]), pd=1.0)
     with pytest.raises(ValueError, match="seeds: the aggregate's bootstrap needs at least 2"):
-        table.aggregate(single.root)
+        over_tasks.aggregate(single.root)
     worse = Store(tmp_path / "worse")
     _write_cell(worse, "pgsd a", "a", "pgsd", _flat([1.2, 1.3]), pd=1.0)
     _write_cell(worse, "exact a", "a", "exact", _flat([1.4, 1.3]), pd=1.0)
     with pytest.raises(ValueError, match="task 'a': best: expected the best method's final"):
-        table.aggregate(worse.root)
+        over_tasks.aggregate(worse.root)
 
 
 def test_aggregate_uses_the_fewest_seeds_of_any_cell_and_says_so(tmp_path):
@@ -290,12 +290,12 @@ def test_aggregate_uses_the_fewest_seeds_of_any_cell_and_says_so(tmp_path):
     _write_cell(store, "exact a", "a", "exact", _flat([0.5, 0.6, 0.7, 0.8]), pd=1.0)
     _write_cell(store, "pgsd b", "b", "pgsd", _flat([0.2, 0.4]), pd=1.0)
     _write_cell(store, "exact b", "b", "exact", _flat([0.5, 0.6]), pd=1.0)
-    a = table.aggregate(store.root, reps=100)
+    a = over_tasks.aggregate(store.root, reps=100)
     assert a.used == 2 and a.seeds == {"a": [4], "b": [2]}
     assert a.summary.scores["pgsd"].shape == (2, 2)
     # Task a's best uses all four seeds (0.3); the matrix keeps seeds 0 and 1.
     np.testing.assert_allclose(a.summary.scores["pgsd"][:, 0], [0.8 / 0.7, 0.6 / 0.7])
-    assert "cells have [4]; first 2 used" in table.aggregate_text(a)
+    assert "cells have [4]; first 2 used" in over_tasks.aggregate_text(a)
 
 
 def test_table_times_each_cell_to_its_tasks_target(tmp_path):

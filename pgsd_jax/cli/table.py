@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from pgsd_jax.analysis import aggregate as agg
-from pgsd_jax.experiments.sweeps import table
+from pgsd_jax.experiments.sweeps import over_tasks, table
 
 
 def add_parser(sub) -> None:
@@ -51,8 +51,8 @@ def run(args) -> int:
         print(table.table(args.store, where))
         return 0
     by = [k.strip() for k in args.by.split(",") if k.strip()]
-    result = table.aggregate(args.store, where, by=by, reps=args.reps, seed=args.seed)
-    print(table.aggregate_text(result))
+    result = over_tasks.aggregate(args.store, where, by=by, reps=args.reps, seed=args.seed)
+    print(over_tasks.aggregate_text(result))
     figure = Path(args.figure) if args.figure else Path(args.store) / "performance_profile.png"
-    print(f"\nperformance profile: {table.profile_figure(result, figure)}")
+    print(f"\nperformance profile: {over_tasks.profile_figure(result, figure)}")
     return 0
