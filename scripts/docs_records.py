@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pgsd_jax.envs.car as car
 from pgsd_jax import files
-from pgsd_jax.analysis import gradient_error
+from pgsd_jax.analysis import compare_report
 from pgsd_jax.envs.quadruped import report as quadruped_report
 from pgsd_jax.experiments import claims, config, records
 from pgsd_jax.experiments.procedures import tune_record
@@ -120,7 +120,7 @@ def car_record(folder):
 
 
 def compare_record(folder):
-    return lambda: gradient_error.values(files.load_npz(ROOT / OUT / folder / "compare.npz"))
+    return lambda: compare_report.values(files.load_npz(ROOT / OUT / folder / "compare.npz"))
 
 
 def json_record(path, drop=("provenance",)):

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from pgsd_jax import cli, estimators, files
-from pgsd_jax.analysis import gradient_error
+from pgsd_jax.analysis import compare_report, gradient_error
 from pgsd_jax.estimators import Estimator
 from pgsd_jax.experiments import config, experiment
 from pgsd_jax.experiments.procedures.compare import make_estimators
@@ -98,7 +98,7 @@ def test_theorem1_identity_end_to_end_and_any_estimator_list(measured):
     assert np.nanmax(r["cos_pgsd"]) < 0.999  # D far from identity: PGSD is not the gradient
     assert r["cos_probe"].shape == (cfg.seeds, 6)
     assert np.all(r["agree"][np.isfinite(r["agree"])] == 1.0)
-    text = gradient_error.report(r)
+    text = compare_report.report(r)
     for name in ("pgsd", "exact", "probe"):
         assert f"| start | {name} |" in text
     assert "| middle | pgsd vs D-scaled g~ (Q/D) | 1.000" in text
@@ -217,4 +217,4 @@ def test_a_stage_whose_windows_all_diverged_is_reported_as_nan(measured):
     r = gradient_error.analyse(problem, list(ests), q, diverged, every, run_cost)
     assert np.all(np.isnan(r["D_end"])) and np.isnan(r["eps_end"])
     np.testing.assert_allclose(r["D_start"], D, rtol=1e-5)  # the other stages as before
-    assert "| end |" in gradient_error.report(r)
+    assert "| end |" in compare_report.report(r)

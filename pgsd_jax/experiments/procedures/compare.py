@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from pgsd_jax import estimators, files
-from pgsd_jax.analysis import gradient_error, theorem1
+from pgsd_jax.analysis import compare_report, gradient_error, theorem1
 from pgsd_jax.experiments import experiment
 from pgsd_jax.experiments.config import ExperimentConfig
 
@@ -55,8 +55,8 @@ def run_compare(
 
 
 def write_report(arrays: dict, out: str | Path, header: str = "") -> str:
-    """Write out/compare.md (the tables of :func:`pgsd_jax.analysis.gradient_error.report`); returns
+    """Write out/compare.md (the tables of :func:`pgsd_jax.analysis.compare_report.report`); returns
     its text."""
-    text = gradient_error.report(arrays, header)
+    text = compare_report.report(arrays, header)
     files.write_atomic(Path(out) / "compare.md", text.encode())
     return text
