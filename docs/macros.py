@@ -6,6 +6,7 @@
     {{ command("arm_run") }}                           the command that wrote the record
     {{ pending("car_run", "car") }}                    the line shown while a record is missing
     {{ table("tune_arm_pgsd") }}                       a record's "table" (head + rows) as Markdown
+    {{ ranking("arm_step_sizes") }}                    the order across step sizes, in words
     {{ cfg.quadruped.env.t_jump }}                     a setting of configs/quadruped.toml (its
                                                        defaults included), as the code loads it
 
@@ -90,6 +91,26 @@ def define_env(env):
             f"{m.get('cores', '?')} cores, jax {p['versions'].get('jax')}, "
             f"mujoco {p['versions'].get('mujoco')})"
         )
+
+    @env.macro
+    def ranking(name: str) -> str:
+        """What a step-size record (``tune_record.ranking``) says of the order across step
+        sizes: per pair of neighbours in the order at the chosen steps, whether every stable
+        step of the better one beats every stable step of the other; then the order at each
+        method's best stable step."""
+        r = records[name]["values"]
+        order = r["order"]
+        pairs = []
+        for better, worse in zip(order, order[1:], strict=False):
+            if r["holds"][f"{better}<{worse}"]:
+                pairs.append(f"every stable step of {better} beats every stable step of {worse}")
+            else:
+                pairs.append(f"the stable ranges of {better} and {worse} overlap")
+        at_best = " < ".join(r["best_order"])
+        same = "the same order" if r["same_at_best"] else "a different order"
+        text = "; ".join(pairs)
+        best = f"At each method's best stable step the order is {at_best}, {same}."
+        return f"{text[:1].upper()}{text[1:]}. {best}"
 
     @env.macro
     def table(name: str, key: str = "table") -> str:
