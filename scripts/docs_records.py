@@ -191,6 +191,7 @@ def band_record(folder):
 
 
 RESIDUAL = ("--set", "policy.kind=residual_mlp")
+NATIVE = ("--set", "env.backend=native")
 
 
 def tune_job(config, method, folder, extra=(), write=True):
@@ -352,19 +353,35 @@ JOBS = {
         "slow": True,
     },
     "mjcf_reacher": mjcf_run_job("mjcf_reacher", "mjcf_reacher"),
-    "mjcf_pusher": mjcf_run_job("mjcf_pusher", "mjcf_pusher_native", "--set", "env.backend=native"),
+    "mjcf_pusher": mjcf_run_job("mjcf_pusher", "mjcf_pusher_native", *NATIVE),
+    "tune_mjcf_reacher_pgsd": tune_job(
+        "configs/mjcf_reacher.toml", "pgsd", "tune_mjcf_reacher_pgsd"
+    ),
+    "tune_mjcf_reacher_exact": tune_job(
+        "configs/mjcf_reacher.toml", "exact", "tune_mjcf_reacher_exact"
+    ),
+    "mjcf_reacher_step_sizes": step_sizes_job(
+        "mjcf_reacher_step_sizes",
+        ["tune_mjcf_reacher_pgsd", "tune_mjcf_reacher_exact"],
+        "mjcf_reacher_step_sizes.png",
+    ),
+    "tune_mjcf_pusher_pgsd": tune_job("configs/mjcf_pusher.toml", "pgsd", "tune_mjcf_pusher_pgsd"),
+    "tune_mjcf_pusher_exact": tune_job(  # MJX's forward mode stalls on the Pusher (mjcf.md)
+        "configs/mjcf_pusher.toml", "exact", "tune_mjcf_pusher_exact", NATIVE
+    ),
+    "mjcf_pusher_step_sizes": step_sizes_job(
+        "mjcf_pusher_step_sizes",
+        ["tune_mjcf_pusher_pgsd", "tune_mjcf_pusher_exact"],
+        "mjcf_pusher_step_sizes.png",
+    ),
     "car": {
         "command": PGSD + ["run", "configs/car.toml", "--out", f"{OUT}/car"],
         "figures": {f"car/fig{i}.png": f"car_fig{i}.png" for i in (7, 8, 9)},
         "records": {"car_run": car_record("car")},
         "slow": True,
     },
-    "tune_car_pgsd": tune_job(
-        "configs/car.toml", "pgsd", "tune_car_pgsd", ("--set", "env.backend=native")
-    ),
-    "tune_car_exact": tune_job(
-        "configs/car.toml", "exact", "tune_car_exact", ("--set", "env.backend=native")
-    ),
+    "tune_car_pgsd": tune_job("configs/car.toml", "pgsd", "tune_car_pgsd", NATIVE),
+    "tune_car_exact": tune_job("configs/car.toml", "exact", "tune_car_exact", NATIVE),
     "car_step_sizes": step_sizes_job(
         "car_step_sizes", ["tune_car_pgsd", "tune_car_exact"], "car_step_sizes.png"
     ),

@@ -14,12 +14,14 @@ from __future__ import annotations
 import json
 import math
 import re
+import sys
+import types
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from pgsd_jax.experiments import records
+from pgsd_jax.experiments import provenance, records
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "docs" / "results"
@@ -181,3 +183,18 @@ def test_run_summary_and_windows_are_the_hand_computed_means_over_the_live_seeds
     spans = records.windows(tmp_path, {"early": (0, 8), "late": (30, 40)})
     assert spans["a"]["early"][0] == pytest.approx(a[:, :8].mean())
     assert spans["b"]["late"][0] == pytest.approx(b[:2, 30:].mean())
+
+
+def test_provenance_names_a_script_as_a_reader_runs_it(monkeypatch):
+    """A record written by a script says ``python scripts/NAME.py ...`` (runnable from the
+    repository's root), the console command ``pgsd``, a module ``python -m MODULE``."""
+    script = types.ModuleType("__main__")  # a script: no module spec
+    monkeypatch.setitem(sys.modules, "__main__", script)
+    monkeypatch.setattr(sys, "argv", [str(REPO / "scripts" / "time_suite.py"), "--out", "x"])
+    assert provenance.stamp()["command"] == "python scripts/time_suite.py --out x"
+    monkeypatch.setattr(sys, "argv", ["/elsewhere/probe.py"])
+    assert provenance.program() == "python probe.py"
+    script.__spec__ = types.SimpleNamespace(name="pgsd_jax.cli.__main__")
+    assert provenance.program() == "pgsd"
+    script.__spec__ = types.SimpleNamespace(name="examples.gym_reacher")
+    assert provenance.program() == "python -m examples.gym_reacher"

@@ -92,15 +92,18 @@ def machine() -> dict:
 
 def program() -> str:
     """This process's program as a reader types it: ``pgsd`` for the console command and for
-    ``python -m pgsd_jax.cli``, ``python -m MODULE`` for another module, else the script's name
-    without its folder."""
+    ``python -m pgsd_jax.cli``, ``python -m MODULE`` for another module, else ``python
+    SCRIPT`` with the script's path from the repository's root (its name alone outside it)."""
     main = sys.modules.get("__main__")
     spec = getattr(main, "__spec__", None)
     if spec is not None and spec.name.startswith("pgsd_jax.cli"):
         return "pgsd"
     if spec is not None and spec.name:
         return f"python -m {spec.name.removesuffix('.__main__')}"
-    return os.path.basename(sys.argv[0])
+    script = os.path.abspath(sys.argv[0])
+    root = str(repo_root())
+    inside = os.path.commonpath([script, root]) == root
+    return f"python {os.path.relpath(script, root) if inside else os.path.basename(script)}"
 
 
 def stamp(command: str | None = None, config: dict | None = None) -> dict:
