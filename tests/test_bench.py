@@ -38,6 +38,7 @@ def test_bad_input_is_one_error_line_before_any_section_runs(argv, message, caps
     assert ran == []  # "arm" of "arm,nope" did not run either
 
 
+@pytest.mark.slow  # two fresh `pgsd` processes (JAX, MuJoCo and the CLI imported in each)
 def test_a_child_section_runs_in_a_fresh_pgsd_bench_process_with_the_flags_added():
     """common.child starts ``python -m pgsd_jax.cli bench ARGV``: here --list, whose output the
     parent reads; a failing child raises with its command and stderr."""
