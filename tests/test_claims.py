@@ -22,8 +22,31 @@ def _jumps(first, converged, after, reached):
     return {"jumps": {"methods": {"pgsd": pgsd}}}
 
 
+CLAIMS = {  # short names of the rows: (where, claim)
+    "fig4": ("Fig. 4", "PGSD far ahead of REINFORCE on the arm"),
+    "fig5": ("Fig. 5", "PGSD's curve as good as the true gradient's"),
+    "lqr": ("Fig. 5", "LQR (a time-varying controller) lowest on the arm"),
+    "car": ("Fig. 7-9", "PGSD beats the car's initial PD controller quickly"),
+    "learns": ("Section IV-C", "the sign rule learns the quadruped's jump"),
+    "first": ("Section IV-C", "failures before the first climb"),
+    "converged": ("Section IV-C", "failures before convergence"),
+    "after": ("Section IV-C", "climbs of the next 20 attempts"),
+    "theorem1": ("Section III", "Theorem 1's premise: epsilon small"),
+}
+EXPECTED = {  # verdicts that do not depend on the numbers here
+    "first": "not comparable",
+    "converged": "not comparable",
+    "after": "not comparable",
+    "theorem1": "differs",
+}
+
+
 def _by_claim(records):
     return {(r["where"], r["claim"]): r for r in claims.claims(records, PAPER)}
+
+
+def _verdicts(rows) -> dict:
+    return {short: rows[key]["verdict"] for short, key in CLAIMS.items()}
 
 
 def test_verdicts_follow_the_numbers():
@@ -36,18 +59,12 @@ def test_verdicts_follow_the_numbers():
         "arm_compare": {"eps_cost_median": 0.9, "eps_cost_max": 4.0},
     }
     rows = _by_claim(records)
-    assert rows["Fig. 4", "PGSD far ahead of REINFORCE on the arm"]["verdict"] == "reproduced"
-    assert rows["Fig. 5", "PGSD's curve as good as the true gradient's"]["verdict"] == "reproduced"
-    lqr = rows["Fig. 5", "LQR (a time-varying controller) lowest on the arm"]
-    assert lqr["verdict"] == "reproduced" and "lqr" in lqr["why"]
-    assert rows["Fig. 7-9", "PGSD beats the car's initial PD controller quickly"]["verdict"] == (
-        "reproduced"
-    )
-    learns = rows["Section IV-C", "the sign rule learns the quadruped's jump"]
-    assert learns["verdict"] == "reproduced" and "20 of 20" in learns["why"]
-    first = rows["Section IV-C", "failures before the first climb"]
-    assert first["verdict"] == "not comparable" and first["values"]["paper"] == 28
-    assert claims.BEFORE not in first["values"]  # no before-record: no before-value
+    assert _verdicts(rows) == {**EXPECTED, "car": "reproduced"} | {
+        k: "reproduced" for k in ("fig4", "fig5", "lqr", "learns")
+    }
+    assert "lqr" in rows[CLAIMS["lqr"]]["why"] and "20 of 20" in rows[CLAIMS["learns"]]["why"]
+    first = rows[CLAIMS["first"]]["values"]
+    assert first["paper"] == 28 and claims.BEFORE not in first  # no before-record, no value
 
     # the same records, each number moved across its rule's line
     records["arm_baselines"] = _arm([1.0, 0.9, 1.1], [2.0, 1.8, 2.2], [1.05, 1.0, 1.1],
@@ -57,17 +74,13 @@ def test_verdicts_follow_the_numbers():
     records["quadruped_before"] = _jumps([21.6, 17.7, 25.6], [30.8, 27.3, 34.3],
                                          [16.7, 14.9, 18.6], 20)  # fmt: skip
     rows = _by_claim(records)
-    assert rows["Fig. 4", "PGSD far ahead of REINFORCE on the arm"]["verdict"] == "differs"
-    exact = rows["Fig. 5", "PGSD's curve as good as the true gradient's"]
-    assert exact["verdict"] == "differs" and "PGSD ends lower, 0.5x" in exact["why"]
-    lqr = rows["Fig. 5", "LQR (a time-varying controller) lowest on the arm"]
-    assert lqr["verdict"] == "differs" and "lowest mean final cost: pgsd" in lqr["why"]
-    assert rows["Fig. 7-9", "PGSD beats the car's initial PD controller quickly"]["verdict"] == (
-        "differs"
-    )
-    learns = rows["Section IV-C", "the sign rule learns the quadruped's jump"]
-    assert learns["verdict"] == "differs" and "4 of 20" in learns["why"]
-    first = rows["Section IV-C", "failures before the first climb"]["values"]
+    assert _verdicts(rows) == {**EXPECTED} | {
+        k: "differs" for k in ("fig4", "fig5", "lqr", "car", "learns")
+    }
+    assert "PGSD ends lower, 0.5x" in rows[CLAIMS["fig5"]]["why"]
+    assert "lowest mean final cost: pgsd" in rows[CLAIMS["lqr"]]["why"]
+    assert "4 of 20" in rows[CLAIMS["learns"]]["why"]
+    first = rows[CLAIMS["first"]]["values"]
     assert first[claims.BEFORE] == [21.6, 17.7, 25.6] and first["pgsd"] == [50.0, 40.0, 60.0]
 
 
