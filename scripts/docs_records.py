@@ -92,7 +92,7 @@ def car_record(folder):
     def make():
         out = ROOT / OUT / folder
         meta = json.loads((out / "meta.json").read_text())
-        env = car.Config(**{k: config.freeze(v) for k, v in meta["config"]["env"].items()})
+        env = config.from_saved(meta["config"]).env
         steps, lap, hz = meta["config"]["steps"], env.period, round(1 / env.control_dt)
         spans = {
             "first_lap": (0, lap),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import re
 from pathlib import Path
 
@@ -388,3 +389,14 @@ def test_ctrl_c_is_one_line_saying_what_was_kept(monkeypatch, capsys, tmp_path):
     monkeypatch.setattr(tune, "tune", interrupted)
     assert cli.main(["tune", "--method", "pgsd", "--out", str(tmp_path / "t")]) == 130
     assert capsys.readouterr().err.startswith("pgsd: interrupted; the config file was not changed")
+
+
+def test_a_saved_config_loads_back_as_the_config_it_was():
+    """from_saved inverts to_dict through JSON (a run's meta.json), method options included;
+    from_dict itself refuses that form (its method tables hold name and options)."""
+    for name in ("arm.toml", "quadruped.toml", "mjcf_pusher.toml"):
+        cfg = config.load(config.repo_root() / "configs" / name)
+        saved = json.loads(json.dumps(cfg.to_dict()))
+        assert config.from_saved(saved) == cfg, name
+    with pytest.raises(TypeError):
+        config.from_dict(saved)

@@ -255,6 +255,18 @@ def from_dict(raw: dict) -> ExperimentConfig:
     return cfg
 
 
+def from_saved(data: dict) -> ExperimentConfig:
+    """The inverse of :meth:`ExperimentConfig.to_dict` (a run's ``meta.json`` "config"): its
+    method tables hold ``name`` and an ``options`` table, which the TOML form writes inline."""
+    raw = dict(data)
+    raw["method"] = {
+        name: {k: v for k, v in section.items() if k not in ("name", "options")}
+        | dict(section.get("options") or {})
+        for name, section in (data.get("method") or {}).items()
+    }
+    return from_dict(raw)
+
+
 def validate_method(method: MethodConfig) -> None:
     """ValueError naming the field unless ``method``'s settings fit its kind: a learner needs a
     positive step size and a known optimiser; a controller takes no step size."""
