@@ -131,6 +131,20 @@ def algorithm1_gradient(S, Q_at, R_at, s, s_star, u, phi, t):
     return g / H
 
 
+def central_difference_gradient(problem, theta, trace, h=1e-6):
+    """(k, m) central differences of the window's cost replayed with theta (the trace's noise,
+    start and reference held), divided by H as the estimators' directions are: the reference
+    the exact-gradient tests check against (use float64: ``jax.enable_x64``)."""
+    from pgsd_jax.core.rollout import replay_cost
+
+    J = jax.jit(replay_cost)
+    g = np.zeros(theta.shape)
+    for idx in np.ndindex(*theta.shape):
+        e = jax.numpy.zeros(theta.shape, theta.dtype).at[idx].set(h)
+        g[idx] = (J(problem, theta + e, trace) - J(problem, theta - e, trace)) / (2 * h)
+    return g / problem.H
+
+
 # --- the MJX arm, compiled once per session ---------------------------------------------------
 
 ARM_METHODS = ["pgsd", "exact", "reinforce", "reinforce_noreset", "finite_diff", "lqr"]

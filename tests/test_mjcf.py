@@ -10,17 +10,17 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-import optax
 import pytest
+from conftest import central_difference_gradient
 
 import pgsd_jax.envs.arm as arm
 import pgsd_jax.envs.mjcf as mjcf
-from pgsd_jax import cli, make_learner, pgsd
-from pgsd_jax.core.rollout import replay_cost, rollout
+from pgsd_jax import cli
+from pgsd_jax.core.rollout import rollout
 from pgsd_jax.envs import _mjx
 from pgsd_jax.estimators.exact import exact_gradient
 from pgsd_jax.experiments import config as experiment_config
-from pgsd_jax.experiments import runtime
+from pgsd_jax.experiments import experiment, runtime
 from pgsd_jax.experiments.sweeps import spec
 
 THREE = """<mujoco>
@@ -326,7 +326,7 @@ def _arm_through_mjcf(tmp_path, **changes):
 
 
 @pytest.mark.slow
-def test_the_arm_through_the_generic_path_equals_the_arm_task(tmp_path):
+def test_the_arm_through_the_generic_path_equals_the_arm_task(tmp_path, arm_pgsd):
     a, g = _arm_through_mjcf(tmp_path)
     for field in ("S", "theta0", "mask", "noise_std", "diverge_cost"):
         np.testing.assert_array_equal(getattr(a, field), getattr(g, field), err_msg=field)
@@ -349,45 +349,39 @@ def test_the_arm_through_the_generic_path_equals_the_arm_task(tmp_path):
         np.testing.assert_allclose(
             getattr(ta, field), getattr(tg, field), rtol=1e-5, atol=2e-6, err_msg=field
         )
-    # PGSD learning: 40 updates of H = 5 from the same key, the arm's tuned step size.
-    learner = make_learner(pgsd(), optax.sgd(11.8921), n_updates=40)
-    ra, rg = (jax.jit(learner.run)(jax.random.PRNGKey(0), p) for p in (a, g))
-    np.testing.assert_allclose(ra.cost, rg.cost, rtol=1e-4, atol=1e-9)
-    np.testing.assert_allclose(ra.theta, rg.theta, rtol=1e-4, atol=1e-5)
-    assert not np.allclose(ra.theta, a.theta0)  # the update moved theta
-    # The generic task on native MuJoCo C (env.backend = "native"): same updates, physics that
-    # agree with MJX to ~1e-6, so the same curve (as tests/test_native.py for the arm task).
-    native = _arm_through_mjcf(tmp_path, backend="native")[1]
-    rn = jax.jit(learner.run)(jax.random.PRNGKey(0), native)
-    np.testing.assert_allclose(rn.cost, ra.cost, rtol=5e-3, atol=1e-8)
-    np.testing.assert_allclose(rn.theta, ra.theta, atol=2e-3 * np.abs(ra.theta - a.theta0).max())
-
-
-def _fd_gradient(problem, theta, trace, h=1e-6):
-    J = jax.jit(replay_cost)
-    g = np.zeros(theta.shape)
-    for idx in np.ndindex(*theta.shape):
-        e = jnp.zeros(theta.shape, theta.dtype).at[idx].set(h)
-        g[idx] = (J(problem, theta + e, trace) - J(problem, theta - e, trace)) / (2 * h)
-    return g / problem.H
+    # PGSD learning: the generic task on native MuJoCo C (env.backend = "native") against the
+    # arm task's MJX learner (conftest's arm_pgsd: configs/arm.toml's step size, 4 seeds, 300
+    # steps) from the same keys. The windows above are the same and the physics agree with MJX
+    # to ~1e-6, so the curves match step by step (as tests/test_native.py for the arm task).
+    cfg, _, mjx = arm_pgsd
+    native = experiment.build_problem(cfg, _arm_through_mjcf(tmp_path, backend="native")[1])
+    rn, _ = experiment.learn(native, cfg.method["pgsd"], experiment.seed_keys(cfg), cfg.steps)
+    moved = np.abs(np.asarray(mjx.theta) - np.asarray(a.theta0)).max()
+    assert moved > 0.05  # the updates moved theta, so matching parameters is not trivial
+    np.testing.assert_allclose(rn.cost, mjx.cost, rtol=5e-3, atol=1e-8)
+    np.testing.assert_allclose(rn.theta, mjx.theta, atol=2e-3 * moved)
 
 
 @pytest.mark.slow
 def test_exact_gradient_matches_float64_central_differences(tmp_path):
+    """MJX forward mode in float64 against central differences of the window's cost replayed on
+    MuJoCo C (the native backend: independent of MJX, and it compiles no physics)."""
     path = _write(
         tmp_path,
         THREE.replace('<position name="p1" joint="j1" kp="5"/>', '<motor name="m1" joint="j1"/>'),
     )
     with jax.enable_x64(True):
         problem = mjcf.build(mjcf.Config(xml=path, H=3))
+        native = mjcf.build(mjcf.Config(xml=path, H=3, backend="native"))
         assert problem.params.model.body_mass.dtype == jnp.float64
         theta = problem.theta0 * 1.3
-        x0 = problem.task.init(problem.params, None)
+        x0 = native.task.init(native.params, None)
         zero = jnp.zeros(problem.task.m, theta.dtype)
-        _, x = rollout(problem, theta, x0, jnp.int32(0), zero, jax.random.PRNGKey(1), 17)
-        trace, _ = rollout(problem, theta, x, jnp.int32(17), zero, jax.random.PRNGKey(2), problem.H)
+        run = jax.jit(rollout, static_argnums=6)
+        _, x = run(native, theta, x0, jnp.int32(0), zero, jax.random.PRNGKey(1), 17)
+        trace, _ = run(native, theta, x, jnp.int32(17), zero, jax.random.PRNGKey(2), native.H)
         assert trace.s.dtype == jnp.float64
-        fd = _fd_gradient(problem, theta, trace)
+        fd = central_difference_gradient(native, theta, trace)
         assert np.abs(fd).max() > 0
         g = np.asarray(jax.jit(exact_gradient, static_argnums=3)(problem, theta, trace, "per_step"))
         np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-9 * np.abs(fd).max())

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from conftest import central_difference_gradient
 
 import pgsd_jax.envs.mjcf as mjcf
 from pgsd_jax import cli
@@ -372,21 +373,11 @@ def test_bad_input_is_a_pgsd_error_before_anything_compiles(tmp_path, monkeypatc
             assert message in _cli_error(capsys, command)
 
 
-def _fd_gradient(problem, theta, trace, h=1e-6):
-    from pgsd_jax.core.rollout import replay_cost
-
-    J = jax.jit(replay_cost)
-    g = np.zeros(theta.shape)
-    for idx in np.ndindex(*theta.shape):
-        e = jnp.zeros(theta.shape, theta.dtype).at[idx].set(h)
-        g[idx] = (J(problem, theta + e, trace) - J(problem, theta - e, trace)) / (2 * h)
-    return g / problem.H
-
-
 @pytest.mark.slow
 def test_the_exact_gradient_differentiates_through_servos_and_activations(tmp_path):
     """MJX forward mode through position, velocity, integrator and filtered servos (the state
-    (qpos, qvel, act)) against float64 central differences of the window's cost; and native
+    (qpos, qvel, act)) against float64 central differences of the window's cost replayed on
+    MuJoCo C (the native backend: independent of MJX, and it compiles no physics); and native
     MuJoCo's finite differences give the same gradient on the same trace, by its Jacobians
     (per_step) and by the window's tangents carried forward (forward, the default there)."""
     from pgsd_jax.estimators.exact import exact_gradient
@@ -394,19 +385,19 @@ def test_the_exact_gradient_differentiates_through_servos_and_activations(tmp_pa
     path = _write(tmp_path, SERVOS)
     with jax.enable_x64(True):
         problem = mjcf.build(mjcf.Config(xml=path, H=3, pd_gains=(0.5, 0.05)))
+        native = mjcf.build(mjcf.Config(xml=path, H=3, pd_gains=(0.5, 0.05), backend="native"))
         theta = problem.theta0 * 1.2
-        x0 = problem.task.init(problem.params, None)
+        x0 = native.task.init(native.params, None)
         assert len(x0) == 3 and x0[2].shape == (3,)
         zero = jnp.zeros(problem.task.m, theta.dtype)
         run = jax.jit(rollout, static_argnums=6)
-        _, x = run(problem, theta, x0, jnp.int32(0), zero, jax.random.PRNGKey(1), 23)
-        trace, _ = run(problem, theta, x, jnp.int32(23), zero, jax.random.PRNGKey(2), problem.H)
-        fd = _fd_gradient(problem, theta, trace)
+        _, x = run(native, theta, x0, jnp.int32(0), zero, jax.random.PRNGKey(1), 23)
+        trace, _ = run(native, theta, x, jnp.int32(23), zero, jax.random.PRNGKey(2), native.H)
+        fd = central_difference_gradient(native, theta, trace)
         assert np.abs(fd).max() > 0
         grad = jax.jit(exact_gradient, static_argnums=3)
         g = np.asarray(grad(problem, theta, trace, "per_step"))
         np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-8 * np.abs(fd).max())
-        native = mjcf.build(mjcf.Config(xml=path, H=3, pd_gains=(0.5, 0.05), backend="native"))
         for mode in ("per_step", "forward"):
             g_native = np.asarray(grad(native, theta, trace, mode))
             assert np.linalg.norm(g_native - g) < 1e-4 * np.linalg.norm(g), mode
