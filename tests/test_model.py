@@ -143,11 +143,17 @@ def test_window_equals_gradient_on_the_same_trace(linear_problem):
 
 
 @pytest.mark.slow
-def test_arm_zero_error_equals_exact_and_scale_changes_only_the_model(arm_problem, tmp_path):
+def test_arm_zero_error_equals_exact_and_scale_changes_only_the_model(
+    arm_problem, arm_jax_problem, tmp_path
+):
     problem = arm_problem
     key = jax.random.PRNGKey(1)
-    x0 = problem.task.init(problem.params, key)
-    trace = rollout(problem, problem.theta0, x0, jnp.int32(40), jnp.zeros(2), key, problem.H)[0]
+    # the window is drawn on the arm written in JAX (the same state and dynamics to 1e-5, and it
+    # compiles in a fraction of the time): both gradients below are taken on the MJX arm
+    jx = arm_jax_problem
+    x0 = jx.task.init(jx.params, key)
+    run = jax.jit(rollout, static_argnums=6)
+    trace = run(jx, jx.theta0, x0, jnp.int32(40), jnp.zeros(2), key, jx.H)[0]
     copy = tmp_path / "arm_copy.xml"
     copy.write_text(arm.XML.read_text())
     # the same MJCF under another name, every field scaled by 1: zero model error
