@@ -24,14 +24,15 @@ methods compared on it (:func:`common_target`), so every method is timed to the 
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats as _st
+from scipy.special import stdtrit
 
 
 def t_quantile(n: int, level: float = 0.95) -> float:
     """The two-sided Student t quantile for n samples (n - 1 degrees of freedom)."""
     if n < 2:
         return float("nan")
-    return float(_st.t.ppf(0.5 + level / 2, n - 1))
+    # scipy.stats.t.ppf's own function; scipy.special imports in half the time of scipy.stats
+    return float(stdtrit(n - 1, 0.5 + level / 2))
 
 
 def mean_ci(x, level: float = 0.95, axis: int = 0):

@@ -43,17 +43,26 @@ the same call gives the same intervals.
 from __future__ import annotations
 
 import contextlib
+import types
 from dataclasses import dataclass, field
 
 import numpy as np
-from rliable import library as rly
-from rliable import metrics as rly_metrics
 
 FLOOR = -1.0
 """Score of a diverged seed, and the lowest score kept (lower ones are clipped to it)."""
 REPS = 2000
 """Bootstrap replicates per interval."""
 LEVEL = 0.95
+
+
+def _rliable() -> tuple[types.ModuleType, types.ModuleType]:
+    """rliable's ``library`` and ``metrics`` modules, imported on first use: they import arch,
+    pandas and numba (1.5 s measured here), which every ``pgsd`` command would otherwise pay at
+    start-up for the one subcommand (``pgsd table``) and the sweep report that aggregate."""
+    # deferred import: the cost above, for the few commands that aggregate
+    from rliable import library, metrics
+
+    return library, metrics
 
 
 @contextlib.contextmanager
@@ -138,6 +147,7 @@ def normalised_scores(final, pd: float, best: float, floor: float = FLOOR):
 def iqm(x) -> float:
     """The interquartile mean of every entry of ``x``: the 25% trimmed mean (rliable's
     ``aggregate_iqm``)."""
+    _, rly_metrics = _rliable()
     return float(rly_metrics.aggregate_iqm(np.asarray(x, np.float64)))
 
 
@@ -152,6 +162,7 @@ def iqm_ci(
     bootstrap's percentile interval (over seeds; also over tasks with ``task_bootstrap``)."""
     scores = check_scores(scores)
     _check_reps_seed(reps, seed)
+    rly, rly_metrics = _rliable()
     with _global_seed(seed):
         point, interval = rly.get_interval_estimates(
             scores,
@@ -167,6 +178,7 @@ def probability_of_improvement(x, y) -> float:
     """P(X > Y) of (seeds, tasks) scores x and y: mean over tasks of the Mann-Whitney U of
     x's seeds against y's divided by n_x n_y (ties count half; rliable's metric)."""
     s = check_scores({"x": x, "y": y}, min_methods=2, min_seeds=1)
+    _, rly_metrics = _rliable()
     return float(rly_metrics.probability_of_improvement(s["x"], s["y"]))
 
 
@@ -189,6 +201,7 @@ def improvement_table(scores: dict, reps: int = REPS, seed: int = 0, level: floa
     _check_reps_seed(reps, seed)
     names = list(scores)
     pairs = {(a, b): [scores[a], scores[b]] for i, a in enumerate(names) for b in names[i + 1 :]}
+    rly, _ = _rliable()
     with _global_seed(seed):
         _, interval = rly.get_interval_estimates(
             pairs, _improvement, reps=int(reps), confidence_interval_size=level
@@ -227,6 +240,7 @@ def performance_profile(
     taus = taus_for(scores) if taus is None else np.asarray(taus, np.float64)
     if taus.ndim != 1 or taus.size < 2 or not np.all(np.isfinite(taus)):
         raise ValueError(f"taus: expected at least 2 finite thresholds, got shape {taus.shape}")
+    rly, _ = _rliable()
     with _global_seed(seed):
         profiles, bands = rly.create_performance_profile(
             scores,
