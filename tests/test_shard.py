@@ -193,25 +193,21 @@ def _sweep_cmd(sweep_file: Path) -> list[str]:
     return [sys.executable, "-m", "pgsd_jax.cli", "sweep", str(sweep_file), "--quiet"]
 
 
-def _one_process(directory: Path):
-    """The sweep run by one process (the reference of both splits), as a background job."""
-    sweep_file = directory / "sweep.toml"
-    sweep_file.write_text(SWEEP_TOML)
-    cmd = _sweep_cmd(sweep_file) + ["--out", str(directory / "one")]
-    return [(cmd, {"env": _sweep_env()})]
-
-
 @pytest.fixture(scope="module")
-def one_process():
-    """(sweep file, environment, the one process's store), from the background job."""
-    (one,) = JOBS.result("one process", _one_process)
-    assert one.returncode == 0, one.stderr[-3000:]
-    root = JOBS.dir("one process")
-    return root / "sweep.toml", _sweep_env(), _store_arrays(root / "one")
+def one_process(tmp_path_factory):
+    """(sweep file, environment, the store of the sweep run by one process): the reference of
+    both splits, run here through the command's own entry point (this process has one device
+    and the tests' XLA flags, as the subprocesses below)."""
+    from pgsd_jax import cli
+
+    root = tmp_path_factory.mktemp("one_process")
+    sweep_file = root / "sweep.toml"
+    sweep_file.write_text(SWEEP_TOML)
+    assert cli.main(["sweep", str(sweep_file), "--quiet", "--out", str(root / "one")]) == 0
+    return sweep_file, _sweep_env(), _store_arrays(root / "one")
 
 
 @pytest.mark.slow
-@background(lambda items: JOBS.submit("one process", _one_process))
 @pytest.mark.parametrize("split", ["seeds", "cells"])
 def test_two_distributed_processes_on_localhost_equal_one_process(one_process, tmp_path, split):
     sweep_file, env, single = one_process
