@@ -171,31 +171,57 @@ def _shell_pages():
 # python blocks
 
 
-# Runs one page's blocks, in order, in one fresh module, in a process of its own: what a page
-# registers or sets (an estimator, a JAX flag) does not leak into the other tests. The processes
-# run one after another in the background (tests/conftest.py), started once collection is done.
+# Runs pages' blocks, each page in order in one fresh module, all the pages of one lane (the
+# slow pages, or the others) in one process of its own: what a page defines stays in its module,
+# and what the pages register or set (an estimator, a JAX flag) does not leak into the other
+# tests; the pages of a lane share the process's start-up and its compiled programs (measured
+# here: six slow pages in six processes paid the 2.5 s import each). A page that raises is
+# reported with its traceback and the lane goes on with the next page.
 RUNNER = """
-import contextlib, io, json, sys, types
-page = types.ModuleType("doc_page")
-sys.modules[page.__name__] = page
-printed = []
-for path, line, code in json.load(open(sys.argv[1])):
-    # compiled under the page's path at the page's line numbers: tracebacks point there
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out):
-        exec(compile("\\n" * (line - 1) + code, path, "exec", dont_inherit=True), page.__dict__)
-    printed.append(out.getvalue())
-    sys.stdout.write(out.getvalue())
-json.dump(printed, open(sys.argv[2], "w"))
+import contextlib, io, json, sys, traceback, types
+results = {}
+for name, page_blocks in json.load(open(sys.argv[1])):
+    page = types.ModuleType("doc_page")
+    sys.modules[page.__name__] = page
+    printed, error = [], None
+    for path, line, code in page_blocks:
+        out = io.StringIO()
+        try:
+            with contextlib.redirect_stdout(out):
+                # compiled under the page's path at the page's line numbers: tracebacks point there
+                code = compile("\\n" * (line - 1) + code, path, "exec", dont_inherit=True)
+                exec(code, page.__dict__)
+        except Exception:
+            error = traceback.format_exc()
+        printed.append(out.getvalue())
+        sys.stdout.write(out.getvalue())
+        if error:
+            break
+    results[name] = {"printed": printed, "error": error}
+json.dump(results, open(sys.argv[2], "w"))
 """
 
 
-def _page_job(page: Path):
-    """The background job (tests/conftest.py) that runs one page's python blocks."""
+def _is_slow(param) -> bool:
+    return any(mark.name == "slow" for mark in param.marks)
+
+
+def _lane_job(slow: bool):
+    """The background job (tests/conftest.py) that runs the python blocks of every page of one
+    lane (slow or not)."""
 
     def make(directory: Path):
+        pages = [p.values[0] for p in _python_pages() if _is_slow(p) == slow]
         code = [
-            (str(page), b.line, b.code) for b in blocks(page) if b.lang == "python" and not b.skip
+            (
+                _page_id(page),
+                [
+                    (str(page), b.line, b.code)
+                    for b in blocks(page)
+                    if b.lang == "python" and not b.skip
+                ],
+            )
+            for page in pages
         ]
         spec = directory / "blocks.json"
         spec.write_text(json.dumps(code))
@@ -209,23 +235,26 @@ def _page_job(page: Path):
 
 
 def _start_pages(items):
-    for item in items:
-        page = item.callspec.params["page"]
-        JOBS.submit(("docs", page), _page_job(page))
+    for slow in sorted({item.get_closest_marker("slow") is not None for item in items}):
+        JOBS.submit(("docs", slow), _lane_job(slow))
 
 
-@background(_start_pages)  # each page's process runs beside the other tests
+@background(_start_pages)  # each lane's process runs beside the other tests
 @pytest.mark.parametrize("page", _python_pages())
-def test_python_blocks_run(page):
-    (result,) = JOBS.result(("docs", page), _page_job(page))
+def test_python_blocks_run(page, request):
+    slow = request.node.get_closest_marker("slow") is not None
+    (result,) = JOBS.result(("docs", slow), _lane_job(slow))
+    name = _page_id(page)
     assert result.returncode == 0, (
-        f"{_page_id(page)}: a python block failed\n{result.stdout[-2000:]}{result.stderr[-6000:]}"
+        f"{name}: its lane's process failed\n{result.stdout[-2000:]}{result.stderr[-6000:]}"
     )
+    out = json.loads(Path(result.args[-1]).read_text())[name]
+    assert out["error"] is None, f"{name}: a python block failed\n{out['error'][-6000:]}"
     ran = [b for b in blocks(page) if b.lang == "python" and not b.skip]
-    printed = json.loads(Path(result.args[-1]).read_text())
-    for block, out in zip(ran, printed, strict=True):
+    assert len(out["printed"]) == len(ran)
+    for block, printed in zip(ran, out["printed"], strict=True):
         for text in block.output:  # what the page says the block prints
-            assert text in out, f"{_page_id(page)}:{block.line}: expected {text!r} in {out!r}"
+            assert text in printed, f"{name}:{block.line}: expected {text!r} in {printed!r}"
 
 
 # ---------------------------------------------------------------------------------------------
