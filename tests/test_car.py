@@ -263,8 +263,8 @@ def test_the_exact_gradient_through_the_contacts_is_finite_and_the_cost_derivati
     """Forward mode through MJX's contact solver: the per-step Jacobians are finite at every
     step of 6 windows of driving (with the elliptic cone they were NaN from about step 50 at
     11-14% of steps), and the exact gradient the learner builds from them (per_step mode: the
-    adjoint recursion over the pass's own Jacobians) has the directional derivative of central
-    differences of the first window's cost (same start, same noise)."""
+    adjoint recursion over the pass's own Jacobians) has the directional derivatives of float64
+    central differences of the first window's cost (same start, same noise) on MuJoCo C."""
     from pgsd_jax.core.costs import window_grads
     from pgsd_jax.core.rollout import StepJacobians, replay_cost
     from pgsd_jax.estimators.exact import adjoint_control_gradients
@@ -291,22 +291,25 @@ def test_the_exact_gradient_through_the_contacts_is_finite_and_the_cost_derivati
     g = policy_gradient(window.phi, adjoint_control_gradients(jac1, g_s, g_u))
     assert np.all(np.isfinite(g)) and np.abs(g).max() > 0
 
-    # The first window's cost, re-executed from the same start with the same noise (replay:
-    # no Jacobians; vmapping it over the thetas doubled its compile time here).
-    J = jax.jit(lambda theta: replay_cost(problem, theta, window))
+    # The first window's cost re-executed from the same start with the same noise (replay) on
+    # native MuJoCo C in float64: central differences independent of MJX, in the precision
+    # MJX's float64 car could not give here (its rollout alone took 625 s to compile).
+    # Measured along three random directions: the float32 MJX gradient within 2e-7 of the
+    # differences (relative), the differences at h = 1e-5 and 1e-6 within 1e-9 of each other.
+    import dataclasses
 
-    # Three random directions (as tests/test_exact.py checks every entry in float64). float64
-    # is out of reach here: the car's float64 rollout alone took 625 s to compile on this
-    # machine (loaded), against the suite's 4 minutes; so the central differences run in
-    # float32 at two step sizes, which must agree with each other before they judge the
-    # gradient (their error, rounding over h plus h^2 truncation, then is below the tolerance).
-    rng = np.random.default_rng(3)
-    for _ in range(3):
-        d = jnp.asarray(rng.normal(size=theta.shape)) * problem.mask
-        d = d / jnp.linalg.norm(d)
-        fd = [float(J(theta + h * d) - J(theta - h * d)) / (2 * h) for h in (2e-2, 1e-2)]
-        np.testing.assert_allclose(fd[0], fd[1], rtol=0.02)
-        np.testing.assert_allclose(H * jnp.sum(g * d), fd[1], rtol=0.03)
+    with jax.enable_x64(True):
+        native = car.build(dataclasses.replace(CFG, backend="native"))
+        f64 = lambda a: a.astype(jnp.float64) if jnp.issubdtype(a.dtype, jnp.floating) else a  # noqa: E731
+        window64, theta64 = jax.tree.map(f64, window), jnp.asarray(theta, jnp.float64)
+        J = jax.jit(lambda theta: replay_cost(native, theta, window64))
+        rng = np.random.default_rng(3)
+        for _ in range(3):
+            d = jnp.asarray(rng.normal(size=theta.shape)) * problem.mask
+            d = d / jnp.linalg.norm(d)
+            fd = [float(J(theta64 + h * d) - J(theta64 - h * d)) / (2 * h) for h in (1e-5, 1e-6)]
+            np.testing.assert_allclose(fd[0], fd[1], rtol=1e-6)
+            np.testing.assert_allclose(H * float(jnp.sum(g * d)), fd[1], rtol=1e-4)
 
 
 @pytest.mark.slow
