@@ -26,12 +26,21 @@ def fd_gradient(J, theta, H, h=1e-6):
 
 
 def _check(
-    problem, steps_before: int, key: int, modes=("per_step", "replay", "forward"), full=True
+    problem,
+    steps_before: int,
+    key: int,
+    modes=("per_step", "replay", "forward"),
+    full=True,
+    physics=None,
 ):
+    """problem's exact gradient of one window against central differences of the window's
+    cost. ``physics``: the problem whose rollouts draw the window and execute it again for the
+    differences (default: problem itself; e.g. the same task on MuJoCo C, independent of MJX)."""
+    source = problem if physics is None else physics
     theta = problem.theta0 + 0.2 * jax.random.normal(
         jax.random.PRNGKey(key), problem.theta0.shape, problem.theta0.dtype
     )
-    x0 = problem.task.init(problem.params, None)
+    x0 = source.task.init(source.params, None)
     m = problem.task.m
     zero = jnp.zeros(m, theta.dtype)
     # Drive to the window's start (in windows of H when steps_before is a multiple of H: one
@@ -41,19 +50,19 @@ def _check(
     chunk = problem.H if steps_before % problem.H == 0 else steps_before
     for i in range(steps_before // chunk):
         drive, x = roll(
-            problem, theta, x, jnp.int32(t), u_prev, jax.random.PRNGKey(key + 10 + i), chunk
+            source, theta, x, jnp.int32(t), u_prev, jax.random.PRNGKey(key + 10 + i), chunk
         )
         t, u_prev = t + chunk, drive.u[-1]
     trace_key = jax.random.PRNGKey(key + 2)
-    trace, _ = roll(problem, theta, x, jnp.int32(steps_before), u_prev, trace_key, problem.H)
+    trace, _ = roll(source, theta, x, jnp.int32(steps_before), u_prev, trace_key, problem.H)
     assert trace.s.dtype == jnp.float64
     costs = jax.jit(trace_costs)
 
     def window_cost(theta):  # the window executed again: same start, same noise
-        tr, _ = roll(problem, theta, x, jnp.int32(steps_before), u_prev, trace_key, problem.H)
-        return float(jnp.sum(costs(problem, tr)))
+        tr, _ = roll(source, theta, x, jnp.int32(steps_before), u_prev, trace_key, problem.H)
+        return float(jnp.sum(costs(source, tr)))
 
-    np.testing.assert_allclose(window_cost(theta), np.sum(costs(problem, trace)), rtol=1e-12)
+    np.testing.assert_allclose(window_cost(theta), np.sum(costs(source, trace)), rtol=1e-12)
     fd = fd_gradient(window_cost, theta, problem.H)
     assert np.abs(fd).max() > 0
     for mode in modes:
@@ -106,13 +115,13 @@ def test_exact_gradient_matches_finite_differences_through_the_mjx_arm():
     import pgsd_jax.envs.arm as arm
 
     with jax.enable_x64(True):
-        problem = arm.build(arm.Config())
+        problem, native = (arm.build(arm.Config(backend=b)) for b in ("mjx", "native"))
         assert problem.params.model.body_mass.dtype == jnp.float64
-        problem = problem.replace(
-            cost_params={"Q": jnp.array([1.0, 1.0, 0.1, 0.1]), "R": jnp.array([1e-3, 1e-3])}
-        )
+        cost_params = {"Q": jnp.array([1.0, 1.0, 0.1, 0.1]), "R": jnp.array([1e-3, 1e-3])}
+        problem, native = (p.replace(cost_params=cost_params) for p in (problem, native))
         # per_step is what "auto" runs on MJX; "forward" (H m tangents through JAX's forward
         # mode) is checked against central differences on the linear system above and, through
         # native MuJoCo's differences, against per_step on the Ant (tests/test_native.py): on
-        # the float64 MJX arm its compile added 6 s to the suite.
-        _check(problem, steps_before=35, key=4, modes=("per_step",), full=False)
+        # the float64 MJX arm its compile added 6 s to the suite. The window and the central
+        # differences run on MuJoCo C (float64, independent of MJX, no physics to compile).
+        _check(problem, steps_before=35, key=4, modes=("per_step",), full=False, physics=native)

@@ -194,7 +194,8 @@ def test_the_exact_gradient_on_native_mujoco_matches_mjx_forward_mode(arm_pgsd):
     native = experiment.build_problem(cfg, arm.build(arm.Config(backend="native")))
     x0 = problem.task.init(problem.params, jax.random.PRNGKey(0))
     args = (x0, 0, jnp.zeros(2), jax.random.PRNGKey(3), problem.H)
-    trace, _ = jax.jit(rollout, static_argnums=6)(problem, problem.theta0, *args)
+    # the window drawn on MuJoCo C (any window will do; a native rollout compiles no physics)
+    trace, _ = jax.jit(rollout, static_argnums=6)(native, native.theta0, *args)
     grads = [
         np.asarray(jax.jit(exact_gradient)(p, p.theta0, trace), np.float64)
         for p in (problem, native)
