@@ -2,6 +2,7 @@
 reset distributions and signs against MuJoCo C, the surrogate against Gymnasium's own return,
 and `pgsd run`'s gym_scores.json."""
 
+import functools
 import json
 
 import jax
@@ -49,23 +50,72 @@ def test_reacher_reset_is_gymnasiums_distribution(reacher_problem):
 def test_signs_of_S_are_the_physics_of_one_push():
     # The paper's rule read off MuJoCo C: from the reset's centre, a small positive control on
     # each actuator for one control step; the sign of each state's change against no push.
-    for module, cfg in ((reacher, reacher.Config()), (pendulum, pendulum.Config())):
-        mj_model = common.load(cfg)[0]
-        signs = np.zeros_like(module.S)
-        for a in range(mj_model.nu):
-            moved = []
-            for push in (0.0, 0.1):
-                data = mujoco.MjData(mj_model)
-                data.ctrl[a] = push
-                mujoco.mj_step(mj_model, data, nstep=cfg.frame_skip)
-                moved.append(np.concatenate([data.qpos, data.qvel]))
-            d = moved[1] - moved[0]
-            if module is reacher:  # s = (q1, q2, dq1, dq2) of the arm (q* does not move)
-                d = np.concatenate([d[:2], d[4:6], [0, 0]])
-            big = np.abs(d) > 1e-3 * np.abs(d).max()
-            signs[:, a] = np.where(big, np.sign(d), 0)
-        for row, want in zip(signs, module.S, strict=True):  # S's nonzero entries agree
-            assert np.all((want == 0) | (row == want)), (module.__name__, signs, module.S)
+    # (The pendulum's S is a closed-loop sign over its window: the next test.)
+    cfg = reacher.Config()
+    mj_model = common.load(cfg)[0]
+    signs = np.zeros_like(reacher.S)
+    for a in range(mj_model.nu):
+        moved = []
+        for push in (0.0, 0.1):
+            data = mujoco.MjData(mj_model)
+            data.ctrl[a] = push
+            mujoco.mj_step(mj_model, data, nstep=cfg.frame_skip)
+            moved.append(np.concatenate([data.qpos, data.qvel]))
+        d = moved[1] - moved[0]
+        d = np.concatenate([d[:2], d[4:6], [0, 0]])  # s = (q1, q2, dq1, dq2) of the arm (q* fixed)
+        big = np.abs(d) > 1e-3 * np.abs(d).max()
+        signs[:, a] = np.where(big, np.sign(d), 0)
+    for row, want in zip(signs, reacher.S, strict=True):  # S's nonzero entries agree
+        assert np.all((want == 0) | (row == want)), (signs, reacher.S)
+
+
+def _pendulum_step(mj_model, frame_skip, s, u):
+    data = mujoco.MjData(mj_model)
+    data.qpos[:], data.qvel[:], data.ctrl[:] = s[:2], s[2:], u
+    mujoco.mj_step(mj_model, data, nstep=frame_skip)
+    return np.concatenate([data.qpos, data.qvel])
+
+
+def test_pendulum_S_is_the_closed_loop_sign_over_its_window():
+    # pendulum's docstring: S is the sign of the window sum of d s_t'/d u_t with the policy
+    # acting between t and t', under a balancing policy. Here all in float64 MuJoCo C, apart
+    # from the code under test: the linearisation at the upright by central differences, the
+    # LQR gain of the task's own cost (scipy's Riccati solver), then pushed rollouts of that
+    # closed loop: d s_{t+j}/d u_t for j = 1..H by +-eps on u_t, and the window's mean over t of
+    # sum_{t' = t+1..H}, as Algorithm 1 sums them.
+    import scipy.linalg
+
+    cfg = pendulum.Config()
+    mj_model = common.load(cfg)[0]
+    step = functools.partial(_pendulum_step, mj_model, cfg.frame_skip)
+    eps, zero = 1e-5, np.zeros(4)
+    A = np.stack([(step(zero + e, 0) - step(zero - e, 0)) / (2 * eps) for e in eps * np.eye(4)], 1)
+    B = ((step(zero, eps) - step(zero, -eps)) / (2 * eps))[:, None]
+    assert np.abs(np.linalg.eigvals(A)).max() > 1.1  # upright, the pole falls without control
+    for R in (0.1, 1.0, 10.0):  # stiff to gentle balancing gains
+        P = scipy.linalg.solve_discrete_are(A, B, np.diag(cfg.Q), np.array([[R]]))
+        theta = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A).ravel()  # u = theta . s
+        assert np.abs(np.linalg.eigvals(A + B * theta)).max() < 1
+        assert theta[0] > 0  # LQR's cart gain: "push further away"
+
+        def pushed(H, du, theta=theta):
+            s, out = zero.copy(), []
+            for j in range(H):
+                s = step(s, theta @ s + (du if j == 0 else 0.0))
+                out.append(s)
+            return np.array(out)
+
+        def window_sum(H):  # mean over t of sum_{j=1..H-t} d s_{t+j} / d u_t; d s_{t+1} / d u_t
+            J = (pushed(H, 1e-4) - pushed(H, -1e-4)) / 2e-4  # J[j - 1] = d s_{t+j} / d u_t
+            return np.mean([J[: H - t].sum(0) for t in range(H)], 0), J[0]
+
+        (long, push), (short, _) = window_sum(cfg.H), window_sum(10)
+        assert np.all(np.sign(long[:3]) == pendulum.S[:3, 0]), (R, long)  # cart and angle
+        # the pole's rate: the one push turns it back; after it the closed loop rings and the
+        # window sum is about zero under the stiffest gain (negative, 0.3% of the largest row)
+        assert np.all(np.sign(push) == [1, -1, 1, -1])
+        assert push[3] < 0 and long[3] < 0.01 * np.abs(long).max(), (R, long)
+        assert short[0] > 0, (R, short)  # over 0.4 s the push still leaves the cart ahead
 
 
 def test_reacher_surrogate_is_minus_gymnasiums_return(reacher_problem):

@@ -12,13 +12,37 @@ useful gradient, so the learner's cost is a surrogate on the state:
     features = s                                                       k = 4, m = 1, theta0 = 0
     cost     = 1/2 (Qx x^2 + Qa angle^2 + Qdx dx^2 + Qda dangle^2) + 1/2 R u^2, by default
                Qa = 1 / 0.2^2 (1/2 at the termination angle), Qx = 1 (1/2 at the rail's end),
-               Qdx = Qda = 0, R = 0
-    S        = [[+1], [-1], [+1], [-1]]: a positive force (gear +100 on the slider) pushes
-               the cart forward, position and velocity, and tips the pole back (the hinge's
-               axis is +y: a positive angle leans the pole's top towards +x, and accelerating
-               the cart towards +x turns it the other way)
+               Qdx = Qda = 1 (1/2 at 1 m/s and 1 rad/s), R = 0
+    H        = 25 control steps (1 s)
+    S        = [[-1], [-1], [-1], [-1]]
     termination: |angle| > 0.2 at s_{t+1}, as Gymnasium; the steps after it in its window
                are masked (pgsd_jax.learning.learn) and logged at ``dead_cost`` each
+
+Why this S and this H. S stands for the Jacobians d s_t'/d u_t of Algorithm 1, which hold the
+policy's response at the steps between t and t' (the closed loop: the exact gradient,
+:mod:`pgsd_jax.estimators.exact`, uses the same ones); what enters an update is their sum over
+the window. For the pole the sign is the one of a single push: a positive force (gear +100 on
+the slider) accelerates the cart towards +x and so turns the pole back (the hinge's axis is +y:
+a positive angle leans the pole's top towards +x), angle and rate alike. For the cart the one
+push says +1 (the cart moves forward), but that is not the sign over the time that balancing
+takes: a policy that keeps the pole up answers the pole tipped back by driving the cart
+backwards to get under it, so within a few tenths of a second of the push the cart is behind
+where it would have been, and over a 1 s window the summed effect on the cart's position and
+velocity is negative. This is the non-minimum-phase cart-pole: an LQR gain on x has the sign
+"push further away" (theta_x > 0 in u = theta^T s), and a PGSD step with S_x = +1 moves
+theta_x the other way, the myopic one: that gives the closed loop a slow unstable mode (the
+cart and pole drifting off together), so the pole falls after a few hundred steps.
+``tests/test_gym_tasks.py`` measures these signs in MuJoCo C under LQR gains of the task's
+own cost (window sums of central differences of a pushed rollout): over H = 25 the cart's
+rows and the angle's are negative, the pole's rate about zero (negative, or a fraction of a
+percent of the other rows: after the push's first step the loop rings, so the rate's row keeps
+the one push's sign), while over 10 steps (0.4 s) the cart's position row is still positive. H = 25 is the shortest window
+over which the cart's sign is settled, and the exact gradient needs it as well: over 10 steps
+the best a policy can do for the cart is also the myopic gain. The rates' weights Qdx, Qda
+give the velocity gains their own signal: without them (H = 10, the old default) PGSD's rate
+gain on the pole grew with nothing to hold it until the closed loop rang and diverged, and
+(H = 25) the velocity gains stay small and the slow mode stays on more seeds. docs/tasks/gym.md has the
+scores.
 """
 
 from __future__ import annotations
@@ -37,7 +61,7 @@ from pgsd_jax.core.problem import Episode, Problem, Task, make_problem
 from pgsd_jax.envs.gym import common
 from pgsd_jax.envs.gym.score import benchmark_scores
 
-S = np.array([[1.0], [-1.0], [1.0], [-1.0]], np.float32)
+S = np.array([[-1.0], [-1.0], [-1.0], [-1.0]], np.float32)  # see the module docstring
 LIMIT = 0.2  # Gymnasium's |angle| beyond which an episode terminates
 
 __all__ = ["Config", "S", "benchmark_scores", "build", "make_task"]
@@ -53,11 +77,12 @@ class Config(common.Config):
 
     episode_length: int = 1000
     """Control steps per episode (Gymnasium's 1000)."""
-    H: int = 10
-    """Horizon: control steps per update (0.4 s)."""
+    H: int = 25
+    """Horizon: control steps per update (1 s: the time over which a push's effect on the cart
+    has the sign of S, the module docstring)."""
     reset_noise: float = 0.01
     """Reset: qpos and qvel each qpos0 + U(-reset_noise, reset_noise) (Gymnasium's 0.01)."""
-    Q: tuple[float, ...] = (1.0, 1 / LIMIT**2, 0.0, 0.0)
+    Q: tuple[float, ...] = (1.0, 1 / LIMIT**2, 1.0, 1.0)
     """Diagonal of the state cost's weights (x, angle, dx, dangle)."""
     R: float = 0.0
     """Weight of 1/2 u^2."""
