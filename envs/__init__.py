@@ -1,7 +1,8 @@
 """The tasks, by name. A task is a module (or any object) with a frozen ``Config`` dataclass and
 ``build(config) -> pgsd_jax.Problem``; optionally ``figures(out_dir, experiment_config)`` (its
-own plots from a finished run), ``benchmark_scores(experiment_config, problem, thetas)`` (a
-benchmark's own score of the final policies, thetas {method: (seeds, k, m)}, as (file name,
+own plots from a finished run), ``benchmark_scores(experiment_config, problem, thetas, hists)`` (a
+benchmark's own score of the final policies, thetas {method: (seeds, k, m)}, and of the
+learning curve, hists {method: (seeds, updates, k, m)} where the run logged it, as (file name,
 JSON data) written beside results.npz, or None), ``load_native(config)`` and
 ``native_bridge(config)`` (native MuJoCo; see :mod:`pgsd_jax.interop.native`).
 

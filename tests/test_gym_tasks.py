@@ -173,3 +173,43 @@ def test_pgsd_run_writes_gym_scores_beside_results(tmp_path):
     assert (tmp_path / "results.npz").is_file()
     assert arrays["pgsd_episode_len"].shape == (2, 2)
     assert np.all(arrays["pgsd_episode_len"] == 50)
+
+
+def test_steps_to_threshold_by_hand():
+    # stays_from: the first point from which every later value is at or above the threshold
+    assert score.stays_from([900, 960, 940, 955, 1000], 950) == 3
+    assert score.stays_from([950, 1000], 950) == 0
+    assert score.stays_from([1000, 900], 950) is None
+    assert score.stays_from([1000, np.nan], 950) is None
+    # The pendulum (features = s, so u = theta . (qpos, qvel)): three seeds' learning curves
+    # of four updates (H = 25) with a gain that falls (zero) and one that balances (LQR-like),
+    # scored every 2 updates (50 steps: after updates 1 and 3) on 2 episodes; the returns by a
+    # hand loop in Gymnasium.
+    cfg = pendulum.Config(score_every=50, score_every_episodes=2)
+    problem = pendulum.build(cfg)
+    good = np.array([[0.58], [8.14], [1.07], [1.39]], np.float32)
+    bad = np.zeros((4, 1), np.float32)
+    hist = np.stack([[bad, good, bad, bad], [good, bad, bad, good], [bad, good, bad, good]])
+    gym = common.gymnasium()
+
+    def by_hand(theta, env_seed):
+        env = gym.make("InvertedPendulum-v5")
+        env.reset(seed=env_seed)
+        total, done = 0.0, False
+        while not done:
+            d = env.unwrapped.data
+            u = np.clip(np.concatenate([d.qpos, d.qvel]) @ theta.astype(np.float64), -3, 3)
+            _, r, term, trunc, _ = env.step(u.astype(np.float32))
+            total, done = total + r, term or trunc
+        return total
+
+    final = [by_hand(bad, 5), by_hand(good, 5), by_hand(good, 5)]  # the final policies'
+    out = score.steps_to_threshold(problem, "InvertedPendulum-v5", hist, final, 25, 50, 2)
+    want = [[np.mean([by_hand(hist[i, u], score.SEED0 + i * 2 + j) for j in (0, 1)])
+             for u in (1, 3)] for i in (0, 1, 2)]  # fmt: skip
+    assert out["eval_steps"] == [50, 100]
+    assert np.allclose(out["eval_returns"], want)
+    assert want[0] == [1000, want[0][1]] and want[0][1] < 950 and final[0] < 950
+    assert want[1][0] < 950 and want[1][1] == 1000 and final[1] == 1000
+    # seed 0 falls again (never stays), seed 1 stays from step 100, seed 2 from step 50
+    assert out["env_steps_to_threshold"] == [None, 100, 50]

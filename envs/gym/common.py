@@ -67,6 +67,12 @@ class Config:
     score_episodes: int = 100
     """Episodes per seed in which ``pgsd run`` scores each method's final policy in
     ``gymnasium.make(id)`` (0: no scoring)."""
+    score_every: int = 2000
+    """Learner steps between the points at which ``pgsd run`` also scores the parameters of
+    the learning curve in Gymnasium, for each seed's steps to the threshold
+    (:mod:`pgsd_jax.envs.gym.score`; a multiple of H; 0: none)."""
+    score_every_episodes: int = 10
+    """Episodes per seed at each of those points."""
     backend: str = "native"
     """Physics of the learner: 'native' (MuJoCo C through a callback, as Gymnasium steps it;
     the exact gradient's Jacobians by finite differences of MuJoCo C) or 'mjx' (MuJoCo MJX,
@@ -92,6 +98,15 @@ class Config:
         ):
             raise ValueError(
                 f"env.score_episodes: expected an integer >= 0, got {self.score_episodes!r}"
+            )
+        for name in ("score_every", "score_every_episodes"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (isinstance(value, int) and value >= 0):
+                raise ValueError(f"env.{name}: expected an integer >= 0, got {value!r}")
+        if self.score_every % self.H:
+            raise ValueError(
+                f"env.score_every: expected a multiple of env.H = {self.H} (a point ends an"
+                f" update), got {self.score_every}"
             )
         if self.backend not in BACKENDS:
             raise ValueError(f"env.backend: expected one of {BACKENDS}, got {self.backend!r}")

@@ -32,17 +32,17 @@ velocity is negative. This is the non-minimum-phase cart-pole: an LQR gain on x 
 "push further away" (theta_x > 0 in u = theta^T s), and a PGSD step with S_x = +1 moves
 theta_x the other way, the myopic one: that gives the closed loop a slow unstable mode (the
 cart and pole drifting off together), so the pole falls after a few hundred steps.
-``tests/test_gym_tasks.py`` measures these signs in MuJoCo C under LQR gains of the task's
-own cost (window sums of central differences of a pushed rollout): over H = 25 the cart's
-rows and the angle's are negative, the pole's rate about zero (negative, or a fraction of a
-percent of the other rows: after the push's first step the loop rings, so the rate's row keeps
-the one push's sign), while over 10 steps (0.4 s) the cart's position row is still positive. H = 25 is the shortest window
-over which the cart's sign is settled, and the exact gradient needs it as well: over 10 steps
-the best a policy can do for the cart is also the myopic gain. The rates' weights Qdx, Qda
-give the velocity gains their own signal: without them (H = 10, the old default) PGSD's rate
-gain on the pole grew with nothing to hold it until the closed loop rang and diverged, and
-(H = 25) the velocity gains stay small and the slow mode stays on more seeds. docs/tasks/gym.md has the
-scores.
+``tests/test_gym_tasks.py`` measures these signs in MuJoCo C under LQR gains of the task's own
+cost (window sums of central differences of a pushed rollout): over H = 25 the cart's rows and
+the angle's are negative, the pole's rate about zero (negative, or a fraction of a percent of
+the other rows: after the push's first step the loop rings, so the rate's row keeps the one
+push's sign), while over 10 steps (0.4 s) the cart's position row is still positive. H = 25 is
+long enough for the cart's sign to settle, and the exact gradient needs the longer window as
+well: over 10 steps its best gain for the cart is the myopic one too. The rates' weights Qdx,
+Qda give the velocity gains their own signal: without them (H = 10, the old default) PGSD's
+rate gain on the pole grew with nothing to hold it until the closed loop rang and diverged, and
+(H = 25) the velocity gains stay small and the slow mode stays on more seeds. docs/tasks/gym.md
+has the scores and how they were measured.
 """
 
 from __future__ import annotations

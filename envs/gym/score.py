@@ -12,6 +12,14 @@ Return of an episode: the sum of Gymnasium's rewards. Per method: the mean over 
 seed's mean return, its 95% Student-t CI over seeds (:func:`pgsd_jax.stats.mean_ci_floats`),
 against ``gymnasium.spec(id).reward_threshold``. The episodes of one seed run in lockstep:
 one jitted call computes all their actions per step.
+
+Steps to the threshold (``env.score_every`` > 0, from the learner's per-update parameters
+``M_theta_hist``): every ``score_every`` learner steps, the parameters after the update that
+ends there are scored the same way on ``score_every_episodes`` episodes per seed (all seeds'
+episodes in lockstep); a seed's ``env_steps_to_threshold`` is the first of these points from
+which its mean return stays at or above the threshold at every later point, the final
+policy's score included, or None where it never does. The steps are the learner's budget
+(``steps``: a window's steps after a termination, masked, count too).
 """
 
 from __future__ import annotations
@@ -29,35 +37,48 @@ FILE = "gym_scores.json"
 
 @jax.jit
 def _actions(problem: Problem, theta, qpos, qvel, t):
-    """(N, m) controls of theta at N states qpos (N, nq), qvel (N, nv), step t."""
+    """(N, m) controls of thetas (N, k, m), one per env, at N states qpos (N, nq), qvel (N, nv),
+    step t."""
     task, apply = problem.task, policy_of(problem).apply
 
-    def one(qp, qv):
+    def one(th, qp, qv):
         s = task.observe(problem.params, (qp, qv), t)
-        return apply(theta, task.features(problem.params, s, t))
+        return apply(th, task.features(problem.params, s, t))
 
-    return jax.vmap(one)(qpos, qvel)
+    return jax.vmap(one)(theta, qpos, qvel)
 
 
 def returns(problem: Problem, env_id: str, theta, episodes: int, seed: int, envs=None):
     """(episodes,) Gymnasium returns and (episodes,) lengths of theta (k, m) from env seeds
     SEED0 + seed * episodes + j. ``envs``: ``episodes`` made envs to reuse (made if None)."""
+    thetas = np.broadcast_to(np.asarray(theta), (episodes, *np.shape(theta)))
+    env_seeds = SEED0 + seed * episodes + np.arange(episodes)
+    return returns_each(problem, env_id, thetas, env_seeds, envs)
+
+
+def returns_each(problem: Problem, env_id: str, thetas, env_seeds, envs=None):
+    """(N,) Gymnasium returns and (N,) lengths of N episodes run in lockstep, episode j with
+    theta ``thetas[j]`` (N, k, m) from ``env.reset(seed=env_seeds[j])``. ``envs``: at least N
+    made envs to reuse (made if None)."""
+    n = len(env_seeds)
     if envs is None:
-        envs = [common.gymnasium().make(env_id) for _ in range(episodes)]
+        envs = [common.gymnasium().make(env_id) for _ in range(n)]
+    envs = envs[:n]
+    thetas = np.asarray(thetas)
     space = envs[0].action_space
-    total = np.zeros(episodes)
-    length = np.zeros(episodes, np.int64)
-    live = np.ones(episodes, bool)
-    for j, env in enumerate(envs):
-        env.reset(seed=SEED0 + seed * episodes + j)
+    total = np.zeros(n)
+    length = np.zeros(n, np.int64)
+    live = np.ones(n, bool)
+    for env, env_seed in zip(envs, env_seeds, strict=True):
+        env.reset(seed=int(env_seed))
     t = 0
     while live.any():
         idx = np.flatnonzero(live)
         data = [envs[j].unwrapped.data for j in idx]
         qpos = np.stack([d.qpos for d in data])
         qvel = np.stack([d.qvel for d in data])
-        u = np.asarray(_actions(problem, theta, qpos, qvel, np.int32(t)), np.float64)
-        u = np.clip(u, space.low, space.high).astype(space.dtype)
+        u = _actions(problem, thetas[idx], qpos, qvel, np.int32(t))
+        u = np.clip(np.asarray(u, np.float64), space.low, space.high).astype(space.dtype)
         for a, j in zip(u, idx, strict=True):
             _, reward, terminated, truncated, _ = envs[j].step(a)
             total[j] += float(reward)
@@ -68,12 +89,71 @@ def returns(problem: Problem, env_id: str, theta, episodes: int, seed: int, envs
     return total, length
 
 
-def score(problem: Problem, env_id: str, thetas: dict, episodes: int, progress=None) -> dict:
+def stays_from(values, threshold: float) -> int | None:
+    """The first index i with values[j] >= threshold for every j >= i (None: the last value is
+    below it, or NaN)."""
+    ok = np.asarray(values, float) >= threshold
+    if not ok.size or not ok[-1]:
+        return None
+    below = np.flatnonzero(~ok)
+    return int(below[-1] + 1) if below.size else 0
+
+
+def steps_to_threshold(
+    problem: Problem, env_id: str, hist, final, H: int, every: int, episodes: int, envs=None
+) -> dict:
+    """{"eval_steps": [P points], "eval_returns": [seeds][P], "env_steps_to_threshold":
+    [seeds]} (module docstring) from the per-update parameters ``hist`` (seeds, U, k, m),
+    update u ending at learner step (u + 1) H, and each seed's final-policy mean return
+    ``final`` (seeds,). Points every ``every`` steps (a multiple of H), the last at most U H."""
+    hist = np.asarray(hist)
+    seeds, updates = hist.shape[:2]
+    steps = np.arange(every, updates * H + 1, every)
+    threshold = common.threshold(env_id)
+    curve = np.full((seeds, len(steps)), np.nan)
+    for p, step in enumerate(steps):
+        th = hist[:, step // H - 1]  # (seeds, k, m): after the update ending at `step`
+        ok = np.flatnonzero(np.all(np.isfinite(th.reshape(seeds, -1)), 1))
+        if not ok.size:
+            continue
+        thetas = np.repeat(th[ok], episodes, axis=0)
+        env_seeds = (SEED0 + ok[:, None] * episodes + np.arange(episodes)).ravel()
+        ret, _ = returns_each(problem, env_id, thetas, env_seeds, envs)
+        curve[ok, p] = ret.reshape(len(ok), episodes).mean(1)
+    out = {"eval_steps": steps.tolist(), "eval_returns": [[_num(x) for x in r] for r in curve]}
+    if threshold is not None:
+        at = [*steps.tolist(), updates * H]  # the final policy: after the last update
+        reached = []
+        for row, last in zip(curve, final, strict=True):
+            i = stays_from([*row, last], threshold)
+            reached.append(None if i is None else int(at[i]))
+        out["env_steps_to_threshold"] = reached
+    return out
+
+
+def _num(x: float) -> float | None:
+    return None if not np.isfinite(x) else float(x)
+
+
+def score(
+    problem: Problem,
+    env_id: str,
+    thetas: dict,
+    episodes: int,
+    progress=None,
+    hists: dict | None = None,
+    every: int = 0,
+    every_episodes: int = 0,
+) -> dict:
     """{method: {"return": mean, "ci": [lo, hi], "threshold": t, "episodes": n per seed,
     "seed_returns": [...], "mean_length": steps}} for thetas {method: (seeds, k, m)} (NaN
-    rows, diverged seeds, left out). ``progress(method)`` after each method."""
+    rows, diverged seeds, left out). With ``hists`` {method: (seeds, U, k, m)} and ``every``
+    > 0, each method's entry also holds :func:`steps_to_threshold`'s, ``every_episodes``
+    episodes per seed at each point. ``progress(method)`` after each method."""
     gym = common.gymnasium()
-    envs = [gym.make(env_id) for _ in range(episodes)]
+    seeds = max((len(np.asarray(th)) for th in thetas.values()), default=0)
+    n_envs = max(episodes, seeds * every_episodes if hists and every else 0)
+    envs = [gym.make(env_id) for _ in range(n_envs)]
     threshold = common.threshold(env_id)
     out = {}
     try:
@@ -96,6 +176,20 @@ def score(problem: Problem, env_id: str, thetas: dict, episodes: int, progress=N
                 "seed_returns": seed_mean,
                 "mean_length": float(np.mean(lengths)) if lengths else float("nan"),
             }
+            if hists and every and name in hists:
+                out[name]["every_episodes"] = every_episodes
+                out[name].update(
+                    steps_to_threshold(
+                        problem,
+                        env_id,
+                        hists[name],
+                        seed_mean,
+                        problem.H,
+                        every,
+                        every_episodes,
+                        envs,
+                    )
+                )
             if progress:
                 progress(name)
     finally:
@@ -104,10 +198,15 @@ def score(problem: Problem, env_id: str, thetas: dict, episodes: int, progress=N
     return out
 
 
-def benchmark_scores(cfg, problem: Problem, thetas: dict) -> tuple[str, dict] | None:
+def benchmark_scores(cfg, problem: Problem, thetas: dict, hists: dict | None = None):
     """What ``pgsd run`` writes beside results.npz for a Gymnasium task: (``gym_scores.json``,
     :func:`score` of every method's final theta, ``cfg.env.score_episodes`` episodes per
-    seed); None when ``score_episodes`` is 0."""
+    seed, and with ``hists`` (every method's M_theta_hist) the steps to the threshold, every
+    ``cfg.env.score_every`` steps); None when ``score_episodes`` is 0."""
     if cfg.env.score_episodes == 0:
         return None
-    return FILE, score(problem, cfg.env.id, thetas, cfg.env.score_episodes)
+    env = cfg.env
+    return FILE, score(
+        problem, env.id, thetas, env.score_episodes, hists=hists, every=env.score_every,
+        every_episodes=env.score_every_episodes,
+    )  # fmt: skip

@@ -389,8 +389,11 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, mesh=None, progress_f
         thetas = {
             name: arrays[f"{name}_theta"] for name in cfg.methods if f"{name}_theta" in arrays
         }
+        hists = {  # the per-update parameters, where the scorer reads the learning curve too
+            name: arrays[f"{name}_theta_hist"] for name in thetas if f"{name}_theta_hist" in arrays
+        }
         start = time.perf_counter()
-        scored = scorer(cfg, problem, thetas)
+        scored = scorer(cfg, problem, thetas, hists)
         if scored is not None:
             name, data = scored
             files.save_json(out / name, data)
