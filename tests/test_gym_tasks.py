@@ -152,6 +152,9 @@ def test_scores_are_gymnasiums_returns_with_a_ci(reacher_problem):
     assert out["ci"][0] < out["return"] < out["ci"][1]
     assert out["return"] == pytest.approx(np.mean(out["seed_returns"]))
     assert out["mean_length"] == 50
+    # theta = 0: no torque, so the arm's joints stay at their reset's |qpos| <= 0.1 (the
+    # target's coordinates, qpos[2:], within its 0.2 disc)
+    assert len(out["max_abs_qpos"]) == 4 and max(out["max_abs_qpos"][:2]) <= 0.1 + 1e-3
 
 
 @pytest.mark.slow

@@ -53,13 +53,14 @@ def returns(problem: Problem, env_id: str, theta, episodes: int, seed: int, envs
     SEED0 + seed * episodes + j. ``envs``: ``episodes`` made envs to reuse (made if None)."""
     thetas = np.broadcast_to(np.asarray(theta), (episodes, *np.shape(theta)))
     env_seeds = SEED0 + seed * episodes + np.arange(episodes)
-    return returns_each(problem, env_id, thetas, env_seeds, envs)
+    return returns_each(problem, env_id, thetas, env_seeds, envs)[:2]
 
 
 def returns_each(problem: Problem, env_id: str, thetas, env_seeds, envs=None):
-    """(N,) Gymnasium returns and (N,) lengths of N episodes run in lockstep, episode j with
-    theta ``thetas[j]`` (N, k, m) from ``env.reset(seed=env_seeds[j])``. ``envs``: at least N
-    made envs to reuse (made if None)."""
+    """(N,) Gymnasium returns, (N,) lengths and (N, nq) the largest |qpos| of each episode
+    (after a step) of N episodes run in lockstep, episode j with theta ``thetas[j]`` (N, k, m)
+    from ``env.reset(seed=env_seeds[j])``. ``envs``: at least N made envs to reuse (made if
+    None)."""
     n = len(env_seeds)
     if envs is None:
         envs = [common.gymnasium().make(env_id) for _ in range(n)]
@@ -69,6 +70,7 @@ def returns_each(problem: Problem, env_id: str, thetas, env_seeds, envs=None):
     total = np.zeros(n)
     length = np.zeros(n, np.int64)
     live = np.ones(n, bool)
+    peak = None
     for env, env_seed in zip(envs, env_seeds, strict=True):
         env.reset(seed=int(env_seed))
     t = 0
@@ -83,10 +85,14 @@ def returns_each(problem: Problem, env_id: str, thetas, env_seeds, envs=None):
             _, reward, terminated, truncated, _ = envs[j].step(a)
             total[j] += float(reward)
             length[j] += 1
+            qpos = np.abs(envs[j].unwrapped.data.qpos)
+            if peak is None:
+                peak = np.zeros((n, len(qpos)))
+            peak[j] = np.maximum(peak[j], qpos)
             if terminated or truncated:
                 live[j] = False
         t += 1
-    return total, length
+    return total, length, peak
 
 
 def stays_from(values, threshold: float) -> int | None:
@@ -118,7 +124,7 @@ def steps_to_threshold(
             continue
         thetas = np.repeat(th[ok], episodes, axis=0)
         env_seeds = (SEED0 + ok[:, None] * episodes + np.arange(episodes)).ravel()
-        ret, _ = returns_each(problem, env_id, thetas, env_seeds, envs)
+        ret = returns_each(problem, env_id, thetas, env_seeds, envs)[0]
         curve[ok, p] = ret.reshape(len(ok), episodes).mean(1)
     out = {"eval_steps": steps.tolist(), "eval_returns": [[_num(x) for x in r] for r in curve]}
     if threshold is not None:
@@ -146,10 +152,11 @@ def score(
     every_episodes: int = 0,
 ) -> dict:
     """{method: {"return": mean, "ci": [lo, hi], "threshold": t, "episodes": n per seed,
-    "seed_returns": [...], "mean_length": steps}} for thetas {method: (seeds, k, m)} (NaN
-    rows, diverged seeds, left out). With ``hists`` {method: (seeds, U, k, m)} and ``every``
-    > 0, each method's entry also holds :func:`steps_to_threshold`'s, ``every_episodes``
-    episodes per seed at each point. ``progress(method)`` after each method."""
+    "seed_returns": [...], "mean_length": steps, "max_abs_qpos": [nq] (the largest |qpos| in any of
+    its episodes: the pendulum's cart against its rail's +-1 m)}} for thetas {method: (seeds, k, m)}
+    (NaN rows, diverged seeds, left out). With ``hists`` {method: (seeds, U, k, m)} and ``every`` >
+    0, each method's entry also holds :func:`steps_to_threshold`'s, ``every_episodes`` episodes per
+    seed at each point. ``progress(method)`` after each method."""
     gym = common.gymnasium()
     seeds = max((len(np.asarray(th)) for th in thetas.values()), default=0)
     n_envs = max(episodes, seeds * every_episodes if hists and every else 0)
@@ -159,14 +166,17 @@ def score(
     try:
         for name, theta in thetas.items():
             theta = np.asarray(theta)
-            seed_mean, lengths = [], []
+            seed_mean, lengths, peaks = [], [], []
             for i, th in enumerate(theta):
                 if not np.all(np.isfinite(th)):
                     seed_mean.append(np.nan)
                     continue
-                ret, n = returns(problem, env_id, th, episodes, i, envs)
+                thetas_i = np.broadcast_to(th, (episodes, *th.shape))
+                env_seeds = SEED0 + i * episodes + np.arange(episodes)
+                ret, n, peak = returns_each(problem, env_id, thetas_i, env_seeds, envs)
                 seed_mean.append(float(np.mean(ret)))
                 lengths.append(float(np.mean(n)))
+                peaks.append(peak.max(0))
             mean, lo, hi = stats.mean_ci_floats(seed_mean)
             out[name] = {
                 "return": mean,
@@ -175,6 +185,7 @@ def score(
                 "episodes": episodes,
                 "seed_returns": seed_mean,
                 "mean_length": float(np.mean(lengths)) if lengths else float("nan"),
+                "max_abs_qpos": np.max(peaks, 0).tolist() if peaks else None,
             }
             if hists and every and name in hists:
                 out[name]["every_episodes"] = every_episodes
