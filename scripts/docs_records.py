@@ -138,6 +138,18 @@ def json_record(path, drop=("provenance",)):
     return make
 
 
+def gym_record(folder):
+    """A Gymnasium task's run: its run summary (the surrogate's costs) and gym_scores.json
+    (every method's Gymnasium return with its CI against the registered threshold)."""
+
+    def make():
+        out = ROOT / OUT / folder
+        scores = json.loads((out / "gym_scores.json").read_text())
+        return {**records.run_summary(out), "gym": scores, "_measured": records.run_provenance(out)}
+
+    return make
+
+
 def sweep_record(folder, x=None):
     """A sweep store's table (pgsd table's rows) and, with ``x``, the versus data of pgsd plot
     --x (final cost and steps to target against that key, crossings with the reference)."""
@@ -364,6 +376,38 @@ JOBS = {
     "gym_reacher": {
         "command": PY + ["examples/gym_reacher.py", "--out", f"{OUT}/gym_reacher"],
         "records": {"gym_reacher": json_record("gym_reacher/summary.json")},
+        "slow": True,
+    },
+    # Gymnasium's own tasks scored by Gymnasium (docs/tasks/gym.md): the step sizes, then the
+    # run with its gym_scores.json
+    **{
+        f"tune_{model}_{method}": tune_job(
+            f"configs/{model}.toml", method, f"tune_{model}_{method}"
+        )
+        for model in ("gym_inverted_pendulum_v5", "gym_reacher_v5")
+        for method in ("pgsd", "exact")
+    },
+    **{
+        model: {
+            "command": PGSD + ["run", f"configs/{model}.toml", "--out", f"{OUT}/{model}"],
+            "figures": {f"{model}/curves.png": f"{model}_curves.png"},
+            "records": {model: gym_record(model)},
+            "needs": [f"tune_{model}_pgsd", f"tune_{model}_exact"],
+            "slow": True,
+        }
+        for model in ("gym_inverted_pendulum_v5", "gym_reacher_v5")
+    },
+    # The pendulum as the issue measured it first (H = 10, the cart and the angle weighed, the
+    # one push's S, that setting's step sizes): what the defaults changed from (gym.md)
+    "gym_inverted_pendulum_v5_before": {
+        "command": PGSD
+        + ["run", "configs/gym_inverted_pendulum_v5.toml", "--set", "env.H=10"]
+        + ["--set", "env.Q=[1.0, 25.0, 0.0, 0.0]", "--set", "problem.S=[[1], [-1], [1], [-1]]"]
+        + ["--set", "method.pgsd.alpha=0.0065695", "--set", "method.exact.alpha=1.0"]
+        + ["--set", "env.score_every=0", "--out", f"{OUT}/gym_inverted_pendulum_v5_before"],
+        "records": {
+            "gym_inverted_pendulum_v5_before": gym_record("gym_inverted_pendulum_v5_before")
+        },
         "slow": True,
     },
     "mjcf_reacher": mjcf_run_job("mjcf_reacher", "mjcf_reacher"),
