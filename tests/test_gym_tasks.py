@@ -155,6 +155,7 @@ def test_scores_are_gymnasiums_returns_with_a_ci(reacher_problem):
     # theta = 0: no torque, so the arm's joints stay at their reset's |qpos| <= 0.1 (the
     # target's coordinates, qpos[2:], within its 0.2 disc)
     assert len(out["max_abs_qpos"]) == 4 and max(out["max_abs_qpos"][:2]) <= 0.1 + 1e-3
+    assert np.allclose(np.max(out["seed_max_abs_qpos"], 0), out["max_abs_qpos"])
 
 
 @pytest.mark.slow

@@ -137,6 +137,10 @@ def steps_to_threshold(
     return out
 
 
+def _present(rows: list) -> list:
+    return [r for r in rows if r is not None]
+
+
 def _num(x: float) -> float | None:
     return None if not np.isfinite(x) else float(x)
 
@@ -153,7 +157,8 @@ def score(
 ) -> dict:
     """{method: {"return": mean, "ci": [lo, hi], "threshold": t, "episodes": n per seed,
     "seed_returns": [...], "mean_length": steps, "max_abs_qpos": [nq] (the largest |qpos| in any of
-    its episodes: the pendulum's cart against its rail's +-1 m)}} for thetas {method: (seeds, k, m)}
+    its episodes: the pendulum's cart against its rail's +-1 m), "seed_max_abs_qpos": [per seed
+    [nq], None for a diverged one]}} for thetas {method: (seeds, k, m)}
     (NaN rows, diverged seeds, left out). With ``hists`` {method: (seeds, U, k, m)} and ``every`` >
     0, each method's entry also holds :func:`steps_to_threshold`'s, ``every_episodes`` episodes per
     seed at each point. ``progress(method)`` after each method."""
@@ -170,6 +175,7 @@ def score(
             for i, th in enumerate(theta):
                 if not np.all(np.isfinite(th)):
                     seed_mean.append(np.nan)
+                    peaks.append(None)
                     continue
                 thetas_i = np.broadcast_to(th, (episodes, *th.shape))
                 env_seeds = SEED0 + i * episodes + np.arange(episodes)
@@ -185,7 +191,8 @@ def score(
                 "episodes": episodes,
                 "seed_returns": seed_mean,
                 "mean_length": float(np.mean(lengths)) if lengths else float("nan"),
-                "max_abs_qpos": np.max(peaks, 0).tolist() if peaks else None,
+                "max_abs_qpos": np.max(live, 0).tolist() if (live := _present(peaks)) else None,
+                "seed_max_abs_qpos": [None if p is None else p.tolist() for p in peaks],
             }
             if hists and every and name in hists:
                 out[name]["every_episodes"] = every_episodes
