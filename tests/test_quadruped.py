@@ -287,7 +287,7 @@ def test_the_legs_cannot_throw_the_body_off_the_ground():
         assert data.qpos[1] > height + 0.01  # the legs did extend: the torso rose
 
 
-@pytest.mark.slow  # MJX's kinematics in float64, op by op (12 s)
+@pytest.mark.slow  # MJX's kinematics in float64
 def test_the_native_backend_jumps_as_mj_step_does_and_is_read_like_mjx():
     """simulate_native is one native rollout of the scripted jump: its peak pitch is the
     highest pitch of an mj_step loop with the same targets, its feet those of the kinematics
@@ -302,11 +302,19 @@ def test_the_native_backend_jumps_as_mj_step_does_and_is_read_like_mjx():
         mj_model = quadruped.load_native(cfg)
         run = native_rollout(mj_model, record=True)
         start, u = jnp.asarray(START), jnp.asarray(0.05)
-        # Eagerly, like the stance and targets below: jitted, XLA rounds them differently in
-        # the last bits, which this contact-rich jump grows to 1e-3 in qpos (measured).
-        result = quadruped.simulate_native(params, start, u, run, record=True)
-        qpos, qvel = (np.asarray(a) for a in jump.stance(start[0], start[1], cfg.height))
-        ctrl = np.asarray(jump.targets(params.script, start[0], u, params.times))
+
+        # The jump and the stance and targets the hand loop below starts from, in one program:
+        # separately compiled, XLA rounds the stance and targets differently in the last bits,
+        # which this contact-rich jump grows to 1e-3 in qpos (measured); op by op, MJX's
+        # float64 kinematics took 10 s here.
+        @jax.jit
+        def jump_and_inputs(params, start, u):
+            result = quadruped.simulate_native(params, start, u, run, record=True)
+            qpos, qvel = jump.stance(start[0], start[1], cfg.height)
+            return result, qpos, qvel, jump.targets(params.script, start[0], u, params.times)
+
+        result, *inputs = jump_and_inputs(params, start, u)
+        qpos, qvel, ctrl = (np.asarray(a) for a in inputs)
     data = mujoco.MjData(mj_model)
     data.qpos[:], data.qvel[:] = qpos, qvel
     pitch = [qpos[jump.Q_PITCH]]
