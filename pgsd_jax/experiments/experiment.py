@@ -386,14 +386,12 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, mesh=None, progress_f
     files.save_json(out / "meta.json", meta)
     scorer = getattr(envs.load(cfg.task), "benchmark_scores", None)
     if scorer is not None:  # the benchmark's own evaluator (Gymnasium's env and reward)
-        thetas = {
-            name: arrays[f"{name}_theta"] for name in cfg.methods if f"{name}_theta" in arrays
-        }
-        hists = {  # the per-update parameters, where the scorer reads the learning curve too
-            name: arrays[f"{name}_theta_hist"] for name in thetas if f"{name}_theta_hist" in arrays
-        }
+
+        def logged(key):  # {method: its array}: the final theta, the per-update theta_hist
+            return {m: arrays[f"{m}_{key}"] for m in cfg.methods if f"{m}_{key}" in arrays}
+
         start = time.perf_counter()
-        scored = scorer(cfg, problem, thetas, hists)
+        scored = scorer(cfg, problem, logged("theta"), logged("theta_hist"))
         if scored is not None:
             name, data = scored
             files.save_json(out / name, data)
