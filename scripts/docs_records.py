@@ -220,6 +220,18 @@ def tune_job(config, method, folder, extra=(), write=True):
     }
 
 
+def tune_jobs(*models, methods=("pgsd", "exact")):
+    """:func:`tune_job` of each method on each of ``models`` (configs/MODEL.toml), named
+    tune_MODEL_METHOD, as the run jobs that need them expect."""
+    return {
+        f"tune_{model}_{method}": tune_job(
+            f"configs/{model}.toml", method, f"tune_{model}_{method}"
+        )
+        for model in models
+        for method in methods
+    }
+
+
 def mjcf_run_job(model, folder, *extra, seeds=20):
     """PGSD and the exact gradient on configs/MODEL.toml, ``seeds`` seeds, into
     runs/docs/FOLDER: the record MODEL and the figure MODEL_curves.png (docs/tasks/mjcf.md)."""
@@ -380,13 +392,7 @@ JOBS = {
     },
     # Gymnasium's own tasks scored by Gymnasium (docs/tasks/gym.md): the step sizes, then the
     # run with its gym_scores.json
-    **{
-        f"tune_{model}_{method}": tune_job(
-            f"configs/{model}.toml", method, f"tune_{model}_{method}"
-        )
-        for model in ("gym_inverted_pendulum_v5", "gym_reacher_v5")
-        for method in ("pgsd", "exact")
-    },
+    **tune_jobs("gym_inverted_pendulum_v5", "gym_reacher_v5"),
     **{
         model: {
             "command": PGSD + ["run", f"configs/{model}.toml", "--out", f"{OUT}/{model}"],
@@ -442,13 +448,7 @@ JOBS = {
     },
     # The Panda-like arm (configs/models/panda.xml), joint and task space, on native MuJoCo C
     # (PGSD needs no Jacobians; the exact gradient's by finite differences of MuJoCo C).
-    **{
-        f"tune_{model}_{method}": tune_job(
-            f"configs/{model}.toml", method, f"tune_{model}_{method}"
-        )
-        for model in ("mjcf_panda", "mjcf_panda_site")
-        for method in ("pgsd", "exact")
-    },
+    **tune_jobs("mjcf_panda", "mjcf_panda_site"),
     **{
         f"{model}_step_sizes": step_sizes_job(
             f"{model}_step_sizes",
