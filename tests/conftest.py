@@ -131,18 +131,24 @@ def algorithm1_gradient(S, Q_at, R_at, s, s_star, u, phi, t):
     return g / H
 
 
-def central_difference_gradient(problem, theta, trace, h=1e-6):
-    """(k, m) central differences of the window's cost replayed with theta (the trace's noise,
-    start and reference held), divided by H as the estimators' directions are: the reference
-    the exact-gradient tests check against (use float64: ``jax.enable_x64``)."""
-    from pgsd_jax.core.rollout import replay_cost
-
-    J = jax.jit(replay_cost)
+def fd_gradient(J, theta, H, h=1e-6):
+    """(1/H) dJ/dtheta (k, m) by central differences of J(theta), a window's cost, as the
+    estimators' directions are scaled: the reference the exact-gradient tests check against
+    (use float64: ``jax.enable_x64``)."""
     g = np.zeros(theta.shape)
     for idx in np.ndindex(*theta.shape):
         e = jax.numpy.zeros(theta.shape, theta.dtype).at[idx].set(h)
-        g[idx] = (J(problem, theta + e, trace) - J(problem, theta - e, trace)) / (2 * h)
-    return g / problem.H
+        g[idx] = (J(theta + e) - J(theta - e)) / (2 * h)
+    return g / H
+
+
+def central_difference_gradient(problem, theta, trace, h=1e-6):
+    """:func:`fd_gradient` of the trace's window replayed with theta (its noise, start and
+    reference held)."""
+    from pgsd_jax.core.rollout import replay_cost
+
+    J = jax.jit(replay_cost)
+    return fd_gradient(lambda th: J(problem, th, trace), theta, problem.H, h)
 
 
 # --- the MJX arm, compiled once per session ---------------------------------------------------

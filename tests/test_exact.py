@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import fd_gradient
 
 from pgsd_jax import estimators
 from pgsd_jax.core.rollout import replay_closed_loop, replay_jacobians, rollout, trace_costs
@@ -14,15 +15,6 @@ from pgsd_jax.estimators.exact import (
     exact_gradient,
     step_jacobians_to_closed_loop,
 )
-
-
-def fd_gradient(J, theta, H, h=1e-6):
-    """(1/H) dJ/dtheta by central differences of J(theta), the window's cost, float64."""
-    g = np.zeros(theta.shape)
-    for idx in np.ndindex(*theta.shape):
-        e = jnp.zeros(theta.shape, theta.dtype).at[idx].set(h)
-        g[idx] = (J(theta + e) - J(theta - e)) / (2 * h)
-    return g / H
 
 
 def _check(
