@@ -4,9 +4,11 @@ subprocess."""
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import sys
+import weakref
 from pathlib import Path
 
 import jax
@@ -32,17 +34,36 @@ def test_cache_dir_default_override_and_off(monkeypatch, tmp_path):
         assert jax.config.jax_compilation_cache_dir == before
 
 
+def test_relax_gc_freezes_and_still_collects_cycles_made_afterwards():
+    runtime.relax_gc()  # (this process's conftest has called it too, after collection)
+    assert gc.get_threshold()[0] == 10_000 and gc.get_freeze_count() > 0
+
+    class Node:
+        pass
+
+    a, b = Node(), Node()
+    a.other, b.other = b, a  # a reference cycle: only the collector frees it
+    ref = weakref.ref(a)
+    del a, b
+    assert gc.isenabled()
+    keep = [[] for _ in range(30_000)]  # allocations: the collector runs on its own
+    assert ref() is None, "the cycle was not collected"
+    del keep
+
+
 SETUP = """
-import json, os, sys, jax, jax.numpy as jnp
+import gc, json, os, sys, jax, jax.numpy as jnp
 from pgsd_jax.experiments import runtime
 runtime.setup(None if sys.argv[1] == "None" else int(sys.argv[1]))
+threshold, frozen = gc.get_threshold(), gc.get_freeze_count()
 if sys.argv[2] == "compile":
     # A function that takes over the cache's 0.1 s minimum to compile (400 unrolled steps).
     step = lambda x, _: (jnp.sin(x) @ jnp.cos(x).T, None)
     f = jax.jit(lambda x: jax.lax.scan(step, x, None, length=400, unroll=400)[0])
     f(jnp.ones((8, 8))).block_until_ready()
 flags = os.environ.get("XLA_FLAGS", "")
-print(json.dumps({"devices": len(jax.devices()), "cores": runtime.cores(), "flags": flags}))
+print(json.dumps({"devices": len(jax.devices()), "cores": runtime.cores(), "flags": flags,
+                  "gc": [threshold, frozen]}))
 """
 
 
@@ -82,6 +103,9 @@ def test_setup_gives_one_device_per_core_or_as_asked_and_fills_the_cache():
     out = _result(default)
     assert out["devices"] == out["cores"] == runtime.cores()
     assert runtime.SINGLE_THREADED_EIGEN in out["flags"].split()
+    # the collector: the young generation after 10,000 allocations, what was imported frozen
+    (threshold, frozen) = out["gc"]
+    assert threshold[0] == 10_000 and frozen > 10_000, out["gc"]
     assert _result(own_eigen)["flags"] == USER
     assert _result(fewer)["devices"] == ASKED
     assert _result(forced)["devices"] == 1  # wins over the default

@@ -20,10 +20,16 @@ never call it: importing pgsd_jax changes no global setting.
 * Compilation cache: JAX's persistent cache in ``$PGSD_CACHE_DIR``, by default
   ``$XDG_CACHE_HOME/pgsd-jax/jax`` (``~/.cache/pgsd-jax/jax``). ``PGSD_CACHE_DIR=off`` turns it
   off. A second run of the same config loads its compiled functions instead of compiling.
+* Python's garbage collector (:func:`relax_gc`): tracing a program for XLA allocates millions
+  of short-lived objects, and each of CPython's full collections walks every live one (the
+  modules, the models, the compiled programs kept so far); the command freezes what it has
+  imported and collects less often. Measured on three of the test files (MJX, brax and the car),
+  one process: 8.0 s of 90 in the collector, 2.0 s after.
 """
 
 from __future__ import annotations
 
+import gc
 import importlib.metadata
 import importlib.util
 import os
@@ -102,6 +108,18 @@ def setup(devices: int | None = None, cache: bool = True, xla_flags=()) -> None:
         jax.config.update("jax_num_cpu_devices", devices or cores())
     if cache:
         use_cache()
+    relax_gc()
+
+
+def relax_gc() -> None:
+    """Collect once, exclude what survives from later collections (``gc.freeze``: what was
+    imported and built so far lives as long as the process) and collect the youngest generation
+    after 10,000 allocations instead of CPython's 700. Nothing is leaked: cycles made
+    afterwards are still collected. Called by :func:`setup`, and by the tests' conftest
+    once collection has imported the test modules."""
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(10_000, 10, 10)
 
 
 def use_cache(min_compile_s: float = 0.1) -> Path | None:
