@@ -439,6 +439,19 @@ JOBS = {
         **mjcf_run_job("mjcf_arm_site", "mjcf_arm_site", seeds=10),
         "needs": ["tune_mjcf_arm_site_pgsd", "tune_mjcf_arm_site_exact"],
     },
+    # S against the true Jacobians and Theorem 1's terms on the Reacher (MJX) and the Pusher
+    # (native MuJoCo C: its MJX step is slow to compile; the Jacobians by finite differences)
+    **{
+        f"{model}_compare": {
+            "command": PGSD
+            + ["compare", f"configs/{model}.toml", "--seeds", "5", "--estimators", "pgsd,exact"]
+            + list(extra)
+            + ["--out", f"{OUT}/{model}_compare"],
+            "records": {f"{model}_compare": compare_record(f"{model}_compare")},
+            "slow": True,
+        }
+        for model, extra in (("mjcf_reacher", ()), ("mjcf_pusher", NATIVE))
+    },
     "mjcf_arm_site_compare": {
         "command": PGSD
         + ["compare", "configs/mjcf_arm_site.toml", "--estimators", "pgsd,exact"]

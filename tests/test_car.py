@@ -343,42 +343,44 @@ def test_native_finite_difference_jacobians_agree_with_mjx_forward_mode(car_pass
 def test_a_short_pgsd_run_beats_pd_keeps_masked_parameters_zero_and_draws_the_figures(
     tmp_path,
 ):
-    """PGSD on the car three ways, the same seeds and noise: the MJX learner and native MuJoCo C
-    through the trace API over the first 8 updates, and `pgsd run` with the learner's step on
-    native MuJoCo C (env.backend = "native") for 1000 steps, which beats the PD controller and
-    draws the figures. (`pgsd run` on MJX is the arm's CLI test; whole MJX and native runs are
-    compared by `pgsd native-vs-mjx configs/car.toml`.)"""
+    """PGSD on the car three ways on native MuJoCo C, the same seeds and noise: the jitted
+    learner (one batched C call per control step, env.backend = "native") and the trace API
+    over the first 8 updates, and `pgsd run` for 1000 steps, which beats the PD controller and
+    draws the figures. (MJX's car is checked against MuJoCo C step by step above, and its
+    Jacobians; the learner is task-independent code, run on MJX by the arm's tests; whole MJX
+    and native runs are compared by `pgsd native-vs-mjx configs/car.toml`.)"""
     from pgsd_jax import cli, files, stats
     from pgsd_jax.experiments.tasks import native_model
     from pgsd_jax.interop.native import run_native_seeds
 
     path = config.repo_root() / "configs" / "car.toml"
     n_updates = 8
-    cfg = config.load(path, ("seeds=3", f"steps={n_updates * 25}", 'methods=["pgsd"]'))
+    overrides = ("seeds=3", f"steps={n_updates * 25}", 'methods=["pgsd"]', "env.backend=native")
+    cfg = config.load(path, overrides)
     problem = experiment.build_problem(cfg)
     assert problem.H == 25
     keys = experiment.seed_keys(cfg)
-    mjx, _ = experiment.learn(problem, cfg.method["pgsd"], keys, cfg.steps)
-    assert not mjx.diverged.any()
+    fused, _ = experiment.learn(problem, cfg.method["pgsd"], keys, cfg.steps)
+    assert not fused.diverged.any()
     mask = car.mask_matrix()
-    assert np.all(mjx.theta_hist[..., mask == 0] == 0.0), "masked parameters moved"
-    c_mjx, theta_mjx = np.asarray(mjx.cost, np.float64), mjx.theta
-    moved = np.abs(theta_mjx - np.asarray(problem.theta0)).max()
+    assert np.all(fused.theta_hist[..., mask == 0] == 0.0), "masked parameters moved"
+    c_ref, theta_ref = np.asarray(fused.cost, np.float64), fused.theta
+    moved = np.abs(theta_ref - np.asarray(problem.theta0)).max()
     assert moved > 0.01  # 0.035 measured: matching parameters is not trivial
 
     def same_curves(c_other, theta_other):
-        # float32 MJX against float64 C on contacts, per step over these 200 steps (3 seeds),
-        # measured relative to MJX: median 5e-6 (trace API) and 7e-6 (fused), 99th percentile
-        # 3.2e-5 and 2.1e-5, largest 3.9e-5 and 2.2e-5; theta to 2e-7. The bounds leave a
-        # factor of 15 or more for other CPUs and XLA versions; a median-only bound would let
-        # half the steps disagree.
-        rel = np.abs(c_other - c_mjx) / c_mjx
-        assert np.median(rel) < 1e-4 and np.quantile(rel, 0.99) < 5e-4, np.quantile(
+        # The same float64 C physics on both sides, the learners' float32 arithmetic in
+        # different orders: per step over these 200 steps (3 seeds), measured relative to the
+        # jitted learner: median 1.1e-6 (trace API) and 2.6e-7 (`pgsd run`), 99th percentile
+        # 1.1e-5 and 7.2e-6, largest 1.8e-5 and 1.4e-5; theta to 6e-8. The bounds leave a
+        # factor of 15 or more; a median-only bound would let half the steps disagree.
+        rel = np.abs(c_other - c_ref) / c_ref
+        assert np.median(rel) < 2e-5 and np.quantile(rel, 0.99) < 2e-4, np.quantile(
             rel, [0.5, 0.99, 1.0]
         )
-        np.testing.assert_allclose(theta_other, theta_mjx, atol=1e-4)
-        assert np.all(stats.inside_ci(c_other, c_mjx, 50))
-        assert np.all(stats.inside_ci(c_mjx, c_other, 50))
+        np.testing.assert_allclose(theta_other, theta_ref, atol=1e-6)
+        assert np.all(stats.inside_ci(c_other, c_ref, 50))
+        assert np.all(stats.inside_ci(c_ref, c_other, 50))
 
     # Native MuJoCo C through the trace API (no model: states, controls and features only).
     _, optimizer = cfg.method["pgsd"].make()
@@ -386,8 +388,7 @@ def test_a_short_pgsd_run_beats_pd_keeps_masked_parameters_zero_and_draws_the_fi
     assert not native["diverged"].any()
     same_curves(native["cost"], native["theta"])
 
-    # `pgsd run` on native MuJoCo C (one batched C call per control step inside the jitted
-    # learner), 1000 steps: its first 8 updates are the MJX learner's again.
+    # `pgsd run` on native MuJoCo C, 1000 steps: its first 8 updates are the learner's above.
     out = tmp_path / "car_native"
     args = ["run", str(path), "--seeds", "3", "--steps", "1000", "--methods", "pgsd"]
     assert cli.main([*args, "--set", "env.backend=native", "--out", str(out), "--quiet"]) == 0
