@@ -287,11 +287,14 @@ def test_the_legs_cannot_throw_the_body_off_the_ground():
         assert data.qpos[1] > height + 0.01  # the legs did extend: the torso rose
 
 
-@pytest.mark.slow  # MJX's kinematics in float64
+@pytest.mark.slow  # a native jump in float64
 def test_the_native_backend_jumps_as_mj_step_does_and_is_read_like_mjx():
     """simulate_native is one native rollout of the scripted jump: its peak pitch is the
     highest pitch of an mj_step loop with the same targets, its feet those of the kinematics
-    before the last step (where MJX's last step reads them), and its outcome follows."""
+    before the last step (where MJX's last step reads them), and its outcome follows; the
+    start's features are the robot's centre of mass and its velocity (float64 central
+    differences of MuJoCo C's centre of mass along the stance's velocity: every joint is a
+    hinge or a slide, so qpos moves along qvel)."""
     import mujoco
 
     from pgsd_jax.interop.native import native_rollout
@@ -300,21 +303,34 @@ def test_the_native_backend_jumps_as_mj_step_does_and_is_read_like_mjx():
     with jax.enable_x64(True):
         params = quadruped.make_params(cfg)
         mj_model = quadruped.load_native(cfg)
-        run = native_rollout(mj_model, record=True)
+        run, read = native_rollout(mj_model, record=True), quadruped.native_readout(mj_model)
         start, u = jnp.asarray(START), jnp.asarray(0.05)
 
         # The jump and the stance and targets the hand loop below starts from, in one program:
         # separately compiled, XLA rounds the stance and targets differently in the last bits,
-        # which this contact-rich jump grows to 1e-3 in qpos (measured); op by op, MJX's
-        # float64 kinematics took 10 s here.
+        # which this contact-rich jump grows to 1e-3 in qpos (measured).
         @jax.jit
         def jump_and_inputs(params, start, u):
-            result = quadruped.simulate_native(params, start, u, run, record=True)
+            result = quadruped.simulate_native(params, start, u, run, read, record=True)
+            feat = quadruped.start_features_native(params, start, read)
             qpos, qvel = jump.stance(start[0], start[1], cfg.height)
-            return result, qpos, qvel, jump.targets(params.script, start[0], u, params.times)
+            return result, feat, qpos, qvel, jump.targets(params.script, start[0], u, params.times)
 
-        result, *inputs = jump_and_inputs(params, start, u)
+        result, feat, *inputs = jump_and_inputs(params, start, u)
         qpos, qvel, ctrl = (np.asarray(a) for a in inputs)
+    assert mj_model.nq == mj_model.nv and set(mj_model.jnt_type) <= {2, 3}  # slides, hinges
+    data = mujoco.MjData(mj_model)
+
+    def com_x(q):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(mj_model, data)
+        mujoco.mj_comPos(mj_model, data)
+        return data.subtree_com[1, 0]  # body 1: the whole robot
+
+    h = 1e-6
+    dcom = (com_x(qpos + h * qvel) - com_x(qpos - h * qvel)) / (2 * h)
+    np.testing.assert_allclose(feat, [com_x(qpos), dcom], rtol=0, atol=1e-8)
+    assert 0.05 < feat[0] < 0.2 and feat[1] > 0.05  # ahead of the hind foot, moving forward
     data = mujoco.MjData(mj_model)
     data.qpos[:], data.qvel[:] = qpos, qvel
     pitch = [qpos[jump.Q_PITCH]]

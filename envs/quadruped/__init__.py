@@ -46,12 +46,14 @@ from pgsd_jax.envs.quadruped.task import (
     load_native,
     make_params,
     make_task,
+    native_readout,
     native_task,
     sample_start,
     signed_error,
     simulate,
     simulate_native,
     start_features,
+    start_features_native,
 )
 
 __all__ = [
@@ -68,12 +70,14 @@ __all__ = [
     "load_native",
     "make_params",
     "make_task",
+    "native_readout",
     "native_task",
     "sample_start",
     "signed_error",
     "simulate",
     "simulate_native",
     "start_features",
+    "start_features_native",
 ]
 
 

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import threading
+from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
@@ -19,7 +21,7 @@ from pgsd_jax.core import costs
 from pgsd_jax.core.problem import Problem, Task, make_problem
 from pgsd_jax.envs import _mjx
 from pgsd_jax.envs.quadruped import jump
-from pgsd_jax.interop.native import native_rollout
+from pgsd_jax.interop.native import guarded, host_call, model_name, native_rollout
 
 XML = Path(__file__).with_name("quadruped.xml")
 BACKENDS = ("mjx", "native")
@@ -219,31 +221,69 @@ def simulate(params: Params, start, u, record: bool = False) -> Jump:
         return (data, jnp.maximum(peak, data.qpos[jump.Q_PITCH])), data.qpos if record else None
 
     (data, peak), traj = jax.lax.scan(body, (data, qpos[jump.Q_PITCH]), ctrl)
-    return _judge(params, peak, data.geom_xpos, traj)
+    return _judge(params, peak, _read(params, data.geom_xpos), traj)
 
 
-def _judge(params: Params, peak, geom_xpos, traj) -> Jump:
-    foot_id, nose_id, rear_id = params.ids
-    foot = geom_xpos[foot_id][::2]
-    bumpers = jnp.stack([geom_xpos[nose_id][::2], geom_xpos[rear_id][::2]])
+def _read(params: Params, geom_xpos) -> jax.Array:
+    """(6,) the (x, z) of the front foot, the nose and the rear from MJX's geom_xpos."""
+    return jnp.concatenate([geom_xpos[i][::2] for i in params.ids])
+
+
+def _judge(params: Params, peak, ends, traj) -> Jump:
+    """The Jump from its peak pitch and ends (6,): (x, z) of the front foot, nose and rear."""
+    foot, bumpers = ends[:2], ends[2:].reshape(2, 2)
     riser, tread = params.step[0], params.step[1]
     outcome = jump.classify(peak, foot, bumpers, riser, tread, params.flip_pitch)
     return Jump(outcome, peak, foot, bumpers, traj)
 
 
-def simulate_native(params: Params, start, u, run, record: bool = False) -> Jump:
+def native_readout(mj_model) -> Callable:
+    """read(qpos (nq,), qvel (nv,)) -> (8,): MuJoCo C's kinematics of a state, what the jump
+    reads from MJX's: the robot's centre of mass x (``subtree_com`` of body 1, the whole robot)
+    and its velocity (``subtree_linvel``, from ``mj_subtreeVel``), then the (x, z) of the front
+    foot, the nose and the rear. A host callback (:func:`pgsd_jax.interop.native.host_call`):
+    under ``jax.vmap`` all seeds in one call; it compiles
+    no MJX kinematics (which took seconds in every native program)."""
+    ids = [mj_model.geom(name).id for name in ("front_foot", "nose", "rear")]
+    nq, nv = mj_model.nq, mj_model.nv
+    # One MjData behind a lock (devices may call at once). Not one per thread: an MjData kept
+    # in a threading.local of XLA's callback thread crashed the process in 2 of 3 runs here.
+    data, lock = mujoco.MjData(mj_model), threading.Lock()
+
+    def host(packed):  # packed (..., nq + nv)
+        flat = packed.reshape(-1, nq + nv).astype(np.float64)
+        out = np.empty((flat.shape[0], 8))
+        with lock:
+            for i, row in enumerate(flat):
+                data.qpos[:], data.qvel[:] = row[:nq], row[nq:]
+                for stage in (mujoco.mj_kinematics, mujoco.mj_comPos, mujoco.mj_comVel):
+                    stage(mj_model, data)
+                mujoco.mj_subtreeVel(mj_model, data)
+                out[i, 0], out[i, 1] = data.subtree_com[1, 0], data.subtree_linvel[1, 0]
+                out[i, 2:] = data.geom_xpos[ids][:, [0, 2]].ravel()
+        return out.reshape(*packed.shape[:-1], 8).astype(packed.dtype)
+
+    host = guarded(host, model_name(mj_model), "the jump's kinematics")
+
+    def read(qpos, qvel):
+        packed = jnp.concatenate([qpos, qvel.astype(qpos.dtype)])
+        return host_call(host, jax.ShapeDtypeStruct((8,), qpos.dtype), packed)
+
+    return read
+
+
+def simulate_native(params: Params, start, u, run, read, record: bool = False) -> Jump:
     """:func:`simulate` on native MuJoCo C: ``run`` is a recording
-    :func:`pgsd_jax.interop.native.native_rollout` of the same model, which steps the whole jump in
-    one
-    C call (all seeds at once under vmap). Read like MJX's: the peak over the states after
-    each step, the feet where the last step's kinematics put them (before its integration)."""
-    mjx = _mjx.mjx()
+    :func:`pgsd_jax.interop.native.native_rollout` of the same model, which steps the whole jump
+    in one C call (all seeds at once under vmap), and ``read`` its :func:`native_readout`. Read
+    like MJX's: the peak over the states after each step, the feet where the last step's
+    kinematics put them (before its integration)."""
     qpos, qvel = jump.stance(start[0], start[1], params.script.height)
     traj, _ = run(qpos, qvel, jump.targets(params.script, start[0], u, params.times))
     peak = jnp.maximum(qpos[jump.Q_PITCH], traj[:, jump.Q_PITCH].max())
     last = traj[-2] if traj.shape[0] > 1 else qpos
-    data = mjx.kinematics(params.model, params.data0.replace(qpos=last))
-    return _judge(params, peak, data.geom_xpos, traj if record else None)
+    ends = read(last, jnp.zeros_like(qvel))[2:]
+    return _judge(params, peak, ends, traj if record else None)
 
 
 def signed_error(params: Params, outcome, peak):
@@ -259,7 +299,8 @@ def sample_start(params: Params, key) -> jax.Array:
 
 
 def start_features(params: Params, start) -> jax.Array:
-    """(COM shift ahead of the hind foot (m), COM forward velocity (m/s)) of a start. (2,)."""
+    """(COM shift ahead of the hind foot (m), COM forward velocity (m/s)) of a start, by MJX's
+    kinematics (the velocity by forward mode along the stance's qvel). (2,)."""
     mjx = _mjx.mjx()
     qpos, qvel = jump.stance(start[0], start[1], params.script.height)
 
@@ -271,26 +312,35 @@ def start_features(params: Params, start) -> jax.Array:
     return jnp.stack([com, dcom])  # the hind foot is at x = 0
 
 
-def _new_trial(params, key, e, outcome, peak, last_start, last_feat, last_u) -> Trial:
+def start_features_native(params: Params, start, read) -> jax.Array:
+    """:func:`start_features` by MuJoCo C's kinematics (``read``: :func:`native_readout`). (2,)."""
+    qpos, qvel = jump.stance(start[0], start[1], params.script.height)
+    return read(qpos, qvel)[:2]
+
+
+def _new_trial(describe, params, key, e, outcome, peak, last_start, last_feat, last_u) -> Trial:
     key, k_start = jax.random.split(key)
     start = sample_start(params, k_start)
-    feat = start_features(params, start)
+    feat = describe(params, start)
     return Trial(start, feat, key, e, outcome, peak, last_start, last_feat, last_u)
 
 
-def make_task(simulator=simulate) -> Task:
-    """The quadruped's Task; ``simulator(params, start, u)`` runs one jump (MJX by default)."""
+def make_task(simulator=simulate, describe=start_features) -> Task:
+    """The quadruped's Task; ``simulator(params, start, u)`` runs one jump and
+    ``describe(params, start)`` gives a start's features (both MJX's by default)."""
 
     def init(params, key):
         key = jax.random.key_data(key) if jnp.issubdtype(key.dtype, jax.dtypes.prng_key) else key
         z = jnp.zeros((), float_dtype())
         zz = jnp.zeros(2, float_dtype())
-        return _new_trial(params, key, z, jnp.int32(-1), z, zz, zz, z)
+        return _new_trial(describe, params, key, z, jnp.int32(-1), z, zz, zz, z)
 
     def step(params, x, u):
         result = simulator(params, x.start, u[0])
         e = signed_error(params, result.outcome, result.peak)
-        return _new_trial(params, x.key, e, result.outcome, result.peak, x.start, x.feat, u[0])
+        return _new_trial(
+            describe, params, x.key, e, result.outcome, result.peak, x.start, x.feat, u[0]
+        )
 
     def observe(params, x, t):
         return jnp.concatenate([x.e[None], x.feat])
@@ -323,8 +373,12 @@ TASK = make_task()
 def native_task(cfg: Config) -> Task:
     """The Task with its jumps on native MuJoCo C (``env.backend = "native"``)."""
 
-    run = native_rollout(load_native(cfg), record=True)
-    return make_task(functools.partial(simulate_native, run=run))
+    mj_model = load_native(cfg)
+    run, read = native_rollout(mj_model, record=True), native_readout(mj_model)
+    return make_task(
+        functools.partial(simulate_native, run=run, read=read),
+        functools.partial(start_features_native, read=read),
+    )
 
 
 def load_native(cfg: Config):

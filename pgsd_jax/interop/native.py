@@ -58,9 +58,9 @@ from pgsd_jax.interop.native_jacobians import native_jacobians, native_tangents
 from pgsd_jax.interop.native_pool import (
     NativeError,
     _checked,
-    _guarded,
     _Pool,
     callback_failure,
+    guarded,
     host_call,
     model_name,
 )
@@ -73,6 +73,7 @@ __all__ = [
     "NativeLoop",
     "NativeResult",
     "callback_failure",
+    "guarded",
     "host_call",
     "model_name",
     "native_jacobians",
@@ -145,7 +146,7 @@ def native_rollout(
         out = out[:, :, 1 : 1 + nx] if record else out[:, -1, 1 : 1 + nx]
         return out.reshape(*batch, *out.shape[1:]).astype(packed.dtype)
 
-    host = _guarded(host, label, "mujoco.rollout")
+    host = guarded(host, label, "mujoco.rollout")
 
     def run(qpos, qvel, ctrl, act=None):
         if (act is None) != (na == 0):

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pgsd_jax.interop.native_pool import _checked, _guarded, _Pool, host_call, model_name
+from pgsd_jax.interop.native_pool import _checked, _Pool, guarded, host_call, model_name
 
 
 def _probed_pool(mj_model, threads, name):
@@ -91,7 +91,7 @@ def native_jacobians(
         result = np.concatenate([x_next, J.reshape(len(flat), -1)], axis=1)
         return result.reshape(*batch, -1).astype(packed.dtype)
 
-    host = _guarded(host, label, "finite differences through mujoco.rollout")
+    host = guarded(host, label, "finite differences through mujoco.rollout")
 
     def jac(x, u):
         act = (lambda v: v) if ctrl is None else ctrl
@@ -156,7 +156,7 @@ def native_tangents(
         result = np.concatenate([x_next, tangents.reshape(B, -1)], axis=1)
         return result.reshape(*batch, -1).astype(packed.dtype)
 
-    host = _guarded(host, label, "directional differences through mujoco.rollout")
+    host = guarded(host, label, "directional differences through mujoco.rollout")
 
     def tan(x, u, dx, du):
         act = (lambda v: v) if ctrl is None else ctrl

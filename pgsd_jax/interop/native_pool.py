@@ -4,7 +4,7 @@
 ``jax.vmap`` once for all seeds); :class:`_Pool` runs a batch of open-loop rollouts of one model
 in one ``mujoco.rollout`` call, multi-threaded when the call is large enough; :func:`_checked` is
 the callbacks' copy of the model (no auto-reset, no sensors); a failure inside a callback is
-recorded as a :class:`NativeError` naming the model (:func:`_guarded`), which
+recorded as a :class:`NativeError` naming the model (:func:`guarded`), which
 :func:`callback_failure` recovers from the ``jax.errors.JaxRuntimeError`` JAX raises in its place.
 The callbacks themselves: :mod:`pgsd_jax.interop.native` (the step) and
 :mod:`pgsd_jax.interop.native_jacobians` (its derivatives).
@@ -51,8 +51,10 @@ def callback_failure(error: BaseException) -> NativeError | None:
     return None
 
 
-def _guarded(host: Callable, label: str, what: str) -> Callable:
-    """``host`` with any exception it raises turned into a recorded :class:`NativeError`."""
+def guarded(host: Callable, label: str, what: str) -> Callable:
+    """``host`` with any exception it raises turned into a recorded :class:`NativeError` that
+    names ``what`` failed on the model ``label`` (:func:`callback_failure` finds it again in
+    the error JAX raises); wrap a host function with it before :func:`host_call`."""
 
     def call(packed):
         try:
