@@ -452,6 +452,14 @@ JOBS = {
         }
         for model, extra in (("mjcf_reacher", ()), ("mjcf_pusher", NATIVE))
     },
+    # the MJCF task's defaults on Gymnasium's locomotion models, no config tuned (mjcf.md)
+    "mjcf_defaults": {
+        "command": PGSD
+        + ["sweep", "configs/sweeps/mjcf_defaults.toml", "--quiet", "--out"]
+        + [f"{OUT}/mjcf_defaults"],
+        "records": {"mjcf_defaults": sweep_record("mjcf_defaults")},
+        "slow": True,
+    },
     "mjcf_arm_site_compare": {
         "command": PGSD
         + ["compare", "configs/mjcf_arm_site.toml", "--estimators", "pgsd,exact"]
