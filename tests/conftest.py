@@ -9,6 +9,20 @@ from __future__ import annotations
 
 import os
 
+# Under pytest-xdist, each worker process gets its own share of the cores (worker i: cores i,
+# i + n, ...), set before JAX starts: XLA sizes its CPU thread pool by the process's affinity,
+# and two workers each running XLA's threads on every core (with the subprocesses tests start)
+# left a multi-threaded program waiting on its threads' turns: measured here, the car's
+# forward-mode pass 0.9 s alone, 21 s beside two busy processes. A worker's subprocesses inherit
+# its cores.
+WORKER = os.environ.get("PYTEST_XDIST_WORKER")
+if WORKER is not None and hasattr(os, "sched_setaffinity"):
+    _cores = sorted(os.sched_getaffinity(0))
+    _workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    _mine = _cores[int(WORKER.removeprefix("gw")) % _workers :: _workers]
+    if 0 < len(_mine) < len(_cores):
+        os.sched_setaffinity(0, _mine)
+
 # XLA's multi-threaded Eigen pool on CPU wedged (all threads parked in futex, no CPU used) in 2 of
 # 4 vmapped forward-mode runs through the car's contacts here; single-threaded Eigen is the known
 # workaround. Read when the CPU backend starts, so it must be set before the first computation.
@@ -351,7 +365,6 @@ def pytest_configure(config):
 # above, shared on disk, often saves the second). The tests that read `arm_cli_run` form one
 # group, so the arm's CLI run happens once. Under workers the background lane is off: every core
 # already runs tests, and a test reads its job when it runs.
-WORKER = os.environ.get("PYTEST_XDIST_WORKER")
 ARM_CLI_GROUP = "arm cli"
 # The groups workers take first, longest first (seconds of test time measured in one cold run of
 # the suite here, two workers; re-measured after the task-space, Panda, Ant and episodic tests
