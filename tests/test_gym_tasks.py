@@ -69,47 +69,55 @@ def test_signs_of_S_are_the_physics_of_one_push():
         assert np.all((want == 0) | (row == want)), (signs, reacher.S)
 
 
-def _pendulum_step(mj_model, frame_skip, s, u):
+def _mj_step(mj_model, frame_skip, s, u):
+    """s = (qpos, qvel) after one control step of MuJoCo C at ctrl u, float64."""
     data = mujoco.MjData(mj_model)
-    data.qpos[:], data.qvel[:], data.ctrl[:] = s[:2], s[2:], u
+    nq = mj_model.nq
+    data.qpos[:], data.qvel[:], data.ctrl[:] = s[:nq], s[nq:], u
     mujoco.mj_step(mj_model, data, nstep=frame_skip)
     return np.concatenate([data.qpos, data.qvel])
 
 
-def test_pendulum_S_is_the_closed_loop_sign_over_its_window():
-    # pendulum's docstring: S is the sign of the window sum of d s_t'/d u_t with the policy
-    # acting between t and t', under a balancing policy. Here all in float64 MuJoCo C, apart
-    # from the code under test: the linearisation at the upright by central differences, the
-    # LQR gain of the task's own cost (scipy's Riccati solver), then pushed rollouts of that
-    # closed loop: d s_{t+j}/d u_t for j = 1..H by +-eps on u_t, and the window's mean over t of
-    # sum_{t' = t+1..H}, as Algorithm 1 sums them.
+def _closed_loop_window_sums(cfg, R, horizons):
+    """The balancing tasks' rule for S, all in float64 MuJoCo C apart from the code under test:
+    the linearisation at the upright (qpos0, at rest) by central differences, the LQR gain of the
+    task's own cost Q with control weight R (scipy's Riccati solver), then pushed rollouts of that
+    closed loop: d s_{t+j}/d u_t for j = 1..H by +-1e-4 on u_t, and the window's mean over t of
+    sum_{t' = t+1..H}, as Algorithm 1 sums them. Returns (A, theta, {H: window sum (n,)}, the
+    first push's d s_{t+1}/d u_t (n,))."""
     import scipy.linalg
 
-    cfg = pendulum.Config()
     mj_model = common.load(cfg)[0]
-    step = functools.partial(_pendulum_step, mj_model, cfg.frame_skip)
-    eps, zero = 1e-5, np.zeros(4)
-    A = np.stack([(step(zero + e, 0) - step(zero - e, 0)) / (2 * eps) for e in eps * np.eye(4)], 1)
+    step = functools.partial(_mj_step, mj_model, cfg.frame_skip)
+    n, eps = mj_model.nq + mj_model.nv, 1e-5
+    zero = np.concatenate([mj_model.qpos0, np.zeros(mj_model.nv)])
+    A = np.stack([(step(zero + e, 0) - step(zero - e, 0)) / (2 * eps) for e in eps * np.eye(n)], 1)
     B = ((step(zero, eps) - step(zero, -eps)) / (2 * eps))[:, None]
-    assert np.abs(np.linalg.eigvals(A)).max() > 1.1  # upright, the pole falls without control
+    P = scipy.linalg.solve_discrete_are(A, B, np.diag(cfg.Q), np.array([[R]]))
+    theta = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A).ravel()  # u = theta . s
+    assert np.abs(np.linalg.eigvals(A + B * theta)).max() < 1
+
+    def pushed(du):
+        s, out = zero.copy(), []
+        for j in range(max(horizons)):
+            s = step(s, theta @ (s - zero) + (du if j == 0 else 0.0))
+            out.append(s)
+        return np.array(out)
+
+    J = (pushed(1e-4) - pushed(-1e-4)) / 2e-4  # J[j - 1] = d s_{t+j} / d u_t
+    sums = {H: np.mean([J[: H - t].sum(0) for t in range(H)], 0) for H in horizons}
+    return A, theta, sums, J[0]
+
+
+def test_pendulum_S_is_the_closed_loop_sign_over_its_window():
+    # pendulum's docstring: S is the sign of the window sum of d s_t'/d u_t with the policy
+    # acting between t and t', under a balancing policy (_closed_loop_window_sums)
+    cfg = pendulum.Config()
     for R in (0.1, 1.0, 10.0):  # stiff to gentle balancing gains
-        P = scipy.linalg.solve_discrete_are(A, B, np.diag(cfg.Q), np.array([[R]]))
-        theta = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A).ravel()  # u = theta . s
-        assert np.abs(np.linalg.eigvals(A + B * theta)).max() < 1
+        A, theta, sums, push = _closed_loop_window_sums(cfg, R, (cfg.H, 10))
+        assert np.abs(np.linalg.eigvals(A)).max() > 1.1  # upright, the pole falls without control
         assert theta[0] > 0  # LQR's cart gain: "push further away"
-
-        def pushed(H, du, theta=theta):
-            s, out = zero.copy(), []
-            for j in range(H):
-                s = step(s, theta @ s + (du if j == 0 else 0.0))
-                out.append(s)
-            return np.array(out)
-
-        def window_sum(H):  # mean over t of sum_{j=1..H-t} d s_{t+j} / d u_t; d s_{t+1} / d u_t
-            J = (pushed(H, 1e-4) - pushed(H, -1e-4)) / 2e-4  # J[j - 1] = d s_{t+j} / d u_t
-            return np.mean([J[: H - t].sum(0) for t in range(H)], 0), J[0]
-
-        (long, push), (short, _) = window_sum(cfg.H), window_sum(10)
+        long, short = sums[cfg.H], sums[10]
         assert np.all(np.sign(long[:3]) == pendulum.S[:3, 0]), (R, long)  # cart and angle
         # the pole's rate: the one push turns it back; after it the closed loop rings and the
         # window sum is about zero under the stiffest gain (negative, 0.3% of the largest row)

@@ -9,6 +9,10 @@ default here), and the Gymnasium id's checks.
 
 Gymnasium is an optional dependency: it is imported where an id is checked or a policy scored
 (:mod:`pgsd_jax.envs.gym.score`), never at import.
+
+The balancing tasks (the pendulums, :class:`BalanceConfig`, :func:`balance_problem`) share
+their surrogate: 1/2 s^T diag(Q) s + 1/2 R u^2 on the state s = (qpos, qvel), reference 0,
+features s, a termination with its ``dead_cost``.
 """
 
 from __future__ import annotations
@@ -22,7 +26,9 @@ from typing import ClassVar
 import jax.numpy as jnp
 import numpy as np
 
-from pgsd_jax._checks import check_positive
+from pgsd_jax._checks import check_positive, float_dtype
+from pgsd_jax.core import costs
+from pgsd_jax.core.problem import Problem, Task, make_problem
 from pgsd_jax.envs import _mjx
 from pgsd_jax.envs.mjcf.model import load_mujoco
 from pgsd_jax.interop.native import native_jacobians, native_step
@@ -111,6 +117,60 @@ class Config:
         if self.backend not in BACKENDS:
             raise ValueError(f"env.backend: expected one of {BACKENDS}, got {self.backend!r}")
         check_id(self.id)
+
+
+@dataclasses.dataclass(frozen=True)
+class BalanceConfig(Config):
+    """The [env] fields of a balancing task's quadratic surrogate (each task's Config gives
+    ``STATE``, the names of s's entries, and its own defaults)."""
+
+    STATE: ClassVar[tuple[str, ...]] = ()
+
+    Q: tuple[float, ...] = ()
+    """Diagonal of the state cost's weights (one per entry of ``STATE``)."""
+    R: float = 0.0
+    """Weight of 1/2 u^2."""
+    dead_cost: float = 1.0
+    """The one-step cost logged for each masked step after a termination (no gradient)."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        n = len(self.STATE)
+        if len(self.Q) != n or not all(q >= 0 for q in self.Q):
+            raise ValueError(
+                f"env.Q: expected {n} weights >= 0 ({', '.join(self.STATE)}), got {self.Q}"
+            )
+        for name in ("R", "dead_cost"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"env.{name}: expected >= 0, got {getattr(self, name)}")
+
+
+def check_model(mj_model, name: str, nq: int, nv: int, nu: int) -> None:
+    """ValueError ``env.xml`` unless the model has the task's sizes (``name``: its Gymnasium
+    model, for the message)."""
+    got = (mj_model.nq, mj_model.nv, mj_model.nu)
+    if got != (nq, nv, nu):
+        raise ValueError(
+            f"env.xml: expected {name}'s model (nq = {nq}, nv = {nv}, nu = {nu}), got nq = "
+            f"{got[0]}, nv = {got[1]}, nu = {got[2]}"
+        )
+
+
+def balance_problem(cfg: BalanceConfig, task: Task, params, S) -> Problem:
+    """A balancing task's Problem: ``task`` with its MuJoCo physics' Jacobians (already in
+    ``task``), the quadratic surrogate of ``cfg.Q``, ``cfg.R`` (module docstring), H, S and the
+    control noise of ``cfg``."""
+    f = float_dtype()
+    return make_problem(
+        task,
+        costs.quadratic(),
+        H=cfg.H,
+        params=params,
+        cost_params={"Q": jnp.asarray(cfg.Q, f), "R": jnp.asarray([cfg.R], f)},
+        S=S,
+        noise_std=cfg.noise_std,
+        diverge_cost=1e3,
+    )
 
 
 def check_id(env_id: str) -> None:

@@ -56,8 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pgsd_jax._checks import float_dtype
-from pgsd_jax.core import costs
-from pgsd_jax.core.problem import Episode, Problem, Task, make_problem
+from pgsd_jax.core.problem import Episode, Problem, Task
 from pgsd_jax.envs.gym import common
 from pgsd_jax.envs.gym.score import benchmark_scores
 
@@ -68,26 +67,23 @@ __all__ = ["Config", "S", "benchmark_scores", "build", "make_task"]
 
 
 @dataclasses.dataclass(frozen=True)
-class Config(common.Config):
-    """The [env] table of ``task = "gym_inverted_pendulum"`` (and :class:`common.Config`'s
+class Config(common.BalanceConfig):
+    """The [env] table of ``task = "gym_inverted_pendulum"`` (and :class:`common.BalanceConfig`'s
     fields)."""
 
     DEFAULT_ID: ClassVar[str] = "InvertedPendulum-v5"
     DEFAULT_XML: ClassVar[str] = "gymnasium:envs/mujoco/assets/inverted_pendulum.xml"
+    STATE: ClassVar[tuple[str, ...]] = ("x", "angle", "dx", "dangle")
 
     episode_length: int = 1000
     """Control steps per episode (Gymnasium's 1000)."""
     H: int = 25
     """Horizon: control steps per update (1 s: the time over which a push's effect on the cart
     has the sign of S, the module docstring)."""
-    reset_noise: float = 0.01
-    """Reset: qpos and qvel each qpos0 + U(-reset_noise, reset_noise) (Gymnasium's 0.01)."""
     Q: tuple[float, ...] = (1.0, 1 / LIMIT**2, 1.0, 1.0)
     """Diagonal of the state cost's weights (x, angle, dx, dangle)."""
-    R: float = 0.0
-    """Weight of 1/2 u^2."""
-    dead_cost: float = 1.0
-    """The one-step cost logged for each masked step after a termination (no gradient)."""
+    reset_noise: float = 0.01
+    """Reset: qpos and qvel each qpos0 + U(-reset_noise, reset_noise) (Gymnasium's 0.01)."""
 
     def __post_init__(self):
         super().__post_init__()
@@ -96,11 +92,6 @@ class Config(common.Config):
                 f"env.reset_noise: expected 0 <= noise < {LIMIT} (the termination angle: a reset"
                 f" must start alive), got {self.reset_noise}"
             )
-        if len(self.Q) != 4 or not all(q >= 0 for q in self.Q):
-            raise ValueError(f"env.Q: expected 4 weights >= 0 (x, angle, dx, dangle), got {self.Q}")
-        for name in ("R", "dead_cost"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"env.{name}: expected >= 0, got {getattr(self, name)}")
 
 
 class Params(NamedTuple):
@@ -143,21 +134,9 @@ def make_task(step, length: int, dead_cost: float) -> Task:
 def build(cfg: Config) -> Problem:
     """The pendulum Problem (module docstring)."""
     mj_model, model, data0 = common.load(cfg)
-    if mj_model.nq != 2 or mj_model.nv != 2 or mj_model.nu != 1:
-        raise ValueError(
-            f"env.xml: expected InvertedPendulum's model (nq = nv = 2, nu = 1), got nq = "
-            f"{mj_model.nq}, nv = {mj_model.nv}, nu = {mj_model.nu}"
-        )
+    common.check_model(mj_model, "InvertedPendulum", nq=2, nv=2, nu=1)
     f = float_dtype()
     params = Params(model, data0, jnp.asarray(mj_model.qpos0, f), jnp.asarray(cfg.reset_noise, f))
     step, jacobians = common.physics(cfg, mj_model)
-    return make_problem(
-        make_task(step, cfg.episode_length, float(cfg.dead_cost))._replace(jacobians=jacobians),
-        costs.quadratic(),
-        H=cfg.H,
-        params=params,
-        cost_params={"Q": jnp.asarray(cfg.Q, f), "R": jnp.asarray([cfg.R], f)},
-        S=S,
-        noise_std=cfg.noise_std,
-        diverge_cost=1e3,
-    )
+    task = make_task(step, cfg.episode_length, float(cfg.dead_cost))
+    return common.balance_problem(cfg, task._replace(jacobians=jacobians), params, S)
