@@ -22,6 +22,7 @@ from types import ModuleType
 _BUILT_IN = {
     "arm": "pgsd_jax.envs.arm",
     "car": "pgsd_jax.envs.car",
+    "gym_inverted_double_pendulum": "pgsd_jax.envs.gym.double_pendulum",
     "gym_inverted_pendulum": "pgsd_jax.envs.gym.pendulum",
     "gym_reacher": "pgsd_jax.envs.gym.reacher",
     "linear": "pgsd_jax.envs.linear",

@@ -392,7 +392,7 @@ JOBS = {
     },
     # Gymnasium's own tasks scored by Gymnasium (docs/tasks/gym.md): the step sizes, then the
     # run with its gym_scores.json
-    **tune_jobs("gym_inverted_pendulum_v5", "gym_reacher_v5"),
+    **tune_jobs("gym_inverted_pendulum_v5", "gym_reacher_v5", "gym_inverted_double_pendulum_v5"),
     **{
         model: {
             "command": PGSD + ["run", f"configs/{model}.toml", "--out", f"{OUT}/{model}"],
@@ -401,7 +401,28 @@ JOBS = {
             "needs": [f"tune_{model}_pgsd", f"tune_{model}_exact"],
             "slow": True,
         }
-        for model in ("gym_inverted_pendulum_v5", "gym_reacher_v5")
+        for model in (
+            "gym_inverted_pendulum_v5",
+            "gym_reacher_v5",
+            "gym_inverted_double_pendulum_v5",
+        )
+    },
+    # The double pendulum from theta = 0 at the tuned step sizes: what the start is for (gym.md)
+    "gym_inverted_double_pendulum_v5_zero": {
+        "command": PGSD
+        + ["run", "configs/gym_inverted_double_pendulum_v5.toml"]
+        + ["--set", "problem.theta0=[[0.0], [0.0], [0.0], [0.0], [0.0], [0.0]]"]
+        + ["--set", "env.score_every=0", "--out", f"{OUT}/gym_inverted_double_pendulum_v5_zero"],
+        "records": {
+            "gym_inverted_double_pendulum_v5_zero": gym_record(
+                "gym_inverted_double_pendulum_v5_zero"
+            )
+        },
+        "needs": [
+            "tune_gym_inverted_double_pendulum_v5_pgsd",
+            "tune_gym_inverted_double_pendulum_v5_exact",
+        ],
+        "slow": True,
     },
     # The pendulum as the issue measured it first (H = 10, the cart and the angle weighed, the
     # one push's S, that setting's step sizes): what the defaults changed from (gym.md)
