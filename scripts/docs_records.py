@@ -220,12 +220,12 @@ def tune_job(config, method, folder, extra=(), write=True):
     }
 
 
-def tune_jobs(*models, methods=("pgsd", "exact")):
+def tune_jobs(*models, methods=("pgsd", "exact"), extra=()):
     """:func:`tune_job` of each method on each of ``models`` (configs/MODEL.toml), named
-    tune_MODEL_METHOD, as the run jobs that need them expect."""
+    tune_MODEL_METHOD, as the run jobs that need them expect; ``extra``: flags of each."""
     return {
         f"tune_{model}_{method}": tune_job(
-            f"configs/{model}.toml", method, f"tune_{model}_{method}"
+            f"configs/{model}.toml", method, f"tune_{model}_{method}", extra
         )
         for model in models
         for method in methods
@@ -392,7 +392,10 @@ JOBS = {
     },
     # Gymnasium's own tasks scored by Gymnasium (docs/tasks/gym.md): the step sizes, then the
     # run with its gym_scores.json
-    **tune_jobs("gym_inverted_pendulum_v5", "gym_reacher_v5", "gym_inverted_double_pendulum_v5"),
+    **tune_jobs("gym_inverted_pendulum_v5", "gym_reacher_v5"),
+    # a seed may end up to 25% worse than alpha 0: a step that barely acts flips whether a
+    # marginal episode falls (at 4e-7, up to 19% worse on 20 seeds; docs/tasks/gym.md)
+    **tune_jobs("gym_inverted_double_pendulum_v5", extra=("--worse-tol", "0.25")),
     **{
         model: {
             "command": PGSD + ["run", f"configs/{model}.toml", "--out", f"{OUT}/{model}"],

@@ -1,9 +1,11 @@
-"""Gymnasium's Reacher-v5 and InvertedPendulum-v5 as episodic tasks (envs/gym): their checks,
-reset distributions and signs against MuJoCo C, the surrogate against Gymnasium's own return,
-and `pgsd run`'s gym_scores.json."""
+"""Gymnasium's Reacher-v5, InvertedPendulum-v5 and InvertedDoublePendulum-v5 as episodic tasks
+(envs/gym): their checks, reset distributions, terminations and signs against MuJoCo C, the
+surrogates against Gymnasium's own return or a hand computation, and `pgsd run`'s
+gym_scores.json."""
 
 import functools
 import json
+from pathlib import Path
 
 import jax
 import mujoco
@@ -12,6 +14,8 @@ import pytest
 
 from pgsd_jax.core.rollout import rollout, trace_costs
 from pgsd_jax.envs.gym import common, pendulum, reacher, score
+from pgsd_jax.envs.gym import double_pendulum as idp
+from pgsd_jax.experiments import config as experiment_config
 from pgsd_jax.experiments.config import from_dict
 from pgsd_jax.experiments.experiment import run_experiment
 
@@ -124,6 +128,102 @@ def test_pendulum_S_is_the_closed_loop_sign_over_its_window():
         assert np.all(np.sign(push) == [1, -1, 1, -1])
         assert push[3] < 0 and long[3] < 0.01 * np.abs(long).max(), (R, long)
         assert short[0] > 0, (R, short)  # over 0.4 s the push still leaves the cart ahead
+
+
+ONE_PUSH_IDP = [1, -1, 1, 1, -1, 1]  # a push forward: the cart ahead, the poles bent back
+
+
+def test_double_pendulum_S_is_the_closed_loop_sign_over_its_window():
+    # double_pendulum's docstring: S is the sign of the closed-loop window sum over its H = 5
+    # steps under every LQR gain tried; the sums ring with the window's length, so the signs of
+    # a 25-step window (the pendulum's) differ, and the one push's differ from both
+    cfg = idp.Config()
+    for R in (0.1, 10.0, 1000.0):  # stiff to gentle balancing gains
+        A, theta, sums, push = _closed_loop_window_sums(cfg, R, (cfg.H, 8, 10, 25))
+        assert np.abs(np.linalg.eigvals(A)).max() > 1.5  # upright, the poles fall without control
+        assert np.all(np.sign(push) == ONE_PUSH_IDP), (R, push)
+        assert np.all(np.sign(sums[cfg.H]) == idp.S[:, 0]), (R, sums[cfg.H])
+        for H in (8, 10):  # a longer window: the cart's, the first pole's and the rates' flip
+            assert np.all(np.sign(sums[H]) == [-1, 1, 1, -1, 1, -1]), (R, H, sums[H])
+        assert np.all(np.sign(sums[25][:4]) == [1, 1, -1, 1]), (R, sums[25])
+
+
+def test_double_pendulum_start_is_a_fraction_of_lqr():
+    # configs/gym_inverted_double_pendulum_v5.toml starts from 0.7 x the LQR gain of the task's
+    # cost with R = 10 on MuJoCo's linearisation (printed to 4 decimals)
+    cfg = experiment_config.load(
+        Path(__file__).resolve().parents[1] / "configs" / "gym_inverted_double_pendulum_v5.toml"
+    )
+    theta = _closed_loop_window_sums(idp.Config(), 10.0, (1,))[1]
+    assert np.allclose(np.ravel(cfg.problem.theta0), 0.7 * theta, atol=5e-5)
+
+
+def test_double_pendulum_terminates_as_gymnasium():
+    # the tip's height from the model's kinematics in MuJoCo C (site_xpos, as Gymnasium reads it)
+    cfg = idp.Config()
+    mj_model = common.load(cfg)[0]
+    links = idp.links(mj_model)
+    rng = np.random.default_rng(0)
+    states = np.concatenate([rng.uniform(-1, 1, (200, 3)), np.zeros((200, 3))], 1)
+    for s in states:
+        data = mujoco.MjData(mj_model)
+        data.qpos[:] = s[:3]
+        mujoco.mj_kinematics(mj_model, data)
+        x, _, y = data.site_xpos[0]
+        assert np.allclose(idp.tip(links, s), [x, y], atol=1e-6)
+        assert bool(idp.terminated(idp.Params(None, None, None, None, links), s)) == (y <= 1)
+    nan = np.array([0, 0, 0, np.nan, 0, 0])
+    assert bool(idp.terminated(idp.Params(None, None, None, None, links), nan))
+
+
+def test_double_pendulum_reset_and_surrogate_by_hand():
+    p = idp.build(idp.Config(R=0.5))
+    keys = jax.random.split(jax.random.PRNGKey(0), 4000)
+    qpos, qvel = jax.jit(jax.vmap(p.task.init, (None, 0)))(p.params, keys)
+    qpos, qvel = np.asarray(qpos), np.asarray(qvel)
+    assert 0.099 < np.abs(qpos).max() <= 0.1 and abs(qpos.mean()) < 0.005  # U(-0.1, 0.1)
+    assert np.allclose(qvel.std(0), 0.1, rtol=0.05) and abs(qvel.mean()) < 0.005  # 0.1 N(0, 1)
+    # the pieces: 1/2 sum Q s^2 and 1/2 R u^2 (e = s: reference 0)
+    s = np.array([0.3, -0.1, 0.2, 1.0, -2.0, 0.5], np.float32)
+    u = np.array([0.4], np.float32)
+    Q = np.array([1, 25, 25, 1, 1, 1])
+    state = float(p.cost.state(p.cost_params, 0, s))
+    control = float(p.cost.control(p.cost_params, 0, u, u))
+    assert state == pytest.approx(0.5 * (0.09 + 25 * 0.01 + 25 * 0.04 + 1 + 4 + 0.25), rel=1e-6)
+    assert control == pytest.approx(0.5 * 0.5 * 0.16, rel=1e-6)
+    # a window of the learner (MuJoCo C through its callback) against MuJoCo C stepped by hand,
+    # each step's cost c(s_{t+1}) + 1/2 R u_t^2 by hand
+    theta = np.array([-0.05, -0.6, -3.0, -0.1, -0.4, -0.45], np.float32)[:, None]
+    step = functools.partial(_mj_step, common.load(idp.Config())[0], 5)
+    x0 = (np.array([0.05, 0.02, -0.03], np.float32), np.zeros(3, np.float32))
+    trace, _ = jax.jit(rollout, static_argnums=6)(
+        p, theta, x0, np.zeros((), np.int32), np.zeros(1, np.float32), jax.random.PRNGKey(0), p.H
+    )
+    s, want = np.concatenate(x0).astype(np.float64), []
+    for _ in range(p.H):
+        u = float(theta[:, 0] @ s)
+        s = step(s, u)
+        want.append(0.5 * np.sum(Q * s**2) + 0.5 * 0.5 * u**2)
+    assert np.allclose(np.asarray(trace.s[-1]), s, atol=1e-5)
+    assert np.allclose(np.asarray(trace_costs(p, trace)), want, rtol=1e-4)
+    assert np.all(np.asarray(p.S) == idp.S) and p.H == 5
+
+
+def test_bad_double_pendulum_input_names_the_field():
+    with pytest.raises(ValueError, match=r"env.Q: expected 6 weights >= 0 \(x, angle1"):
+        idp.Config(Q=(1.0, 25.0, 25.0, 1.0))
+    with pytest.raises(ValueError, match="env.Q"):
+        idp.Config(Q=(1.0, -1.0, 25.0, 1.0, 1.0, 1.0))
+    with pytest.raises(ValueError, match="env.reset_noise"):
+        idp.Config(reset_noise=0.5)  # a reset could start with the tip below 1 m
+    with pytest.raises(ValueError, match="env.R"):
+        idp.Config(R=-1.0)
+    with pytest.raises(ValueError, match="env.dead_cost"):
+        idp.Config(dead_cost=-1.0)
+    with pytest.raises(ValueError, match=r"env.xml: expected InvertedDoublePendulum's model \(nq"):
+        idp.build(idp.Config(xml=pendulum.Config.DEFAULT_XML))
+    with pytest.raises(ValueError, match="env.id: unknown Gymnasium id"):
+        idp.Config(id="InvertedDoublePendulum-v0")
 
 
 def test_reacher_surrogate_is_minus_gymnasiums_return(reacher_problem):

@@ -24,30 +24,37 @@ cost is a quadratic surrogate on the state, the pendulum's (:mod:`envs.gym.pendu
 
 Why this S and this H. As for the pendulum, S stands for the window sum of the closed-loop
 Jacobians d s_t'/d u_t under a balancing policy. ``tests/test_gym_tasks.py`` measures them in
-MuJoCo C under LQR gains of the task's own cost (R = 0.1 to 1000: the gains differ, the signs
+MuJoCo C under LQR gains of the task's own cost (R = 0.1, 10, 1000: the gains differ, the signs
 below do not). One push of +u (gear +500 on the slider) moves the cart forward and bends the
-poles: (x, a1, a2, dx, da1, da2) signs (+, -, +, +, -, +). Under the closed loop the sums do not
-settle as the window grows, unlike the pendulum's: the loop rings (complex poles), and the signs
-of every row but the first pole's angle change with H: (+, -, +, -, +, +) over 5 steps,
-(-, +, +, -, +, -) over 8 to 10, (-, +, -, +, +, -) around 20, (+, +, -, +, +, +) around 25 to
-30, and past 50 the cart's drift outweighs every other row. No H gives a sign that holds over
-the window lengths around it and along the way to a balancing gain. H = 5 is the longest window
-whose closed-loop sign agrees with the exact gradient on the way there: in the linearisation,
-for theta = c theta_LQR, c = 0 to 1 (the first window from a reset), the cosine between PGSD's
-expected step with this S and the exact gradient's is at least 0.99, where the signs of a 25-step
-window give -0.94 at c = 0.6 (right at c = 1 only); in the learner (sgd, 3 seeds, 20000 steps)
-from 0.6 theta_LQR (which scores 7539 in 50 Gymnasium episodes), the 25-step signs at H = 25
-dropped it to about 74 at alpha 1e-5, while this S at H = 5 kept it.
+poles back: signs (+, -, +, +, -, +) on (x, a1, a2, dx, da1, da2). Under the closed loop the
+sums do not settle as the window grows, unlike the pendulum's: the loop rings (complex poles)
+and every row's sign changes with H: (+, -, +, -, +, +) over 5 steps, (-, +, +, -, +, -) over 8
+to 10, (-, +, -, +, +, -) over 20, (+, +, -, +, ., .) over 25 to 30 (the rates' rows about zero,
+their signs changing with the gain), and past 50 steps the cart's drift outweighs every other
+row. No H gives signs that hold over the windows around it, so H is chosen by what the signs
+do on the way to a balancing gain: H = 5 is the longest window whose closed-loop signs agree
+with the exact gradient along it. On the linearisation, for theta = c theta_LQR, c = 0 to 1
+(the first window from a reset), the cosine between PGSD's expected step with this S and the
+exact gradient's is at least 0.99, where the 25-step window's signs give -0.94 at c = 0.6 and
+agree only near c = 1. In the learner (sgd, 3 seeds, 20000 steps) from 0.6 theta_LQR (7539 in
+50 Gymnasium episodes), the 25-step signs at H = 25 dropped it to 74 at alpha 1e-5; this S at
+H = 5 kept it (8758).
 
-What limits learning (measured, docs/tasks/gym.md): theta0 = 0 falls within about 10 steps
-(Gymnasium return about 87), and no tried setting learned to balance from it (S: the one push,
-the closed-loop signs at H = 5, 10, 20, 25, all +1; H = 5, 10, 25; sgd and Adam; 10000 to
-100000 steps): the gains grow along the falling mode until the control saturates. With m = 1
-every estimate is sum_t phi_t g_t, in the span of the visited states, and from theta = 0 those
-are the two unstable modes of the fall (eigenvalues 1.56 and 1.23 a step): in the
-linearisation no gain in their span stabilises (the least spectral radius is 1.10). And a
-window that falls carries a gradient a hundred times that of one that balances (the states
-grow by 1.56 a step), so a step size that survives the falls barely moves a balancing gain.
+What limits learning (docs/tasks/gym.md has the records). theta = 0 falls within about 10
+steps (Gymnasium return 87), and no setting tried learned to balance from there (3 seeds
+each: PGSD with the one push's signs and the closed-loop signs over 5 and 25 steps, H = 5, 10,
+25, sgd at alpha 1e-3 to 0.1 and Adam at 1e-3 to 3e-2, up to 100000 steps; the exact gradient at
+H = 5, 10, 25, sgd 1e-4 to 1 and Adam; the best mean return 349, the exact gradient with Adam):
+the gains grow along the falling mode until the control saturates. With one control every
+estimate is sum_t phi_t g_t, in the span of the visited states, and from theta = 0 those are
+the two unstable modes of the fall (eigenvalues 1.56 and 1.23 a step), whose span holds no
+stabilising gain (on the linearisation the least spectral radius there is 1.10). And a falling
+window's states grow by 1.56 a step and its gradient with their square, so a step size that
+survives the falls barely moves a balancing gain: from 0.6 theta_LQR (sgd, H = 5) alpha 1e-5
+left it where it was and 3e-5 made it fall (105). Hence ``theta0`` = 0.7 theta_LQR in
+configs/gym_inverted_double_pendulum_v5.toml: the weakest start along the LQR gain from which
+the learner reached the threshold (3 seeds at alpha 1e-5: 9208, from 8994 for the start alone
+in 50 episodes).
 """
 
 from __future__ import annotations
@@ -97,8 +104,8 @@ class Config(common.BalanceConfig):
         super().__post_init__()
         if not 0 <= self.reset_noise < 0.3:
             raise ValueError(
-                "env.reset_noise: expected 0 <= noise < 0.3 (the reset's worst angles must leave"
-                f" the tip above {HEIGHT} m: a reset must start alive), got {self.reset_noise}"
+                "env.reset_noise: expected 0 <= noise < 0.3 (a reset must start alive: at 0.3 the"
+                f" worst one's tip is at 1.07 m, above {HEIGHT}), got {self.reset_noise}"
             )
 
 
