@@ -53,8 +53,9 @@ window's states grow by 1.56 a step and its gradient with their square, so a ste
 survives the falls barely moves a balancing gain: from 0.6 theta_LQR (sgd, H = 5) alpha 1e-5
 left it where it was and 3e-5 made it fall (105). Hence ``theta0`` = 0.7 theta_LQR in
 configs/gym_inverted_double_pendulum_v5.toml: the weakest start along the LQR gain from which
-the learner reached the threshold (3 seeds at alpha 1e-5: 9208, from 8994 for the start alone
-in 50 episodes).
+a short trial reached the threshold (3 seeds at alpha 1e-5, the gains then rounded to 3
+decimals: 9208, where the start alone scored 8994 in 50 episodes; from 0.6 theta_LQR learning
+did not lift it). docs/tasks/gym.md has the 10-seed scores from this start and from theta = 0.
 """
 
 from __future__ import annotations
