@@ -220,12 +220,12 @@ def tune_job(config, method, folder, extra=(), write=True):
     }
 
 
-def tune_jobs(*models, methods=("pgsd", "exact")):
+def tune_jobs(*models, methods=("pgsd", "exact"), extra=()):
     """:func:`tune_job` of each method on each of ``models`` (configs/MODEL.toml), named
-    tune_MODEL_METHOD, as the run jobs that need them expect."""
+    tune_MODEL_METHOD, as the run jobs that need them expect; ``extra``: flags of each."""
     return {
         f"tune_{model}_{method}": tune_job(
-            f"configs/{model}.toml", method, f"tune_{model}_{method}"
+            f"configs/{model}.toml", method, f"tune_{model}_{method}", extra
         )
         for model in models
         for method in methods
@@ -393,6 +393,9 @@ JOBS = {
     # Gymnasium's own tasks scored by Gymnasium (docs/tasks/gym.md): the step sizes, then the
     # run with its gym_scores.json
     **tune_jobs("gym_inverted_pendulum_v5", "gym_reacher_v5"),
+    # a seed may end up to twice as costly as alpha 0's: which episodes fall flips with any
+    # step (5 tuning seeds: +51% at 3e-6 by one more fall, +62% at 1e-5, the others -2 to -24%)
+    **tune_jobs("gym_inverted_double_pendulum_v5", extra=("--worse-tol", "1.0")),
     **{
         model: {
             "command": PGSD + ["run", f"configs/{model}.toml", "--out", f"{OUT}/{model}"],
@@ -401,7 +404,28 @@ JOBS = {
             "needs": [f"tune_{model}_pgsd", f"tune_{model}_exact"],
             "slow": True,
         }
-        for model in ("gym_inverted_pendulum_v5", "gym_reacher_v5")
+        for model in (
+            "gym_inverted_pendulum_v5",
+            "gym_reacher_v5",
+            "gym_inverted_double_pendulum_v5",
+        )
+    },
+    # The double pendulum from theta = 0 at the tuned step sizes: what the start is for (gym.md)
+    "gym_inverted_double_pendulum_v5_zero": {
+        "command": PGSD
+        + ["run", "configs/gym_inverted_double_pendulum_v5.toml"]
+        + ["--set", "problem.theta0=[[0.0], [0.0], [0.0], [0.0], [0.0], [0.0]]"]
+        + ["--set", "env.score_every=0", "--out", f"{OUT}/gym_inverted_double_pendulum_v5_zero"],
+        "records": {
+            "gym_inverted_double_pendulum_v5_zero": gym_record(
+                "gym_inverted_double_pendulum_v5_zero"
+            )
+        },
+        "needs": [
+            "tune_gym_inverted_double_pendulum_v5_pgsd",
+            "tune_gym_inverted_double_pendulum_v5_exact",
+        ],
+        "slow": True,
     },
     # The pendulum as the issue measured it first (H = 10, the cart and the angle weighed, the
     # one push's S, that setting's step sizes): what the defaults changed from (gym.md)
