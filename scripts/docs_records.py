@@ -427,6 +427,20 @@ JOBS = {
         ],
         "slow": True,
     },
+    # The double pendulum's start alone (gym_scores.json's "start": theta0 on the same
+    # Gymnasium episodes as the learned policies of the 10-seed run): what learning adds (gym.md)
+    "gym_inverted_double_pendulum_v5_start": {
+        "command": PGSD
+        + ["run", "configs/gym_inverted_double_pendulum_v5.toml", "--methods", "pgsd"]
+        + ["--steps", "1000", "--set", "env.score_every=0"]
+        + ["--out", f"{OUT}/gym_inverted_double_pendulum_v5_start"],
+        "records": {
+            "gym_inverted_double_pendulum_v5_start": gym_record(
+                "gym_inverted_double_pendulum_v5_start"
+            )
+        },
+        "slow": True,
+    },
     # The pendulum as the issue measured it first (H = 10, the cart and the angle weighed, the
     # one push's S, that setting's step sizes): what the defaults changed from (gym.md)
     "gym_inverted_pendulum_v5_before": {

@@ -17,7 +17,7 @@ from pgsd_jax.envs.gym import common, pendulum, reacher, score
 from pgsd_jax.envs.gym import double_pendulum as idp
 from pgsd_jax.experiments import config as experiment_config
 from pgsd_jax.experiments.config import from_dict
-from pgsd_jax.experiments.experiment import run_experiment
+from pgsd_jax.experiments.experiment import build_problem, run_experiment
 
 pytest.importorskip("gymnasium")
 
@@ -280,8 +280,14 @@ def test_pgsd_run_writes_gym_scores_beside_results(tmp_path):
     )
     arrays = run_experiment(cfg, tmp_path)
     scores = json.loads((tmp_path / "gym_scores.json").read_text())
-    assert set(scores) == {"pgsd"}
+    assert set(scores) == {"start", "pgsd"}  # the start theta0 on the same episodes
     assert scores["pgsd"]["episodes"] == 2 and len(scores["pgsd"]["seed_returns"]) == 2
+    # "start" is theta0 scored on the same episodes (score() itself is checked against
+    # hand-looped Gymnasium episodes in test_steps_to_threshold_by_hand)
+    problem = build_problem(cfg)
+    start = score.score(problem, cfg.env.id, {"s": np.stack([problem.theta0] * 2)}, 2)["s"]
+    assert scores["start"]["seed_returns"] == start["seed_returns"]
+    assert scores["start"]["seed_returns"] != scores["pgsd"]["seed_returns"]  # theta moved
     assert (tmp_path / "results.npz").is_file()
     assert arrays["pgsd_episode_len"].shape == (2, 2)
     assert np.all(arrays["pgsd_episode_len"] == 50)

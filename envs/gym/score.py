@@ -219,12 +219,16 @@ def score(
 def benchmark_scores(cfg, problem: Problem, thetas: dict, hists: dict | None = None):
     """What ``pgsd run`` writes beside results.npz for a Gymnasium task: (``gym_scores.json``,
     :func:`score` of every method's final theta, ``cfg.env.score_episodes`` episodes per
-    seed, and with ``hists`` (every method's M_theta_hist) the steps to the threshold, every
-    ``cfg.env.score_every`` steps); None when ``score_episodes`` is 0."""
+    seed, and of the start ``problem.theta0`` (entry ``"start"``: what learning adds, on the
+    same episodes), and with ``hists`` (every method's M_theta_hist) the steps to the
+    threshold, every ``cfg.env.score_every`` steps); None when ``score_episodes`` is 0."""
     if cfg.env.score_episodes == 0:
         return None
     env = cfg.env
+    seeds = max((len(np.asarray(th)) for th in thetas.values()), default=cfg.seeds)
+    theta0 = np.asarray(problem.theta0)
+    start = {"start": np.broadcast_to(theta0, (seeds, *theta0.shape))}
     return FILE, score(
-        problem, env.id, thetas, env.score_episodes, hists=hists, every=env.score_every,
-        every_episodes=env.score_every_episodes,
+        problem, env.id, {**start, **thetas}, env.score_episodes, hists=hists,
+        every=env.score_every, every_episodes=env.score_every_episodes,
     )  # fmt: skip
