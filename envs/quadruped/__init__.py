@@ -33,12 +33,11 @@ from pathlib import Path
 
 from pgsd_jax import files
 from pgsd_jax.envs.quadruped import report, survey
+from pgsd_jax.envs.quadruped.config import BACKENDS, Config
 from pgsd_jax.envs.quadruped.task import (
-    BACKENDS,
     TASK,
     TREAD,
     XML,
-    Config,
     Jump,
     Params,
     Trial,
