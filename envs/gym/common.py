@@ -28,7 +28,7 @@ import numpy as np
 
 from pgsd_jax._checks import check_positive, float_dtype
 from pgsd_jax.core import costs
-from pgsd_jax.core.problem import Problem, Task, make_problem
+from pgsd_jax.core.problem import Episode, Problem, Task, make_problem
 from pgsd_jax.envs import _mjx
 from pgsd_jax.envs.mjcf.model import load_mujoco
 from pgsd_jax.interop.native import native_jacobians, native_step
@@ -154,6 +154,24 @@ def check_model(mj_model, name: str, nq: int, nv: int, nu: int) -> None:
             f"env.xml: expected {name}'s model (nq = {nq}, nv = {nv}, nu = {nu}), got nq = "
             f"{got[0]}, nv = {got[1]}, nu = {got[2]}"
         )
+
+
+def balance_task(name: str, n: int, init, terminated, step, length: int, dead_cost: float) -> Task:
+    """A balancing Task over x = (qpos, qvel): s = (qpos, qvel) (n,), reference 0, features s,
+    one control; ``init(params, key) -> x`` the reset, ``terminated(params, s)`` the
+    termination of an episode of ``length`` steps (masked steps logged at ``dead_cost``)."""
+
+    def observe(params, x, t):
+        return jnp.concatenate(x)
+
+    def reference(params, t):
+        return jnp.zeros(n, params.qpos0.dtype)
+
+    def features(params, s, t):
+        return s
+
+    task = Task(name, n, 1, n, init, step, observe, reference, features)
+    return task._replace(episode=Episode(length, terminated, dead_cost))
 
 
 def balance_problem(cfg: BalanceConfig, task: Task, params, S) -> Problem:

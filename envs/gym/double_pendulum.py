@@ -69,7 +69,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pgsd_jax._checks import float_dtype
-from pgsd_jax.core.problem import Episode, Problem, Task
+from pgsd_jax.core.problem import Problem, Task
 from pgsd_jax.envs.gym import common
 from pgsd_jax.envs.gym.score import benchmark_scores
 
@@ -134,27 +134,20 @@ def terminated(params: Params, s: jax.Array) -> jax.Array:
     return (tip(params.links, s)[1] <= HEIGHT) | ~jnp.all(jnp.isfinite(s))
 
 
+def reset(params, key):
+    """x = (qpos (3,), qvel (3,)) drawn as Gymnasium's reset draws it (module docstring)."""
+    k_q, k_v = jax.random.split(key)
+    a = params.reset_noise
+    qpos = params.qpos0 + jax.random.uniform(k_q, (3,), minval=-a, maxval=a)
+    return qpos, a * jax.random.normal(k_v, (3,))
+
+
 @functools.cache
 def make_task(step, length: int, dead_cost: float) -> Task:
     """The double pendulum Task over x = (qpos (3,), qvel (3,)) with the physics ``step``."""
-
-    def init(params, key):
-        k_q, k_v = jax.random.split(key)
-        a = params.reset_noise
-        qpos = params.qpos0 + jax.random.uniform(k_q, (3,), minval=-a, maxval=a)
-        return qpos, a * jax.random.normal(k_v, (3,))
-
-    def observe(params, x, t):
-        return jnp.concatenate(x)
-
-    def reference(params, t):
-        return jnp.zeros(6, params.qpos0.dtype)
-
-    def features(params, s, t):
-        return s
-
-    task = Task("gym_inverted_double_pendulum", 6, 1, 6, init, step, observe, reference, features)
-    return task._replace(episode=Episode(length, terminated, dead_cost))
+    return common.balance_task(
+        "gym_inverted_double_pendulum", 6, reset, terminated, step, length, dead_cost
+    )
 
 
 def links(mj_model) -> np.ndarray:

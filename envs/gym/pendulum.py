@@ -56,7 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pgsd_jax._checks import float_dtype
-from pgsd_jax.core.problem import Episode, Problem, Task
+from pgsd_jax.core.problem import Problem, Task
 from pgsd_jax.envs.gym import common
 from pgsd_jax.envs.gym.score import benchmark_scores
 
@@ -108,27 +108,20 @@ def terminated(params: Params, s: jax.Array) -> jax.Array:
     return (jnp.abs(s[1]) > LIMIT) | ~jnp.all(jnp.isfinite(s))
 
 
+def reset(params, key):
+    """x = (qpos (2,), qvel (2,)) drawn as Gymnasium's reset draws it (module docstring)."""
+    k_q, k_v = jax.random.split(key)
+    a = params.reset_noise
+    qpos = params.qpos0 + jax.random.uniform(k_q, (2,), minval=-a, maxval=a)
+    return qpos, jax.random.uniform(k_v, (2,), minval=-a, maxval=a)
+
+
 @functools.cache
 def make_task(step, length: int, dead_cost: float) -> Task:
     """The pendulum Task over x = (qpos (2,), qvel (2,)) with the physics ``step``."""
-
-    def init(params, key):
-        k_q, k_v = jax.random.split(key)
-        a = params.reset_noise
-        qpos = params.qpos0 + jax.random.uniform(k_q, (2,), minval=-a, maxval=a)
-        return qpos, jax.random.uniform(k_v, (2,), minval=-a, maxval=a)
-
-    def observe(params, x, t):
-        return jnp.concatenate(x)
-
-    def reference(params, t):
-        return jnp.zeros(4, params.qpos0.dtype)
-
-    def features(params, s, t):
-        return s
-
-    task = Task("gym_inverted_pendulum", 4, 1, 4, init, step, observe, reference, features)
-    return task._replace(episode=Episode(length, terminated, dead_cost))
+    return common.balance_task(
+        "gym_inverted_pendulum", 4, reset, terminated, step, length, dead_cost
+    )
 
 
 def build(cfg: Config) -> Problem:
