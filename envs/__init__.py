@@ -27,6 +27,7 @@ _BUILT_IN = {
     "gym_reacher": "pgsd_jax.envs.gym.reacher",
     "linear": "pgsd_jax.envs.linear",
     "mjcf": "pgsd_jax.envs.mjcf",
+    "playground": "pgsd_jax.envs.playground",
     "quadruped": "pgsd_jax.envs.quadruped",
 }
 _added: dict[str, ModuleType | str] = {}

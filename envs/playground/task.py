@@ -1,0 +1,325 @@
+"""A MuJoCo Playground control-suite environment as an episodic pgsd task (``task =
+"playground"``, ``env.id = "CartpoleBalance"`` or ``"PointMass"``), on Playground's own reset
+and step (MJX, ``impl = "jax"``), scored by Playground's own episode return
+(:mod:`pgsd_jax.envs.playground.score`).
+
+    x  = (qpos (nq,), qvel (nv,), qacc_warmstart (nv,))   MuJoCo's physics state: with the
+         solver's warm start kept, a step from x is bit for bit Playground's own step from the
+         MJX data it holds (the constraint solver runs one iteration on these models)
+    x' = env.step(State(data(x)), clip(u, ctrlrange))     Playground's step (its action
+         repeat, its reward computed and dropped)
+    x0 = env.reset(key)                                   Playground's reset distribution,
+         one fresh key per episode; episodes of Playground's 1000 control steps
+
+Playground's rewards are products of ``tolerance`` terms in [0, 1] (a Gaussian or quadratic
+bump around the goal). The learner's cost is a quadratic surrogate on the state s (the
+:class:`Spec` of the id; reference 0, features s, u = theta^T s):
+
+    cost = 1/2 s^T diag(Q) s + 1/2 R |u|^2
+
+``CartpoleBalance`` (s = cart x, pole angle, their rates; one motor on the cart, ctrl_dt 10
+ms): Q and R are the second-order expansion of 1 - reward at the upright, centred, still state
+(Playground's reward ``upright * centered * small_control * small_velocity``: upright =
+(1 + cos angle)/2 ~ 1 - angle^2/4; centered = (1 + tol(x, margin 2))/2 ~ 1 - 0.288 x^2 for
+its Gaussian with value 0.1 at the margin; small_velocity = (1 + tol(dangle, margin 5))/2 ~ 1 -
+0.046 dangle^2; small_control = (4 + (1 - u^2))/5 = 1 - u^2/5), so Q = (0.576, 0.5, 0, 0.092),
+R = 0.4: near the goal, cost = 1 - reward to second order. S = -1 on every entry over a 1 s
+window (H = 100 steps), for the reason :mod:`pgsd_jax.envs.gym.pendulum` gives for the same
+cart-pole (slider along +x, hinge about +y, positive gear): the closed loop answers a push by
+driving the cart back under the pole. Playground's episode never ends early, but the learner's
+does where the pole is past FALL_ANGLE = 0.5 rad (29 degrees: the cart's 10 N, 9 m/s^2 on
+its 1.1 kg, holds a pole up to atan(9 / 9.81) = 42 degrees; past that the pole only spins,
+the angle's gradient points nowhere and the spinning pole drove the MJX state to NaN within
+a few hundred steps when the learner kept stepping it): its next window starts a fresh
+episode, the masked steps logged at ``dead_cost``.
+
+``PointMass`` (s = x, y, their rates; two motors on tendons t1 = x, t2 = y, gear 0.1, ctrl_dt
+20 ms): Playground's reward is 1 within the target's radius (1.5 cm) and its Gaussian tail
+falls to 0.1 within another 1.5 cm, so away from the target it has no gradient at all; the
+surrogate is the distance: Q = (1, 1, 0, 0) on (x, y), R = 0 by default. S is the structural
+sign of each motor on its own coordinate (tendon coefficient 1, gear +0.1: a positive control
+moves the mass towards +x, resp. +y, and speeds it so): [[1, 0], [0, 1], [1, 0], [0, 1]]; H =
+25 steps (0.5 s, longer than the mass's 0.3 s velocity time constant under its joint damping).
+
+Another id: :func:`add_spec` (its state from (qpos, qvel), Q, R, S, H, why); ``pgsd
+suggest-s`` ranks S candidates on it as on any task.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pgsd_jax._checks import check_positive, float_dtype
+from pgsd_jax.core import costs
+from pgsd_jax.core.problem import Episode, Problem, Task, make_problem
+from pgsd_jax.envs import _mjx
+from pgsd_jax.envs.playground import load
+
+
+class Spec(NamedTuple):
+    """What the learner needs of one Playground id (module docstring).
+
+    state: names of s's entries (n,); observe(qpos, qvel) -> s (n,), zero at the goal;
+    Q: default diagonal state weights (n,); R: default control weight; S: (n, m) signs; H:
+    default horizon; why: one line on where S comes from; fallen(s) -> () bool or None: where
+    the *learner's* episode ends early (a state no policy of the class recovers from, after
+    which its windows teach nothing); Playground's scoring episodes always run their full
+    length."""
+
+    state: tuple[str, ...]
+    observe: Callable
+    Q: tuple[float, ...]
+    R: float
+    S: tuple
+    H: int
+    why: str
+    fallen: Callable | None = None
+
+
+def _qpos_qvel(qpos, qvel):
+    return jnp.concatenate([qpos, qvel])
+
+
+FALL_ANGLE = 0.5  # rad: the cart-pole's learner episode ends here (module docstring)
+
+SPECS: dict[str, Spec] = {
+    "CartpoleBalance": Spec(
+        ("x", "angle", "dx", "dangle"), _qpos_qvel, (0.576, 0.5, 0.0, 0.092), 0.4,
+        ((-1.0,), (-1.0,), (-1.0,), (-1.0,)), 100,
+        "the closed loop's sign over 1 s (envs.gym.pendulum's cart-pole argument)",
+        lambda s: jnp.abs(s[1]) > FALL_ANGLE,
+    ),
+    "PointMass": Spec(
+        ("x", "y", "dx", "dy"), _qpos_qvel, (1.0, 1.0, 0.0, 0.0), 0.0,
+        ((1.0, 0.0), (0.0, 1.0), (1.0, 0.0), (0.0, 1.0)), 25,
+        "each tendon motor pushes its own coordinate forward (coefficient 1, gear +0.1)",
+    ),
+}  # fmt: skip
+
+
+def add_spec(env_id: str, spec: Spec, *, replace: bool = False) -> None:
+    """Make Playground's ``env_id`` learnable as ``task = "playground"`` with ``spec``.
+    ValueError if the id has a spec already (unless ``replace``) or the spec is malformed."""
+    if env_id in SPECS and not replace:
+        raise ValueError(f"add_spec: {env_id!r} has a spec; pass replace=True to replace it")
+    n = len(spec.state)
+    S = np.asarray(spec.S, float)
+    if len(spec.Q) != n or S.ndim != 2 or S.shape[0] != n:
+        raise ValueError(
+            f"add_spec: expected Q ({n},) and S ({n}, m) for the state {spec.state}, got Q"
+            f" {len(spec.Q)} entries and S {S.shape}"
+        )
+    SPECS[env_id] = spec
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """The [env] table of ``task = "playground"``. Empty / 0 / () fields take the id's
+    :class:`Spec` or Playground's own value."""
+
+    id: str = "CartpoleBalance"
+    """Playground's environment id (one with a :class:`Spec`: CartpoleBalance, PointMass)."""
+    H: int = 0
+    """Horizon: control steps per update (0: the spec's; windows never cross an episode)."""
+    Q: tuple[float, ...] = ()
+    """Diagonal of the surrogate's state weights, one per state entry (empty: the spec's)."""
+    R: float = -1.0
+    """Weight of 1/2 |u|^2 (negative: the spec's)."""
+    episode_length: int = 0
+    """Control steps per episode (0: Playground's, 1000; scores always use Playground's)."""
+    noise_std: float = 0.0
+    """Standard deviation of the Gaussian noise on each control (ctrl units)."""
+    dead_cost: float = 1.0
+    """The one-step cost logged for each masked step after a non-finite state."""
+    score_episodes: int = 20
+    """Episodes per seed in which ``pgsd run`` scores each method's final policy by
+    Playground's return (0: no scoring)."""
+    score_every: int = 0
+    """Learner steps between the points at which ``pgsd run`` also scores the learning curve's
+    parameters (a multiple of H; 0: none)."""
+
+    def __post_init__(self):
+        load.check_id(self.id, SPECS)
+        spec = SPECS[self.id]
+        n = len(spec.state)
+        object.__setattr__(self, "H", self.H or spec.H)
+        object.__setattr__(self, "Q", tuple(self.Q) or spec.Q)
+        object.__setattr__(self, "R", spec.R if self.R < 0 else self.R)
+        check_positive("env.H", self.H, integer=True)
+        if len(self.Q) != n or not all(q >= 0 for q in self.Q):
+            raise ValueError(
+                f"env.Q: expected {n} weights >= 0 ({', '.join(spec.state)}), got {self.Q}"
+            )
+        for name in ("noise_std", "dead_cost"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"env.{name}: expected >= 0, got {getattr(self, name)}")
+        for name in ("episode_length", "score_episodes", "score_every"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (isinstance(value, int) and value >= 0):
+                raise ValueError(f"env.{name}: expected an integer >= 0, got {value!r}")
+        if self.score_every % self.H:
+            raise ValueError(
+                f"env.score_every: expected a multiple of env.H = {self.H}, got {self.score_every}"
+            )
+
+    @property
+    def length(self) -> int:
+        """Control steps per learner episode (``episode_length`` or Playground's)."""
+        return self.episode_length or int(load.load_env(self.id)._config.episode_length)
+
+    @property
+    def eval_steps(self) -> int:
+        """Steps of ``pgsd run``'s evaluation pass: one episode."""
+        return self.length
+
+
+class Params(NamedTuple):
+    """state0: a Playground State from env.reset (its data the template of every step's)."""
+
+    state0: object
+
+
+def ctrl_range(env) -> tuple[np.ndarray, np.ndarray]:
+    """(low (m,), high (m,)) of the env's actuators (+-inf where not limited)."""
+    mj = env.mj_model
+    limited = mj.actuator_ctrllimited.astype(bool)
+    return (
+        np.where(limited, mj.actuator_ctrlrange[:, 0], -np.inf),
+        np.where(limited, mj.actuator_ctrlrange[:, 1], np.inf),
+    )
+
+
+def to_state(params: Params, x):
+    """Playground's State at the physics state x = (qpos, qvel, qacc_warmstart)."""
+    qpos, qvel, warm = x
+    data = params.state0.data.replace(qpos=qpos, qvel=qvel, qacc_warmstart=warm)
+    return params.state0.replace(data=data)
+
+
+def of_state(state):
+    """x = (qpos, qvel, qacc_warmstart) of a Playground State."""
+    d = state.data
+    return d.qpos, d.qvel, d.qacc_warmstart
+
+
+def mjx_substeps(model, data, u, n_substeps: int):
+    """Playground's physics step: ``n_substeps`` MJX steps at ctrl = u (as
+    ``mujoco_playground``'s ``mjx_env.step``), on ``model``."""
+    mjx = _mjx.mjx()
+    for _ in range(n_substeps):  # unrolled: with the solver off the data's shapes change
+        data = mjx.step(model, data.replace(ctrl=u))
+    return data
+
+
+def free_model(model):
+    """``model`` with MuJoCo's constraint solver off (``DisableBit.CONSTRAINT``)."""
+    mjx = _mjx.mjx()
+    flags = model.opt.disableflags | mjx.DisableBit.CONSTRAINT
+    return model.replace(opt=model.opt.replace(disableflags=flags))
+
+
+def solver_safe_step(env, step):
+    """``step(params, x, u) -> x'`` (Playground's) with forward-mode tangents that MJX's
+    constraint solver does not spoil: where no constraint acts in the step (MuJoCo's
+    ``qfrc_constraint`` is 0), the tangent of the same step with the solver off, which then
+    has the same value and the same derivative; elsewhere the solver's own, non-finite entries
+    set to 0.
+
+    Why (measured on these models): MJX's Newton solver ends each iteration with a line
+    search whose Newton point is ``alpha - deriv_0 / deriv_1``. When no constraint is active
+    and the solver starts at (or next to) the unconstrained optimum, the search direction is 0
+    or nearly, deriv_1 too, and the update ``qacc + improved * search * alpha`` adds 0 in the
+    primal but 0 * inf, or a tiny number times a huge one, in the tangent. From theta = 0 on
+    CartpoleBalance, 4 of 8 reset keys met an infinite Jacobian entry within 41 steps, and the
+    exact gradient was NaN on most seeds at its first update. ``tests/test_playground.py``
+    checks these Jacobians against float64 central differences of MuJoCo C. (Nothing in MJX
+    or JAX guards this; written here.)
+    """
+    model, free = env.mjx_model, free_model(env.mjx_model)
+    low, high = ctrl_range(env)
+    n_sub = env.n_substeps
+
+    def physics(model, params, x, u):
+        data = to_state(params, x).data
+        d = mjx_substeps(model, data, jnp.clip(u, low, high).astype(data.qpos.dtype), n_sub)
+        return (d.qpos, d.qvel, d.qacc_warmstart), d.qfrc_constraint
+
+    safe = jax.custom_jvp(step)
+
+    @safe.defjvp
+    def _(primals, tangents):
+        y = step(*primals)
+        (_, force), (d_full, _) = jax.jvp(functools.partial(physics, model), primals, tangents)
+        _, (d_free, _) = jax.jvp(functools.partial(physics, free), primals, tangents)
+        acts = jnp.any(force != 0)
+
+        def pick(a, b):
+            return jnp.where(acts, jnp.where(jnp.isfinite(a), a, 0), b)
+
+        return y, jax.tree.map(pick, d_full, d_free)
+
+    return safe
+
+
+@functools.cache
+def make_task(env_id: str, length: int, dead_cost: float) -> Task:
+    """The Task of Playground's ``env_id`` (module docstring), episodes of ``length`` steps."""
+    env, spec = load.load_env(env_id), SPECS[env_id]
+    low, high = ctrl_range(env)
+    n, m = len(spec.state), env.action_size
+
+    def init(params, key):
+        return of_state(env.reset(key))
+
+    def playground_step(params, x, u):
+        return of_state(env.step(to_state(params, x), jnp.clip(u, low, high)))
+
+    step = solver_safe_step(env, playground_step)
+
+    def observe(params, x, t):
+        return spec.observe(x[0], x[1])
+
+    def reference(params, t):
+        return jnp.zeros(n, x_dtype(params))
+
+    def features(params, s, t):
+        return s
+
+    def terminated(params, s):
+        bad = ~jnp.all(jnp.isfinite(s))
+        return bad if spec.fallen is None else bad | spec.fallen(s)
+
+    task = Task(f"playground_{env_id}", n, m, n, init, step, observe, reference, features)
+    return task._replace(episode=Episode(length, terminated, dead_cost))
+
+
+def x_dtype(params: Params):
+    return params.state0.data.qpos.dtype
+
+
+def build(cfg: Config) -> Problem:
+    """The Problem of ``cfg.id`` (module docstring): theta0 = 0 (no stabilising start)."""
+    env, spec = load.load_env(cfg.id), SPECS[cfg.id]
+    f = float_dtype()
+    state0 = jax.tree.map(
+        lambda a: a.astype(f) if jnp.issubdtype(a.dtype, jnp.floating) else a,
+        jax.jit(env.reset)(jax.random.PRNGKey(0)),
+    )
+    task = make_task(cfg.id, cfg.length, float(cfg.dead_cost))
+    return make_problem(
+        task,
+        costs.quadratic(),
+        H=cfg.H,
+        params=Params(state0),
+        cost_params={"Q": jnp.asarray(cfg.Q, f), "R": jnp.full(task.m, cfg.R, f)},
+        S=np.asarray(spec.S, np.float32),
+        noise_std=cfg.noise_std,
+        diverge_cost=1e3,
+    )

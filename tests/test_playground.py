@@ -1,0 +1,156 @@
+"""MuJoCo Playground's control suite as tasks (pgsd_jax.envs.playground): the config's checks,
+the learner's step against Playground's own, its Jacobians against float64 central
+differences of MuJoCo C, and the score against a hand loop over Playground's env."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from pgsd_jax.envs import playground
+from pgsd_jax.envs.playground import score as pg_score
+from pgsd_jax.envs.playground import task as pg_task
+
+
+@pytest.mark.parametrize(
+    "fields, message",
+    [
+        ({"id": "CartpoleSwingup"}, "env.id: expected one of"),
+        ({"Q": (1.0, 2.0)}, "env.Q: expected 4 weights"),
+        ({"Q": (1.0, -2.0, 0.0, 0.0)}, "env.Q: expected 4 weights >= 0"),
+        ({"episode_length": -1}, "env.episode_length: expected an integer >= 0"),
+        ({"score_every": 150}, "env.score_every: expected a multiple of env.H = 100"),
+        ({"H": 0, "id": "PointMass", "score_every": 30}, "env.score_every: expected a multiple"),
+        ({"noise_std": -0.1}, "env.noise_std: expected >= 0"),
+    ],
+)
+def test_config_refuses_bad_fields(fields, message):
+    with pytest.raises(ValueError, match=message):
+        playground.Config(**fields)
+
+
+def test_config_takes_the_spec_defaults():
+    cfg = playground.Config(id="PointMass")
+    spec = playground.SPECS["PointMass"]
+    assert (cfg.H, cfg.Q, cfg.R) == (spec.H, spec.Q, spec.R)
+    assert playground.Config(id="PointMass", R=0.5, H=10).R == 0.5
+
+
+def test_add_spec_checks_its_shapes():
+    spec = playground.SPECS["PointMass"]
+    with pytest.raises(ValueError, match="has a spec"):
+        playground.add_spec("PointMass", spec)
+    with pytest.raises(ValueError, match=r"expected Q \(4,\) and S \(4, m\)"):
+        playground.add_spec("Mine", spec._replace(S=((1.0, 0.0),)))
+    assert "Mine" not in playground.SPECS
+
+
+def _hand_chain(env, key, actions):
+    """Playground's own env.reset / env.step, one jitted call per step: (qpos, qvel) each."""
+    state = jax.jit(env.reset)(key)
+    step = jax.jit(env.step)
+    low, high = pg_task.ctrl_range(env)
+    out = []
+    for u in actions:
+        state = step(state, jnp.clip(u, low, high))
+        out.append(np.concatenate([state.data.qpos, state.data.qvel]))
+    return np.array(out), state
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id", ["CartpoleBalance", "PointMass"])
+def test_the_learner_steps_as_playground_does(env_id):
+    """The task's x chain from task.init equals Playground's own State chain (same key, same
+    actions, some beyond ctrlrange), to float32 rounding."""
+    problem = playground.build(playground.Config(id=env_id))
+    env, task = playground.load_env(env_id), problem.task
+    key = jax.random.PRNGKey(3)
+    actions = 1.5 * jax.random.normal(jax.random.PRNGKey(4), (60, task.m))
+    want, _ = _hand_chain(env, key, actions)
+
+    def chain(x, u):
+        x = task.step(problem.params, x, u)
+        return x, jnp.concatenate([x[0], x[1]])
+
+    _, got = jax.jit(lambda k, us: jax.lax.scan(chain, task.init(problem.params, k), us))(
+        key, actions
+    )
+    np.testing.assert_allclose(np.asarray(got), want, rtol=0, atol=1e-6)
+
+
+def _c_jacobians(mj_model, x, u, eps=1e-6):
+    """float64 central differences of one MuJoCo C step (qpos, qvel, qacc_warmstart) -> same,
+    with respect to x (n_x,) and u (m,); the C model takes Playground's solver settings."""
+    nq, nv = mj_model.nq, mj_model.nv
+    data = mujoco.MjData(mj_model)
+
+    def f(z, c):
+        data.qpos[:], data.qvel[:], data.qacc_warmstart[:] = z[:nq], z[nq : nq + nv], z[nq + nv :]
+        data.ctrl[:] = c
+        mujoco.mj_step(mj_model, data)
+        return np.concatenate([data.qpos, data.qvel, data.qacc_warmstart])
+
+    def diff(g, v):
+        cols = []
+        for i in range(len(v)):
+            d = np.zeros_like(v)
+            d[i] = eps
+            cols.append((g(v + d) - g(v - d)) / (2 * eps))
+        return np.stack(cols, 1)
+
+    return diff(lambda z: f(z, u), x), diff(lambda c: f(x, c), u)
+
+
+@pytest.mark.slow
+def test_jacobians_match_mujoco_c_central_differences():
+    """Forward mode through the task's step (the solver-safe tangents) against float64 central
+    differences of MuJoCo C along a PointMass trajectory that presses a wall (the joint limit
+    active: the solver's own tangent) and crosses free space (the solver-off tangent)."""
+    env_id = "PointMass"
+    problem = playground.build(playground.Config(id=env_id))
+    env, task = playground.load_env(env_id), problem.task
+    nq, nv = env.mj_model.nq, env.mj_model.nv
+
+    def flat_step(z, u):
+        x = (z[:nq], z[nq : nq + nv], z[nq + nv :])
+        return jnp.concatenate(task.step(problem.params, x, u))
+
+    jac = jax.jit(jax.jacfwd(flat_step, argnums=(0, 1)))
+    step = jax.jit(flat_step)
+    z = jnp.concatenate(task.init(problem.params, jax.random.PRNGKey(0)))
+    u = jnp.array([0.9, -0.6])  # towards +x and -y, inside ctrlrange: the mass reaches a wall
+    walls = 0
+    for t in range(80):
+        if t % 8 == 0:
+            fx, fu = map(np.asarray, jac(z, u))
+            cx, cu = _c_jacobians(env.mj_model, np.asarray(z, np.float64), np.asarray(u, float))
+            assert np.all(np.isfinite(fx)) and np.all(np.isfinite(fu))
+            np.testing.assert_allclose(fx, cx, rtol=0, atol=2e-3 * (1 + np.abs(cx).max()))
+            np.testing.assert_allclose(fu, cu, rtol=0, atol=2e-3 * (1 + np.abs(cu).max()))
+            walls += bool(np.max(np.abs(np.asarray(z[:nq]))) > 0.29 - 1e-3)
+        z = step(z, u)
+    assert walls >= 2  # the check covered the solver's own tangents too
+
+
+@pytest.mark.slow
+def test_score_equals_a_hand_loop_over_playground():
+    """score.returns (one jitted, vmapped scan) against Playground's env stepped by hand from
+    the same reset key with the same clipped linear policy: the sum of its rewards."""
+    env_id = "CartpoleBalance"
+    problem = playground.build(playground.Config(id=env_id))
+    env = playground.load_env(env_id)
+    theta = np.array([[0.5], [6.0], [1.0], [0.8]], np.float32)  # a stabilising gain
+    keys = pg_score.episode_keys(0, 2)
+    length = 300
+    got = np.asarray(pg_score.returns(problem, env_id, jnp.asarray([theta, theta]), keys, length))
+    state = jax.jit(env.reset)(keys[1])
+    step = jax.jit(env.step)
+    total = 0.0
+    for _ in range(length):
+        s = np.concatenate([state.data.qpos, state.data.qvel])
+        state = step(state, jnp.clip(jnp.asarray(s @ theta), -1, 1))
+        total += float(state.reward)
+    assert total > 0.9 * length  # the gain balances: the check is not of a fallen pole
+    np.testing.assert_allclose(got[1], total, rtol=1e-5)
+    assert abs(got[0] - got[1]) > 1e-3  # the two keys are two episodes
