@@ -138,16 +138,22 @@ def json_record(path, drop=("provenance",)):
     return make
 
 
-def gym_record(folder):
-    """A Gymnasium task's run: its run summary (the surrogate's costs) and gym_scores.json
-    (every method's Gymnasium return with its CI against the registered threshold)."""
+def scores_record(folder, file="gym_scores.json", key="gym"):
+    """A benchmark task's run: its run summary (the surrogate's costs) and the benchmark's own
+    scores beside it (gym_scores.json: every method's Gymnasium return with its CI against the
+    registered threshold; playground_scores.json: Playground's return), under ``key``."""
 
     def make():
         out = ROOT / OUT / folder
-        scores = json.loads((out / "gym_scores.json").read_text())
-        return {**records.run_summary(out), "gym": scores, "_measured": records.run_provenance(out)}
+        scores = json.loads((out / file).read_text())
+        return {**records.run_summary(out), key: scores, "_measured": records.run_provenance(out)}
 
     return make
+
+
+def gym_record(folder):
+    """:func:`scores_record` of a Gymnasium task's run."""
+    return scores_record(folder)
 
 
 def sweep_record(folder, x=None):
@@ -409,6 +415,18 @@ JOBS = {
             "gym_reacher_v5",
             "gym_inverted_double_pendulum_v5",
         )
+    },
+    # MuJoCo Playground's control suite scored by Playground's return (docs/tasks/playground.md)
+    **tune_jobs("playground_cartpole_balance", "playground_point_mass"),
+    **{
+        model: {
+            "command": PGSD + ["run", f"configs/{model}.toml", "--out", f"{OUT}/{model}"],
+            "figures": {f"{model}/curves.png": f"{model}_curves.png"},
+            "records": {model: scores_record(model, "playground_scores.json", "playground")},
+            "needs": [f"tune_{model}_pgsd", f"tune_{model}_exact"],
+            "slow": True,
+        }
+        for model in ("playground_cartpole_balance", "playground_point_mass")
     },
     # The double pendulum from theta = 0 at the tuned step sizes: what the start is for (gym.md)
     "gym_inverted_double_pendulum_v5_zero": {

@@ -18,12 +18,15 @@ bump around the goal). The learner's cost is a quadratic surrogate on the state 
     cost = 1/2 s^T diag(Q) s + 1/2 R |u|^2
 
 ``CartpoleBalance`` (s = cart x, pole angle, their rates; one motor on the cart, ctrl_dt 10
-ms): Q and R are the second-order expansion of 1 - reward at the upright, centred, still state
-(Playground's reward ``upright * centered * small_control * small_velocity``: upright =
-(1 + cos angle)/2 ~ 1 - angle^2/4; centered = (1 + tol(x, margin 2))/2 ~ 1 - 0.288 x^2 for
-its Gaussian with value 0.1 at the margin; small_velocity = (1 + tol(dangle, margin 5))/2 ~ 1 -
-0.046 dangle^2; small_control = (4 + (1 - u^2))/5 = 1 - u^2/5), so Q = (0.576, 0.5, 0, 0.092),
-R = 0.4: near the goal, cost = 1 - reward to second order. S = -1 on every entry over a 1 s
+ms): Q gives each entry a cost of 1/2 at its limit, as :mod:`pgsd_jax.envs.gym.pendulum` does:
+the slider's end (1.8 m), the learner's fall angle (0.5 rad, below), 1 m/s and 1 rad/s, so Q =
+(1/1.8^2, 1/0.5^2, 1, 1), R = 0. (The second-order expansion of 1 - reward at the goal, Q =
+(0.576, 0.5, 0, 0.092), R = 0.4, is the reward's own curvature and its LQR gain scores 999.8,
+but it weighs the angle no more than the cart's offset: PGSD's angle gain then stayed near 0.3
+where that LQR's is 6.7, and it scored 277-330, below theta = 0's 696; measured with 5 seeds
+and 20,000 steps at step sizes 0.001-0.5 and two S, H pairs, ``pgsd run
+configs/playground_cartpole_balance.toml --set env.Q=[0.576,0.5,0,0.092] --set env.R=0.4``.)
+S = -1 on every entry over a 1 s
 window (H = 100 steps), for the reason :mod:`pgsd_jax.envs.gym.pendulum` gives for the same
 cart-pole (slider along +x, hinge about +y, positive gear): the closed loop answers a push by
 driving the cart back under the pole. Playground's episode never ends early, but the learner's
@@ -91,7 +94,7 @@ FALL_ANGLE = 0.5  # rad: the cart-pole's learner episode ends here (module docst
 
 SPECS: dict[str, Spec] = {
     "CartpoleBalance": Spec(
-        ("x", "angle", "dx", "dangle"), _qpos_qvel, (0.576, 0.5, 0.0, 0.092), 0.4,
+        ("x", "angle", "dx", "dangle"), _qpos_qvel, (1 / 1.8**2, 1 / FALL_ANGLE**2, 1.0, 1.0), 0.0,
         ((-1.0,), (-1.0,), (-1.0,), (-1.0,)), 100,
         "the closed loop's sign over 1 s (envs.gym.pendulum's cart-pole argument)",
         lambda s: jnp.abs(s[1]) > FALL_ANGLE,
