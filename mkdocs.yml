@@ -23,6 +23,7 @@ nav:
       - Quadruped jump: tasks/quadruped.md
       - Any MuJoCo model: tasks/mjcf.md
       - Gymnasium's MuJoCo tasks: tasks/gym.md
+      - "MuJoCo Playground's control suite": tasks/playground.md
   - Signed vs exact gradients: signed-vs-exact.md
   - Approximate models: model-error.md
   - Neural and residual policies: policies.md

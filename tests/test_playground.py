@@ -59,10 +59,11 @@ def _hand_chain(env, key, actions):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("env_id", ["CartpoleBalance", "PointMass"])
-def test_the_learner_steps_as_playground_does(env_id):
+def test_the_learner_steps_as_playground_does():
     """The task's x chain from task.init equals Playground's own State chain (same key, same
-    actions, some beyond ctrlrange), to float32 rounding."""
+    actions, some beyond ctrlrange), to float32 rounding (PointMass's steps are checked against
+    MuJoCo C in the Jacobians' test)."""
+    env_id = "CartpoleBalance"
     problem = playground.build(playground.Config(id=env_id))
     env, task = playground.load_env(env_id), problem.task
     key = jax.random.PRNGKey(3)
@@ -80,8 +81,8 @@ def test_the_learner_steps_as_playground_does(env_id):
 
 
 def _c_jacobians(mj_model, x, u, eps=1e-6):
-    """float64 central differences of one MuJoCo C step (qpos, qvel, qacc_warmstart) -> same,
-    with respect to x (n_x,) and u (m,); the C model takes Playground's solver settings."""
+    """(x', F_x, F_u): one MuJoCo C step (qpos, qvel, qacc_warmstart) -> same, and its float64
+    central differences with respect to x (n_x,) and u (m,); Playground's model and solver."""
     nq, nv = mj_model.nq, mj_model.nv
     data = mujoco.MjData(mj_model)
 
@@ -99,14 +100,15 @@ def _c_jacobians(mj_model, x, u, eps=1e-6):
             cols.append((g(v + d) - g(v - d)) / (2 * eps))
         return np.stack(cols, 1)
 
-    return diff(lambda z: f(z, u), x), diff(lambda c: f(x, c), u)
+    return f(x, u), diff(lambda z: f(z, u), x), diff(lambda c: f(x, c), u)
 
 
 @pytest.mark.slow
 def test_jacobians_match_mujoco_c_central_differences():
     """Forward mode through the task's step (the solver-safe tangents) against float64 central
     differences of MuJoCo C along a PointMass trajectory that presses a wall (the joint limit
-    active: the solver's own tangent) and crosses free space (the solver-off tangent)."""
+    active: the solver's own tangent) and crosses free space (the solver-off tangent); the
+    step's value against MuJoCo C's."""
     env_id = "PointMass"
     problem = playground.build(playground.Config(id=env_id))
     env, task = playground.load_env(env_id), problem.task
@@ -124,12 +126,15 @@ def test_jacobians_match_mujoco_c_central_differences():
     for t in range(80):
         if t % 8 == 0:
             fx, fu = map(np.asarray, jac(z, u))
-            cx, cu = _c_jacobians(env.mj_model, np.asarray(z, np.float64), np.asarray(u, float))
+            c_next, cx, cu = _c_jacobians(env.mj_model, np.asarray(z, float), np.asarray(u, float))
             assert np.all(np.isfinite(fx)) and np.all(np.isfinite(fu))
             np.testing.assert_allclose(fx, cx, rtol=0, atol=2e-3 * (1 + np.abs(cx).max()))
             np.testing.assert_allclose(fu, cu, rtol=0, atol=2e-3 * (1 + np.abs(cu).max()))
             walls += bool(np.max(np.abs(np.asarray(z[:nq]))) > 0.29 - 1e-3)
-        z = step(z, u)
+        z_next = step(z, u)
+        if t % 8 == 0:
+            np.testing.assert_allclose(z_next[: nq + nv], c_next[: nq + nv], rtol=0, atol=1e-5)
+        z = z_next
     assert walls >= 2  # the check covered the solver's own tangents too
 
 
