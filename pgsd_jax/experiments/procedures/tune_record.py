@@ -79,14 +79,18 @@ def grid_curve(record: dict) -> dict:
     option setting the choice was made in: {"method", "alpha": (A,), "final": (A, 3) [mean,
     lo, hi] of the tuning seeds' final costs (the last FINAL_FRACTION of the run; diverged seeds
     left out), "stable": (A,) bool (no tuning seed unstable), "chosen": the chosen alpha,
-    "reference": [mean, lo, hi] without learning (alpha = 0)}, alphas ascending."""
+    "reference": [mean, lo, hi] without learning (alpha = 0)}, alphas ascending. [lo, hi] is
+    the 95% percentile bootstrap interval of the mean (:func:`pgsd_jax.stats.bootstrap_ci`):
+    it stays inside the seeds' range, so on the figure's log axis it stays positive where a
+    Student t interval's lower edge went below 0 (drawn as bars to the bottom of the plot)."""
     setting = next(
         (s for s in record["cells"] if s["options"] == record["options"]), record["cells"][0]
     )
     cells = sorted(setting["cells"], key=lambda c: c["alpha"])
 
     def ci(values):
-        return stats.mean_ci_floats([np.nan if v is None else v for v in values])
+        mean, lo, hi = stats.bootstrap_ci([np.nan if v is None else v for v in values])
+        return [None if not np.isfinite(v) else float(v) for v in (mean, lo, hi)]
 
     return {
         "method": record["method"],
