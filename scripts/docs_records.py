@@ -419,6 +419,14 @@ JOBS = {
     # MuJoCo Playground's control suite scored by Playground's return (docs/tasks/playground.md)
     **tune_jobs("playground_cartpole_balance", "playground_point_mass"),
     **{
+        f"{model}_step_sizes": step_sizes_job(
+            f"{model}_step_sizes",
+            [f"tune_{model}_pgsd", f"tune_{model}_exact"],
+            f"{model}_step_sizes.png",
+        )
+        for model in ("playground_cartpole_balance", "playground_point_mass")
+    },
+    **{
         model: {
             "command": PGSD + ["run", f"configs/{model}.toml", "--out", f"{OUT}/{model}"],
             "figures": {f"{model}/curves.png": f"{model}_curves.png"},

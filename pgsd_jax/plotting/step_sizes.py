@@ -1,9 +1,10 @@
 """The step-size figure: each method's final cost against its step size, from tuning grids.
 
 One line per method (its own step sizes, log x): the mean final cost of the tuning seeds with
-its 95% CI (percentile bootstrap: positive on the log axis) as error bars, filled markers where every tuning seed was stable, open
-where one was not (diverged or ended worse than without learning), the chosen step circled,
-and each method's cost without learning as a dotted line. Drawn from the curves of
+its 95% CI (percentile bootstrap: positive on the log axis) as error bars, filled markers
+where every tuning seed was stable, open where one was not (diverged or ended worse than
+without learning), the chosen step circled, and each method's cost without learning as a
+dotted line. Drawn from the curves of
 :func:`pgsd_jax.experiments.procedures.tune_record.grid_curve`; nothing is recomputed here.
 """
 
