@@ -1,6 +1,7 @@
 """brax: the tasks as brax Envs (``env``), the PGSD policy class for brax's trainers
-(``networks``), and brax's APG, PPO and ARS trainers run on a task and scored by the learner's
-evaluation (``train``). brax is the optional ``[peers]`` extra: importing this package imports
+(``networks``), brax's APG, PPO and ARS trainers run on a task and scored by the learner's
+evaluation (``train``), and brax PPO on a MuJoCo Playground env as Playground trains and scores
+it (``playground``). brax is the optional ``[peers]`` extra: importing this package imports
 no brax module; brax is imported on first use (``compat``), as is the shim its trainers need on
 jax 0.10 (:func:`brax_jax_compat`).
 """
@@ -14,11 +15,20 @@ from pgsd_jax.interop.brax.networks import (
     linear_ppo_networks,
     ppo_networks,
 )
+from pgsd_jax.interop.brax.playground import (
+    PlaygroundRun,
+    Schedule,
+    run_playground_ppo,
+    schedule,
+    train_settings,
+)
 from pgsd_jax.interop.brax.train import TrainerRun, run_apg, run_ars, run_ppo, start_cost
 
 __all__ = [
     "OBSERVATIONS",
     "PPO_POLICIES",
+    "PlaygroundRun",
+    "Schedule",
     "TrainerRun",
     "brax_envs",
     "brax_jax_compat",
@@ -32,7 +42,10 @@ __all__ = [
     "ppo_networks",
     "run_apg",
     "run_ars",
+    "run_playground_ppo",
     "run_ppo",
+    "schedule",
     "start_cost",
+    "train_settings",
     "wrap_fn",
 ]
