@@ -15,6 +15,8 @@ prints or picks a matplotlib backend (Agg, unless ``MPLBACKEND`` names one).
     plot.py)
     pgsd peers [CONFIG] ...        the learners against brax's trainers       (cli/peers.py)
     pgsd bench [--only arm,...]    throughput ratios measured side by side    (cli/bench/)
+    pgsd playground-ppo --id ID    brax PPO on a Playground env, its settings and score
+                                   (cli/playground_ppo.py)
 
 Bad input is reported as ``pgsd: error: <field>: expected ..., got ...`` with exit status 2
 before anything is compiled.
@@ -34,6 +36,7 @@ from pgsd_jax.cli import (
     compare,
     native_vs_mjx,
     peers,
+    playground_ppo,
     plot,
     run,
     s_robustness,
@@ -59,6 +62,7 @@ COMMANDS = (
     varied_systems,
     native_vs_mjx,
     peers,
+    playground_ppo,
     sweep,
     table,
     plot,
