@@ -41,6 +41,7 @@ import time
 from collections.abc import Callable, Mapping
 from typing import NamedTuple
 
+import jax
 import numpy as np
 
 from pgsd_jax.interop.brax.compat import brax_jax_compat, brax_training
@@ -113,8 +114,10 @@ def train_settings(
 ) -> tuple[dict, dict]:
     """(ppo, network): the ``ppo.train`` keyword arguments of Playground's ``settings`` (its
     ConfigDict or a mapping) with ``num_timesteps``, ``num_evals`` and ``overrides`` applied,
-    and the config's ``network_factory`` options (``{}`` when it has none). Pure arithmetic
-    on the settings plus the names ``ppo.train`` takes; ValueError naming the setting."""
+    and the config's ``network_factory`` options (``{}`` when it has none); the settings that
+    size the run (:data:`COUNTS`, num_resets_per_eval) are filled in from brax's defaults where
+    the config has none. Checks the names against ``ppo.train``'s and the counts (brax's
+    divisibility rules, the devices); compiles nothing. ValueError naming the setting."""
     if not (isinstance(settings, Mapping) or hasattr(settings, "to_dict")):
         raise ValueError(f"settings: expected Playground's PPO ConfigDict, got {settings!r}")
     raw = settings.to_dict() if hasattr(settings, "to_dict") else dict(settings)
@@ -133,11 +136,14 @@ def train_settings(
             f"(expected one of {sorted(known)})"
         )
     ppo = {**base, **overrides, "num_timesteps": int(num_timesteps), "num_evals": int(num_evals)}
+    brax_default = inspect.signature(brax_training().ppo.train).parameters
+    for field in (*COUNTS, "num_resets_per_eval"):  # what sizes the run, stated
+        ppo.setdefault(field, brax_default[field].default)
     for field in COUNTS:
-        value = ppo.get(field, 1)
+        value = ppo[field]
         if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
             raise ValueError(f"{field}: expected a positive integer, got {value!r}")
-    resets = ppo.get("num_resets_per_eval", 0)
+    resets = ppo["num_resets_per_eval"]
     if isinstance(resets, bool) or not isinstance(resets, int | np.integer) or resets < 0:
         raise ValueError(f"num_resets_per_eval: expected an integer >= 0, got {resets!r}")
     if (ppo["batch_size"] * ppo["num_minibatches"]) % ppo["num_envs"]:
@@ -145,6 +151,11 @@ def train_settings(
             f"num_envs: expected a divisor of batch_size * num_minibatches = "
             f"{ppo['batch_size'] * ppo['num_minibatches']} (brax's requirement), got "
             f"{ppo['num_envs']}"
+        )
+    if ppo["num_envs"] % jax.local_device_count():
+        raise ValueError(
+            f"num_envs: expected a multiple of the {jax.local_device_count()} devices brax "
+            f"splits the envs over, got {ppo['num_envs']}"
         )
     return ppo, dict(network)
 
@@ -166,7 +177,7 @@ def schedule(ppo: Mapping) -> Schedule:
     """The :class:`Schedule` of ``ppo.train`` keyword arguments ``ppo`` (as
     :func:`train_settings` returns them), by brax 0.14.2's arithmetic."""
     s = ppo["batch_size"] * ppo["unroll_length"] * ppo["num_minibatches"] * ppo["action_repeat"]
-    r = max(int(ppo.get("num_resets_per_eval", 0)), 1)
+    r = max(int(ppo["num_resets_per_eval"]), 1)
     intervals = max(int(ppo["num_evals"]) - 1, 1)
     k = math.ceil(int(ppo["num_timesteps"]) / (intervals * s * r))
     return Schedule(s, k, r, intervals, intervals * r * k * s, intervals * r * s)
