@@ -436,6 +436,24 @@ JOBS = {
         }
         for model in ("playground_cartpole_balance", "playground_point_mass")
     },
+    # brax PPO at Playground's own settings on Playground's envs, the reference of
+    # docs/tasks/playground.md: 5 of its training steps (4.9M env steps; Playground's "60M" runs
+    # 88.5M, about 7 h a seed on one core here), one seed, scored by its episode return
+    **{
+        f"playground_ppo_{name}": {
+            "command": PGSD
+            + ["playground-ppo", "--id", env_id, "--budget", "4915200", "--num-evals", "6"]
+            + ["--option", "num_resets_per_eval=1", "--out", f"{OUT}/playground_ppo_{name}"],
+            "records": {
+                f"playground_ppo_{name}": json_record(f"playground_ppo_{name}/playground_ppo.json")
+            },
+            "slow": True,
+        }
+        for name, env_id in (
+            ("cartpole_balance", "CartpoleBalance"),
+            ("point_mass", "PointMass"),
+        )
+    },
     # The double pendulum from theta = 0 at the tuned step sizes: what the start is for (gym.md)
     "gym_inverted_double_pendulum_v5_zero": {
         "command": PGSD

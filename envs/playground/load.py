@@ -54,6 +54,7 @@ def ppo_config(env_id: str):
     """Playground's own tuned brax PPO settings for ``env_id`` (an ml_collections ConfigDict:
     ``mujoco_playground.config.dm_control_suite_params.brax_ppo_config``)."""
     playground()
-    from mujoco_playground.config import dm_control_suite_params  # optional dependency
+    # deferred import: Playground is an optional dependency (the [benchmarks] extra)
+    from mujoco_playground.config import dm_control_suite_params
 
     return dm_control_suite_params.brax_ppo_config(env_id)
