@@ -75,9 +75,17 @@ def seed_returns(problem: Problem, env_id: str, theta, episodes: int, length: in
     return out
 
 
+def _mean_theta(theta) -> list | None:
+    """The mean (k, m) gain over the seeds whose theta is finite, as lists (None if none)."""
+    theta = np.asarray(theta, float)
+    ok = np.all(np.isfinite(theta.reshape(len(theta), -1)), 1)
+    return np.mean(theta[ok], 0).tolist() if ok.any() else None
+
+
 def score(problem: Problem, env_id: str, thetas: dict, episodes: int, hists=None, every=0):
     """{method: {"return": mean, "ci": [lo, hi], "episodes": n per seed, "seed_returns": [...],
-    "episode_length": steps}} for thetas {method: (seeds, k, m)} (diverged seeds, NaN, left
+    "episode_length": steps, "theta_mean": the linear gain's (k, m) mean over the seeds}}
+    for thetas {method: (seeds, k, m)} (diverged seeds, NaN, left
     out of the mean). With ``hists`` {method: (seeds, U, k, m)} and ``every`` > 0, also the
     learning curve by Playground's return: "eval_steps" (the learner's steps) and
     "eval_returns" (seeds, points), ``episodes`` episodes per seed at each point."""
@@ -92,6 +100,7 @@ def score(problem: Problem, env_id: str, thetas: dict, episodes: int, hists=None
             "episodes": episodes,
             "episode_length": length,
             "seed_returns": [None if not np.isfinite(r) else float(r) for r in per_seed],
+            "theta_mean": _mean_theta(theta),
         }
         if hists and every and name in hists:
             hist = np.asarray(hists[name])
