@@ -373,6 +373,8 @@ ARM_CLI_GROUP = "arm cli"
 # xdist hands out the groups in this order, the other groups after them in file order. Only the
 # wall time depends on it.
 LONGEST_FIRST = [  # seconds of test time per group, one cold run of the suite here (2 workers)
+    "tests/test_playground.py",  # 40
+    "tests/test_playground_ppo.py",  # 33
     "tests/test_docs.py",  # 41
     "tests/test_car.py",  # 37
     "tests/test_policy.py",  # 35

@@ -46,10 +46,10 @@ def test_add_spec_checks_its_shapes():
     assert "Mine" not in playground.SPECS
 
 
-def _hand_chain(env, key, actions):
+def _hand_chain(env_id, env, key, actions):
     """Playground's own env.reset / env.step, one jitted call per step: (qpos, qvel) each."""
-    state = jax.jit(env.reset)(key)
-    step = jax.jit(env.step)
+    state = pg_task.jitted_reset(env_id)(key)
+    step = pg_task.jitted_step(env_id)
     low, high = pg_task.ctrl_range(env)
     out = []
     for u in actions:
@@ -68,7 +68,7 @@ def test_the_learner_steps_as_playground_does():
     env, task = playground.load_env(env_id), problem.task
     key = jax.random.PRNGKey(3)
     actions = 1.5 * jax.random.normal(jax.random.PRNGKey(4), (60, task.m))
-    want, _ = _hand_chain(env, key, actions)
+    want, _ = _hand_chain(env_id, env, key, actions)
 
     def chain(x, u):
         x = task.step(problem.params, x, u)
@@ -118,23 +118,27 @@ def test_jacobians_match_mujoco_c_central_differences():
         x = (z[:nq], z[nq : nq + nv], z[nq + nv :])
         return jnp.concatenate(task.step(problem.params, x, u))
 
-    jac = jax.jit(jax.jacfwd(flat_step, argnums=(0, 1)))
-    step = jax.jit(flat_step)
-    z = jnp.concatenate(task.init(problem.params, jax.random.PRNGKey(0)))
+    @jax.jit
+    def path(z0, u):  # the states z_0 .. z_80 under the constant control
+        def body(z, _):
+            z_next = flat_step(z, u)
+            return z_next, z_next
+
+        return jnp.concatenate([z0[None], jax.lax.scan(body, z0, None, length=80)[1]])
+
+    z0 = jnp.concatenate(task.init(problem.params, jax.random.PRNGKey(0)))
     u = jnp.array([0.9, -0.6])  # towards +x and -y, inside ctrlrange: the mass reaches a wall
+    full = np.asarray(path(z0, u))  # (81, n_x)
+    jac = jax.jit(jax.jacfwd(flat_step, argnums=(0, 1)))
     walls = 0
-    for t in range(80):
-        if t % 8 == 0:
-            fx, fu = map(np.asarray, jac(z, u))
-            c_next, cx, cu = _c_jacobians(env.mj_model, np.asarray(z, float), np.asarray(u, float))
-            assert np.all(np.isfinite(fx)) and np.all(np.isfinite(fu))
-            np.testing.assert_allclose(fx, cx, rtol=0, atol=2e-3 * (1 + np.abs(cx).max()))
-            np.testing.assert_allclose(fu, cu, rtol=0, atol=2e-3 * (1 + np.abs(cu).max()))
-            walls += bool(np.max(np.abs(np.asarray(z[:nq]))) > 0.29 - 1e-3)
-        z_next = step(z, u)
-        if t % 8 == 0:
-            np.testing.assert_allclose(z_next[: nq + nv], c_next[: nq + nv], rtol=0, atol=1e-5)
-        z = z_next
+    for z, next_i in zip(full[:-1:8], full[1::8], strict=True):  # free space, then the walls
+        fx_i, fu_i = map(np.asarray, jac(jnp.asarray(z), u))
+        c_next, cx, cu = _c_jacobians(env.mj_model, z.astype(float), np.asarray(u, float))
+        assert np.all(np.isfinite(fx_i)) and np.all(np.isfinite(fu_i))
+        np.testing.assert_allclose(fx_i, cx, rtol=0, atol=2e-3 * (1 + np.abs(cx).max()))
+        np.testing.assert_allclose(fu_i, cu, rtol=0, atol=2e-3 * (1 + np.abs(cu).max()))
+        np.testing.assert_allclose(next_i[: nq + nv], c_next[: nq + nv], rtol=0, atol=1e-5)
+        walls += bool(np.max(np.abs(z[:nq])) > 0.29 - 1e-3)
     assert walls >= 2  # the check covered the solver's own tangents too
 
 
@@ -144,13 +148,12 @@ def test_score_equals_a_hand_loop_over_playground():
     the same reset key with the same clipped linear policy: the sum of its rewards."""
     env_id = "CartpoleBalance"
     problem = playground.build(playground.Config(id=env_id))
-    env = playground.load_env(env_id)
     theta = np.array([[0.5], [6.0], [1.0], [0.8]], np.float32)  # a stabilising gain
     keys = pg_score.episode_keys(0, 2)
     length = 300
     got = np.asarray(pg_score.returns(problem, env_id, jnp.asarray([theta, theta]), keys, length))
-    state = jax.jit(env.reset)(keys[1])
-    step = jax.jit(env.step)
+    state = pg_task.jitted_reset(env_id)(keys[1])
+    step = pg_task.jitted_step(env_id)
     total = 0.0
     for _ in range(length):
         s = np.concatenate([state.data.qpos, state.data.qvel])

@@ -307,13 +307,25 @@ def x_dtype(params: Params):
     return params.state0.data.qpos.dtype
 
 
+@functools.cache
+def jitted_reset(env_id: str):
+    """``jax.jit(env.reset)`` of Playground's ``env_id``, one per id (compiled once)."""
+    return jax.jit(load.load_env(env_id).reset)
+
+
+@functools.cache
+def jitted_step(env_id: str):
+    """``jax.jit(env.step)`` of Playground's ``env_id``, one per id (compiled once)."""
+    return jax.jit(load.load_env(env_id).step)
+
+
 def build(cfg: Config) -> Problem:
     """The Problem of ``cfg.id`` (module docstring): theta0 = 0 (no stabilising start)."""
-    env, spec = load.load_env(cfg.id), SPECS[cfg.id]
+    spec = SPECS[cfg.id]
     f = float_dtype()
     state0 = jax.tree.map(
         lambda a: a.astype(f) if jnp.issubdtype(a.dtype, jnp.floating) else a,
-        jax.jit(env.reset)(jax.random.PRNGKey(0)),
+        jitted_reset(cfg.id)(jax.random.PRNGKey(0)),
     )
     task = make_task(cfg.id, cfg.length, float(cfg.dead_cost))
     return make_problem(
