@@ -373,15 +373,15 @@ ARM_CLI_GROUP = "arm cli"
 # xdist hands out the groups in this order, the other groups after them in file order. Only the
 # wall time depends on it.
 LONGEST_FIRST = [  # seconds of test time per group, one cold run of the suite here (2 workers)
-    "tests/test_playground.py",  # 40
-    "tests/test_playground_ppo.py",  # 33
     "tests/test_docs.py",  # 41
+    "tests/test_playground_ppo.py",  # 39
     "tests/test_car.py",  # 37
     "tests/test_policy.py",  # 35
     "tests/test_shard.py",  # 33
     "tests/test_brax_env.py",  # 30
     "tests/test_mjcf_robots.py",  # 29
     "tests/test_model.py",  # 23
+    "tests/test_playground.py",  # 22
     ARM_CLI_GROUP,  # 20 s of a subprocess
     "tests/test_mjcf.py",  # 20
     "tests/test_store.py",  # 18

@@ -118,27 +118,25 @@ def test_jacobians_match_mujoco_c_central_differences():
         x = (z[:nq], z[nq : nq + nv], z[nq + nv :])
         return jnp.concatenate(task.step(problem.params, x, u))
 
-    @jax.jit
-    def path(z0, u):  # the states z_0 .. z_80 under the constant control
-        def body(z, _):
-            z_next = flat_step(z, u)
-            return z_next, z_next
+    def with_value(z, u):
+        y = flat_step(z, u)
+        return y, y
 
-        return jnp.concatenate([z0[None], jax.lax.scan(body, z0, None, length=80)[1]])
-
-    z0 = jnp.concatenate(task.init(problem.params, jax.random.PRNGKey(0)))
-    u = jnp.array([0.9, -0.6])  # towards +x and -y, inside ctrlrange: the mass reaches a wall
-    full = np.asarray(path(z0, u))  # (81, n_x)
-    jac = jax.jit(jax.jacfwd(flat_step, argnums=(0, 1)))
+    jac = jax.jit(jax.jacfwd(with_value, argnums=(0, 1), has_aux=True))  # F_x, F_u and the step
+    z0 = jax.jit(task.init)(problem.params, jax.random.PRNGKey(0))  # eager MJX: 1000s of calls
+    z = np.asarray(jnp.concatenate(z0), float)
+    u = np.array([0.9, -0.6])  # towards +x and -y, inside ctrlrange: the mass reaches a wall
     walls = 0
-    for z, next_i in zip(full[:-1:8], full[1::8], strict=True):  # free space, then the walls
-        fx_i, fu_i = map(np.asarray, jac(jnp.asarray(z), u))
-        c_next, cx, cu = _c_jacobians(env.mj_model, z.astype(float), np.asarray(u, float))
-        assert np.all(np.isfinite(fx_i)) and np.all(np.isfinite(fu_i))
-        np.testing.assert_allclose(fx_i, cx, rtol=0, atol=2e-3 * (1 + np.abs(cx).max()))
-        np.testing.assert_allclose(fu_i, cu, rtol=0, atol=2e-3 * (1 + np.abs(cu).max()))
-        np.testing.assert_allclose(next_i[: nq + nv], c_next[: nq + nv], rtol=0, atol=1e-5)
-        walls += bool(np.max(np.abs(z[:nq])) > 0.29 - 1e-3)
+    for t in range(80):  # the path by MuJoCo C; every 8th state checked: free space, then walls
+        c_next, cx, cu = _c_jacobians(env.mj_model, z, u)
+        if t % 8 == 0:
+            (fx, fu), y = jax.tree.map(np.asarray, jac(jnp.asarray(z), u))
+            assert np.all(np.isfinite(fx)) and np.all(np.isfinite(fu))
+            np.testing.assert_allclose(fx, cx, rtol=0, atol=2e-3 * (1 + np.abs(cx).max()))
+            np.testing.assert_allclose(fu, cu, rtol=0, atol=2e-3 * (1 + np.abs(cu).max()))
+            np.testing.assert_allclose(y[: nq + nv], c_next[: nq + nv], rtol=0, atol=1e-5)
+            walls += bool(np.max(np.abs(z[:nq])) > 0.29 - 1e-3)
+        z = c_next
     assert walls >= 2  # the check covered the solver's own tangents too
 
 
