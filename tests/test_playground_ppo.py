@@ -5,6 +5,7 @@ Playground's env with the returned policy's mode on the Evaluator's own reset ke
 
 from __future__ import annotations
 
+import importlib.util
 import json
 
 import jax
@@ -12,16 +13,18 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-pytest.importorskip("brax")  # the [peers] extra (installed by [dev])
-pytest.importorskip("mujoco_playground")  # the [benchmarks] extra (installed by [dev])
+from pgsd_jax import cli
+from pgsd_jax.envs.playground import load
+from pgsd_jax.experiments.procedures import playground_ppo
+from pgsd_jax.interop.brax import brax_training
+from pgsd_jax.interop.brax import playground as pg
 
-from brax.training.acme import running_statistics  # noqa: E402
-
-from pgsd_jax import cli  # noqa: E402
-from pgsd_jax.envs.playground import load  # noqa: E402
-from pgsd_jax.experiments.procedures import playground_ppo  # noqa: E402
-from pgsd_jax.interop.brax import brax_training  # noqa: E402
-from pgsd_jax.interop.brax import playground as pg  # noqa: E402
+# the [peers] and [benchmarks] extras (installed by [dev]); looked up, not imported: importing
+# brax and Playground at collection cost every worker 5 s
+pytestmark = pytest.mark.skipif(
+    not (importlib.util.find_spec("brax") and importlib.util.find_spec("mujoco_playground")),
+    reason="needs brax and MuJoCo Playground (pip install -e '.[dev]')",
+)
 
 ENV = "CartpoleBalance"
 # Tiny batches (compiling dominates): one training step is 4 * 30 * 2 = 240 env steps (30:
@@ -100,6 +103,8 @@ def hand_return(env, params, seed: int, eval_index: int, num_eval_envs: int) -> 
     # Playground's BraxAutoResetWrapper.reset: split(rng)[..., 1] of raw (2,) uint32 keys takes
     # the last axis, so the env's key is the second word of each of the two halves
     env_keys = jax.vmap(jax.random.split)(reset_keys)[..., 1]
+    from brax.training.acme import running_statistics  # deferred import: brax is optional
+
     network = brax_training().ppo_networks.make_ppo_networks(
         env.observation_size, env.action_size, running_statistics.normalize
     )
