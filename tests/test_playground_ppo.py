@@ -30,6 +30,9 @@ ENV = "CartpoleBalance"
 # Tiny batches (compiling dominates): one training step is 4 * 30 * 2 = 240 env steps (30:
 # Playground's unroll_length), Playground's 10 resets per evaluation, 2 evaluations: 2,400.
 TINY = dict(num_envs=4, batch_size=4, num_minibatches=2)
+# and 200-step episodes, training and evaluation alike (the evaluation's unroll is sequential:
+# at Playground's 1000 steps it was half the test's time)
+TINY_EPISODE = 200
 TINY_STEPS = 1 * 10 * 1 * 4 * 30 * 2
 EVAL_ENVS = 3
 
@@ -90,10 +93,12 @@ def test_bad_input_names_the_field(argv, field, monkeypatch, capsys, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-def hand_return(env, params, seed: int, eval_index: int, num_eval_envs: int) -> np.ndarray:
+def hand_return(
+    env, params, seed: int, eval_index: int, num_eval_envs: int, length: int = 1000
+) -> np.ndarray:
     """(num_eval_envs,) episode returns of the policy's mode (tanh of the mean of brax's policy
     network on normalised observations), by a lax.scan of Playground's env.reset / env.step,
-    Playground's reward summed until the env's done or 1000 steps, on the reset keys brax
+    Playground's reward summed until the env's done or ``length`` steps, on the reset keys brax
     0.14.2's Evaluator uses at evaluation ``eval_index`` of ``ppo.train(seed=seed)``."""
     _, local_key = jax.random.split(jax.random.PRNGKey(seed))  # ppo.train's key chain
     _, _, eval_key = jax.random.split(jax.random.fold_in(local_key, 0), 3)
@@ -117,13 +122,13 @@ def hand_return(env, params, seed: int, eval_index: int, num_eval_envs: int) -> 
             state = env.step(state, jnp.tanh(logits[: env.action_size]))
             return (state, alive * (1.0 - state.done), total + alive * state.reward), None
 
-        (_, _, total), _ = jax.lax.scan(step, (env.reset(key), 1.0, 0.0), None, length=1000)
+        (_, _, total), _ = jax.lax.scan(step, (env.reset(key), 1.0, 0.0), None, length=length)
         return total
 
     return np.asarray(jax.jit(jax.vmap(episode))(env_keys))
 
 
-@pytest.mark.slow  # trains PPO on MJX (compiling the trainer and the 1000-step evaluation)
+@pytest.mark.slow  # trains PPO on MJX (compiling the trainer and the evaluation)
 def test_tiny_run_scores_by_hand_rollout(monkeypatch, capsys, tmp_path):
     """``pgsd playground-ppo`` on tiny batches: its record's final return is the hand rollout's
     mean return of the returned policy (the run's own, caught on its way out)."""
@@ -131,7 +136,7 @@ def test_tiny_run_scores_by_hand_rollout(monkeypatch, capsys, tmp_path):
     monkeypatch.setattr(
         pg, "run_playground_ppo", lambda *a, **k: runs.append(real(*a, **k)) or runs[-1]
     )
-    options = [f"--option={k}={v}" for k, v in TINY.items()]
+    options = [f"--option={k}={v}" for k, v in {**TINY, "episode_length": TINY_EPISODE}.items()]
     argv = ["playground-ppo", "--id", ENV, "--budget", str(TINY_STEPS), "--num-evals", "2",
             "--num-eval-envs", str(EVAL_ENVS), *options, "--out", str(tmp_path)]  # fmt: skip
     assert cli.main(argv) == 0
@@ -145,7 +150,8 @@ def test_tiny_run_scores_by_hand_rollout(monkeypatch, capsys, tmp_path):
     assert record["changed_from_published"]["num_envs"] == [2048, 4]
     assert record["published"]["env_steps"] == 88_473_600
     assert run.train_s[0] == 0.0 and run.train_s[1] > 0.0
-    returns = hand_return(load.load_env(ENV), run.params, 0, 1, EVAL_ENVS)
-    assert 0.0 < returns.mean() <= 1000.0  # Playground's rewards lie in [0, 1]
+    returns = hand_return(load.load_env(ENV), run.params, 0, 1, EVAL_ENVS, TINY_EPISODE)
+    assert record["episode_length"] == TINY_EPISODE
+    assert 0.0 < returns.mean() <= TINY_EPISODE  # Playground's rewards lie in [0, 1]
     np.testing.assert_allclose(record["final_return"]["mean"], returns.mean(), rtol=1e-5)
     np.testing.assert_allclose(run.episode_return_std[-1], returns.std(), rtol=1e-3, atol=1e-3)
