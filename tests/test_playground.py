@@ -2,6 +2,8 @@
 the learner's step against Playground's own, its Jacobians against float64 central
 differences of MuJoCo C, and the score against a hand loop over Playground's env."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -9,6 +11,7 @@ import numpy as np
 import pytest
 
 from pgsd_jax.envs import playground
+from pgsd_jax.envs.mjcf.model import ctrl_range
 from pgsd_jax.envs.playground import score as pg_score
 from pgsd_jax.envs.playground import task as pg_task
 
@@ -46,11 +49,17 @@ def test_add_spec_checks_its_shapes():
     assert "Mine" not in playground.SPECS
 
 
+@functools.cache
+def _jitted_step(env_id: str):
+    """``jax.jit(env.step)`` of Playground's ``env_id``, shared by the tests (one compile)."""
+    return jax.jit(playground.load_env(env_id).step)
+
+
 def _hand_chain(env_id, env, key, actions):
     """Playground's own env.reset / env.step, one jitted call per step: (qpos, qvel) each."""
     state = pg_task.jitted_reset(env_id)(key)
-    step = pg_task.jitted_step(env_id)
-    low, high = pg_task.ctrl_range(env)
+    step = _jitted_step(env_id)
+    low, high = ctrl_range(env.mj_model)
     out = []
     for u in actions:
         state = step(state, jnp.clip(u, low, high))
@@ -151,7 +160,7 @@ def test_score_equals_a_hand_loop_over_playground():
     length = 300
     got = np.asarray(pg_score.returns(problem, env_id, jnp.asarray([theta, theta]), keys, length))
     state = pg_task.jitted_reset(env_id)(keys[1])
-    step = pg_task.jitted_step(env_id)
+    step = _jitted_step(env_id)
     total = 0.0
     for _ in range(length):
         s = np.concatenate([state.data.qpos, state.data.qvel])

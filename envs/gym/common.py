@@ -30,7 +30,7 @@ from pgsd_jax._checks import check_positive, float_dtype
 from pgsd_jax.core import costs
 from pgsd_jax.core.problem import Episode, Problem, Task, make_problem
 from pgsd_jax.envs import _mjx
-from pgsd_jax.envs.mjcf.model import load_mujoco
+from pgsd_jax.envs.mjcf.model import ctrl_range, load_mujoco
 from pgsd_jax.interop.native import native_jacobians, native_step
 
 BACKENDS = ("native", "mjx")
@@ -240,14 +240,6 @@ def _native(xml: str, frame_skip: int):
         return native_jac(x, u)
 
     return step, jacobians
-
-
-def ctrl_range(mj_model) -> tuple[np.ndarray, np.ndarray]:
-    """(low (nu,), high (nu,)): the actuators' ctrlrange (+-inf where not limited)."""
-    limited = mj_model.actuator_ctrllimited.astype(bool)
-    low = np.where(limited, mj_model.actuator_ctrlrange[:, 0], -np.inf)
-    high = np.where(limited, mj_model.actuator_ctrlrange[:, 1], np.inf)
-    return low, high
 
 
 def make_step(frame_skip: int, mj_model):

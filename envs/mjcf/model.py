@@ -67,6 +67,14 @@ def load_mujoco(
     return mj_model
 
 
+def ctrl_range(mj_model) -> tuple[np.ndarray, np.ndarray]:
+    """(low (nu,), high (nu,)): the actuators' ctrlrange (+-inf where not limited)."""
+    limited = mj_model.actuator_ctrllimited.astype(bool)
+    low = np.where(limited, mj_model.actuator_ctrlrange[:, 0], -np.inf)
+    high = np.where(limited, mj_model.actuator_ctrlrange[:, 1], np.inf)
+    return low, high
+
+
 def _name(mj_model, kind, i: int) -> str:
     name = mujoco.mj_id2name(mj_model, kind, i)
     return repr(name) if name else f"#{i} (unnamed)"

@@ -49,6 +49,11 @@ def load_env(env_id: str):
         return registry.load(env_id, config=cfg)
 
 
+def episode_length(env_id: str) -> int:
+    """Control steps of one of Playground's episodes of ``env_id`` (its default config's)."""
+    return int(load_env(env_id)._config.episode_length)
+
+
 @functools.cache
 def ppo_config(env_id: str):
     """Playground's own tuned brax PPO settings for ``env_id`` (an ml_collections ConfigDict:

@@ -24,8 +24,8 @@ import numpy as np
 
 from pgsd_jax import stats
 from pgsd_jax.core.problem import Problem, policy_of
+from pgsd_jax.envs.mjcf.model import ctrl_range
 from pgsd_jax.envs.playground import load
-from pgsd_jax.envs.playground.task import ctrl_range
 
 SEED0 = 1_000_000
 FILE = "playground_scores.json"
@@ -37,7 +37,7 @@ def returns(problem: Problem, env_id: str, thetas, keys, length: int):
     ``env.reset(keys[j])``, ``length`` steps each (module docstring)."""
     env = load.load_env(env_id)
     task, apply = problem.task, policy_of(problem).apply
-    low, high = ctrl_range(env)
+    low, high = ctrl_range(env.mj_model)
 
     def one(theta, key):
         def body(carry, t):
@@ -89,7 +89,7 @@ def score(problem: Problem, env_id: str, thetas: dict, episodes: int, hists=None
     out of the mean). With ``hists`` {method: (seeds, U, k, m)} and ``every`` > 0, also the
     learning curve by Playground's return: "eval_steps" (the learner's steps) and
     "eval_returns" (seeds, points), ``episodes`` episodes per seed at each point."""
-    length = int(load.load_env(env_id)._config.episode_length)
+    length = load.episode_length(env_id)
     out = {}
     for name, theta in thetas.items():
         per_seed = seed_returns(problem, env_id, theta, episodes, length)

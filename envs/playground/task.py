@@ -63,6 +63,7 @@ from pgsd_jax._checks import check_positive, float_dtype
 from pgsd_jax.core import costs
 from pgsd_jax.core.problem import Episode, Problem, Task, make_problem
 from pgsd_jax.envs import _mjx
+from pgsd_jax.envs.mjcf.model import ctrl_range
 from pgsd_jax.envs.playground import load
 
 
@@ -175,7 +176,7 @@ class Config:
     @property
     def length(self) -> int:
         """Control steps per learner episode (``episode_length`` or Playground's)."""
-        return self.episode_length or int(load.load_env(self.id)._config.episode_length)
+        return self.episode_length or load.episode_length(self.id)
 
     @property
     def eval_steps(self) -> int:
@@ -187,16 +188,6 @@ class Params(NamedTuple):
     """state0: a Playground State from env.reset (its data the template of every step's)."""
 
     state0: object
-
-
-def ctrl_range(env) -> tuple[np.ndarray, np.ndarray]:
-    """(low (m,), high (m,)) of the env's actuators (+-inf where not limited)."""
-    mj = env.mj_model
-    limited = mj.actuator_ctrllimited.astype(bool)
-    return (
-        np.where(limited, mj.actuator_ctrlrange[:, 0], -np.inf),
-        np.where(limited, mj.actuator_ctrlrange[:, 1], np.inf),
-    )
 
 
 def to_state(params: Params, x):
@@ -246,7 +237,7 @@ def solver_safe_step(env, step):
     or JAX guards this; written here.)
     """
     model, free = env.mjx_model, free_model(env.mjx_model)
-    low, high = ctrl_range(env)
+    low, high = ctrl_range(env.mj_model)
     n_sub = env.n_substeps
 
     def physics(model, params, x, u):
@@ -275,7 +266,7 @@ def solver_safe_step(env, step):
 def make_task(env_id: str, length: int, dead_cost: float) -> Task:
     """The Task of Playground's ``env_id`` (module docstring), episodes of ``length`` steps."""
     env, spec = load.load_env(env_id), SPECS[env_id]
-    low, high = ctrl_range(env)
+    low, high = ctrl_range(env.mj_model)
     n, m = len(spec.state), env.action_size
 
     def init(params, key):
@@ -311,12 +302,6 @@ def x_dtype(params: Params):
 def jitted_reset(env_id: str):
     """``jax.jit(env.reset)`` of Playground's ``env_id``, one per id (compiled once)."""
     return jax.jit(load.load_env(env_id).reset)
-
-
-@functools.cache
-def jitted_step(env_id: str):
-    """``jax.jit(env.step)`` of Playground's ``env_id``, one per id (compiled once)."""
-    return jax.jit(load.load_env(env_id).step)
 
 
 def build(cfg: Config) -> Problem:
