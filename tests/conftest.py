@@ -42,10 +42,24 @@ if "xla_cpu_use_fusion_emitters" not in _flags:
     _flags = f"{_flags} --xla_cpu_use_fusion_emitters=false"
 os.environ["XLA_FLAGS"] = _flags
 
+import sys  # noqa: E402
+
+# MJX imports its Warp implementation (mujoco_warp, and warp itself) whenever warp-lang is
+# installed, as it is here as a dependency of MuJoCo Playground: 2.4 s of every process that
+# imports MJX (measured here: `import mujoco.mjx` 4.75 -> 2.6 s without it). The suite never
+# runs it (JAX does not differentiate it; the project always asks MJX and Playground for
+# impl = "jax"), so the test processes import MJX as if warp were not installed; MJX and
+# Playground then say "Failed to import warp" and run their JAX implementation unchanged.
+# PGSD_TEST_WARP=1 keeps warp importable. HIDE_WARP: the same for the Python subprocesses that
+# tests start on code of their own (docs pages, the site's build).
+WARP = os.environ.get("PGSD_TEST_WARP", "") == "1"
+HIDE_WARP = "" if WARP else "import sys; sys.modules.setdefault('warp', None)\n"
+if not WARP:
+    sys.modules.setdefault("warp", None)
+
 import functools  # noqa: E402
 import shutil  # noqa: E402
 import subprocess  # noqa: E402
-import sys  # noqa: E402
 import tempfile  # noqa: E402
 import threading  # noqa: E402
 from pathlib import Path  # noqa: E402

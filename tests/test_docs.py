@@ -28,7 +28,7 @@ from pathlib import Path
 
 import jinja2
 import pytest
-from conftest import JOBS, background
+from conftest import HIDE_WARP, JOBS, background
 
 REPO = Path(__file__).resolve().parents[1]
 README = REPO / "README.md"
@@ -228,7 +228,10 @@ def _lane_job(slow: bool):
         env = {**os.environ, "MPLBACKEND": "Agg"}
         printed = directory / "printed.json"
         return [
-            ([sys.executable, "-c", RUNNER, str(spec), str(printed)], {"cwd": REPO, "env": env})
+            (
+                [sys.executable, "-c", HIDE_WARP + RUNNER, str(spec), str(printed)],
+                {"cwd": REPO, "env": env},
+            )
         ]
 
     return make
@@ -436,12 +439,15 @@ def test_readme_length():
     )
 
 
+MKDOCS = "from mkdocs.__main__ import cli\ncli()\n"  # `python -m mkdocs`
+
+
 @pytest.mark.slow  # builds the whole site in a fresh mkdocs process
 def test_mkdocs_build_strict(tmp_path):
     pytest.importorskip("mkdocs")
     pytest.importorskip("material")
     result = subprocess.run(
-        [sys.executable, "-m", "mkdocs", "build", "--strict", "--quiet"]
+        [sys.executable, "-c", HIDE_WARP + MKDOCS, "build", "--strict", "--quiet"]
         + ["--config-file", str(REPO / "mkdocs.yml"), "--site-dir", str(tmp_path / "site")],
         cwd=REPO,
         capture_output=True,
