@@ -12,6 +12,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from pgsd_jax.core import policy as P
 from pgsd_jax.core.rollout import rollout, trace_costs
 from pgsd_jax.envs.gym import common, pendulum, reacher, score
 from pgsd_jax.envs.gym import double_pendulum as idp
@@ -331,3 +332,48 @@ def test_steps_to_threshold_by_hand():
     assert want[1][0] < 950 and want[1][1] == 1000 and final[1] == 1000
     # seed 0 falls again (never stays), seed 1 stays from step 100, seed 2 from step 50
     assert out["env_steps_to_threshold"] == [None, 100, 50]
+
+
+def test_scores_and_curves_take_a_network_policy():
+    # A residual MLP (a pytree theta, leaves (seeds, ...)) on the pendulum, scored by
+    # Gymnasium: each seed's return is a hand loop's with the network written out in NumPy, and
+    # a seed with a non-finite leaf is left out; the learning curve's points likewise.
+    problem = pendulum.build(pendulum.Config()).replace(policy=P.residual_mlp(4, 1, (3,), "tanh"))
+    rng = np.random.default_rng(0)
+    good = np.array([[0.58], [8.14], [1.07], [1.39]], np.float32)
+
+    def theta_of(*scales):  # seeds (, updates): the LQR-like gain plus a small network
+        shape = np.shape(scales)
+        lin = np.asarray(scales, np.float32)[..., None, None] * good
+        mlp = [
+            {"w": rng.normal(0, 0.3, (*shape, 4, 3)), "b": rng.normal(0, 0.1, (*shape, 3))},
+            {"w": rng.normal(0, 0.3, (*shape, 3, 1)), "b": rng.normal(0, 0.1, (*shape, 1))},
+        ]
+        return {"linear": lin, "mlp": jax.tree.map(lambda a: a.astype(np.float32), mlp)}
+
+    def by_hand(theta, i, env_seed):  # seed i's (and its update's) network, in float64
+        th = jax.tree.map(lambda a: np.asarray(a, np.float64)[i], theta)
+        env = common.gymnasium().make("InvertedPendulum-v5")
+        env.reset(seed=env_seed)
+        total, done = 0.0, False
+        while not done:
+            d = env.unwrapped.data
+            s = np.concatenate([d.qpos, d.qvel])
+            hidden = np.tanh(s @ th["mlp"][0]["w"] + th["mlp"][0]["b"])
+            u = s @ th["linear"] + hidden @ th["mlp"][1]["w"] + th["mlp"][1]["b"]
+            _, r, term, trunc, _ = env.step(np.clip(u, -3, 3).astype(np.float32))
+            total, done = total + r, term or trunc
+        return total
+
+    final = theta_of(1.0, 0.5)
+    final["mlp"][1]["b"][1] = np.nan  # seed 1 diverged
+    out = score.score(problem, "InvertedPendulum-v5", {"net": final}, 2)["net"]
+    want = np.mean([by_hand(final, 0, score.SEED0 + j) for j in (0, 1)])
+    assert out["seed_returns"][0] == pytest.approx(want, rel=1e-4)
+    assert np.isnan(out["seed_returns"][1]) and out["return"] == pytest.approx(want, rel=1e-4)
+    hist = theta_of([0.0, 1.0], [1.0, 0.5])  # (seeds 2, updates 2): points after each update
+    curve = score.steps_to_threshold(problem, "InvertedPendulum-v5", hist, [0, 0], 25, 25, 2)
+    want = [[np.mean([by_hand(hist, (i, u), score.SEED0 + i * 2 + j) for j in (0, 1)])
+             for u in (0, 1)] for i in (0, 1)]  # fmt: skip
+    assert curve["eval_steps"] == [25, 50]
+    np.testing.assert_allclose(curve["eval_returns"], want, rtol=1e-4)

@@ -28,6 +28,7 @@ import jax
 import numpy as np
 
 from pgsd_jax import stats
+from pgsd_jax.core import policy as P
 from pgsd_jax.core.problem import Problem, policy_of
 from pgsd_jax.envs.gym import common
 
@@ -37,8 +38,8 @@ FILE = "gym_scores.json"
 
 @jax.jit
 def _actions(problem: Problem, theta, qpos, qvel, t):
-    """(N, m) controls of thetas (N, k, m), one per env, at N states qpos (N, nq), qvel (N, nv),
-    step t."""
+    """(N, m) controls of thetas (every leaf (N, ...): (N, k, m) for the linear policy), one
+    per env, at N states qpos (N, nq), qvel (N, nv), step t."""
     task, apply = problem.task, policy_of(problem).apply
 
     def one(th, qp, qv):
@@ -49,23 +50,23 @@ def _actions(problem: Problem, theta, qpos, qvel, t):
 
 
 def returns(problem: Problem, env_id: str, theta, episodes: int, seed: int, envs=None):
-    """(episodes,) Gymnasium returns and (episodes,) lengths of theta (k, m) from env seeds
-    SEED0 + seed * episodes + j. ``envs``: ``episodes`` made envs to reuse (made if None)."""
-    thetas = np.broadcast_to(np.asarray(theta), (episodes, *np.shape(theta)))
+    """(episodes,) Gymnasium returns and (episodes,) lengths of theta ((k, m), or any policy's
+    pytree) from env seeds SEED0 + seed * episodes + j. ``envs``: ``episodes`` made envs to
+    reuse (made if None)."""
+    thetas = P.as_seeds(theta, episodes)
     env_seeds = SEED0 + seed * episodes + np.arange(episodes)
     return returns_each(problem, env_id, thetas, env_seeds, envs)[:2]
 
 
 def returns_each(problem: Problem, env_id: str, thetas, env_seeds, envs=None):
     """(N,) Gymnasium returns, (N,) lengths and (N, nq) the largest |qpos| of each episode
-    (after a step) of N episodes run in lockstep, episode j with theta ``thetas[j]`` (N, k, m)
-    from ``env.reset(seed=env_seeds[j])``. ``envs``: at least N made envs to reuse (made if
-    None)."""
+    (after a step) of N episodes run in lockstep, episode j with seed j of ``thetas`` (every
+    leaf (N, ...)) from ``env.reset(seed=env_seeds[j])``. ``envs``: at least N made envs to
+    reuse (made if None)."""
     n = len(env_seeds)
     if envs is None:
         envs = [common.gymnasium().make(env_id) for _ in range(n)]
     envs = envs[:n]
-    thetas = np.asarray(thetas)
     space = envs[0].action_space
     total = np.zeros(n)
     length = np.zeros(n, np.int64)
@@ -79,7 +80,7 @@ def returns_each(problem: Problem, env_id: str, thetas, env_seeds, envs=None):
         data = [envs[j].unwrapped.data for j in idx]
         qpos = np.stack([d.qpos for d in data])
         qvel = np.stack([d.qvel for d in data])
-        u = _actions(problem, thetas[idx], qpos, qvel, np.int32(t))
+        u = _actions(problem, P.take_seeds(thetas, idx), qpos, qvel, np.int32(t))
         u = np.clip(np.asarray(u, np.float64), space.low, space.high).astype(space.dtype)
         for a, j in zip(u, idx, strict=True):
             _, reward, terminated, truncated, _ = envs[j].step(a)
@@ -109,20 +110,21 @@ def steps_to_threshold(
     problem: Problem, env_id: str, hist, final, H: int, every: int, episodes: int, envs=None
 ) -> dict:
     """{"eval_steps": [P points], "eval_returns": [seeds][P], "env_steps_to_threshold":
-    [seeds]} (module docstring) from the per-update parameters ``hist`` (seeds, U, k, m),
+    [seeds]} (module docstring) from the per-update parameters ``hist`` (every leaf (seeds, U,
+    ...): (seeds, U, k, m) for the linear policy),
     update u ending at learner step (u + 1) H, and each seed's final-policy mean return
     ``final`` (seeds,). Points every ``every`` steps (a multiple of H), the last at most U H."""
-    hist = np.asarray(hist)
-    seeds, updates = hist.shape[:2]
+    seeds, updates = np.shape(jax.tree.leaves(hist)[0])[:2]
     steps = np.arange(every, updates * H + 1, every)
     threshold = common.threshold(env_id)
     curve = np.full((seeds, len(steps)), np.nan)
     for p, step in enumerate(steps):
-        th = hist[:, step // H - 1]  # (seeds, k, m): after the update ending at `step`
-        ok = np.flatnonzero(np.all(np.isfinite(th.reshape(seeds, -1)), 1))
+        # each seed's theta after the update ending at `step`
+        th = jax.tree.map(lambda a, u=step // H - 1: np.asarray(a)[:, u], hist)
+        ok = np.flatnonzero(P.finite_seeds(th))
         if not ok.size:
             continue
-        thetas = np.repeat(th[ok], episodes, axis=0)
+        thetas = P.repeat_seeds(P.take_seeds(th, ok), episodes)
         env_seeds = (SEED0 + ok[:, None] * episodes + np.arange(episodes)).ravel()
         ret = returns_each(problem, env_id, thetas, env_seeds, envs)[0]
         curve[ok, p] = ret.reshape(len(ok), episodes).mean(1)
@@ -158,26 +160,25 @@ def score(
     """{method: {"return": mean, "ci": [lo, hi], "threshold": t, "episodes": n per seed,
     "seed_returns": [...], "mean_length": steps, "max_abs_qpos": [nq] (the largest |qpos| in any of
     its episodes: the pendulum's cart against its rail's +-1 m), "seed_max_abs_qpos": [per seed
-    [nq], None for a diverged one]}} for thetas {method: (seeds, k, m)}
+    [nq], None for a diverged one]}} for thetas {method: every leaf (seeds, ...)}
     (NaN rows, diverged seeds, left out). With ``hists`` {method: (seeds, U, k, m)} and ``every`` >
     0, each method's entry also holds :func:`steps_to_threshold`'s, ``every_episodes`` episodes per
     seed at each point. ``progress(method)`` after each method."""
     gym = common.gymnasium()
-    seeds = max((len(np.asarray(th)) for th in thetas.values()), default=0)
+    seeds = max((P.seed_count(th) for th in thetas.values()), default=0)
     n_envs = max(episodes, seeds * every_episodes if hists and every else 0)
     envs = [gym.make(env_id) for _ in range(n_envs)]
     threshold = common.threshold(env_id)
     out = {}
     try:
         for name, theta in thetas.items():
-            theta = np.asarray(theta)
             seed_mean, lengths, peaks = [], [], []
-            for i, th in enumerate(theta):
-                if not np.all(np.isfinite(th)):
+            for i, finite in enumerate(P.finite_seeds(theta)):
+                if not finite:
                     seed_mean.append(np.nan)
                     peaks.append(None)
                     continue
-                thetas_i = np.broadcast_to(th, (episodes, *th.shape))
+                thetas_i = P.repeat_seeds(P.take_seeds(theta, i), episodes)
                 env_seeds = SEED0 + i * episodes + np.arange(episodes)
                 ret, n, peak = returns_each(problem, env_id, thetas_i, env_seeds, envs)
                 seed_mean.append(float(np.mean(ret)))
@@ -225,9 +226,8 @@ def benchmark_scores(cfg, problem: Problem, thetas: dict, hists: dict | None = N
     if cfg.env.score_episodes == 0:
         return None
     env = cfg.env
-    seeds = max((len(np.asarray(th)) for th in thetas.values()), default=cfg.seeds)
-    theta0 = np.asarray(problem.theta0)
-    start = {"start": np.broadcast_to(theta0, (seeds, *theta0.shape))}
+    seeds = max((P.seed_count(th) for th in thetas.values()), default=cfg.seeds)
+    start = {"start": P.as_seeds(problem.theta0, seeds)}
     return FILE, score(
         problem, env.id, {**start, **thetas}, env.score_episodes, hists=hists,
         every=env.score_every, every_episodes=env.score_every_episodes,

@@ -256,6 +256,36 @@ def tree_size(tree: PyTree) -> int:
     return int(sum(np.size(a) for a in jax.tree.leaves(tree)))
 
 
+# --- thetas of many seeds: every leaf (seeds, ...), as the learner returns them (NumPy) ---
+
+
+def seed_count(thetas: PyTree) -> int:
+    """The seeds of per-seed thetas (every leaf (seeds, ...))."""
+    return len(jax.tree.leaves(thetas)[0])
+
+
+def finite_seeds(thetas: PyTree) -> np.ndarray:
+    """(seeds,) bool: the seeds whose every parameter is finite."""
+    n = seed_count(thetas)
+    rows = [np.isfinite(np.asarray(a).reshape(n, -1)).all(1) for a in jax.tree.leaves(thetas)]
+    return np.logical_and.reduce(rows)
+
+
+def take_seeds(thetas: PyTree, idx) -> PyTree:
+    """The seeds ``idx`` (an index array, or one index: that seed, its axis kept)."""
+    return jax.tree.map(lambda a: np.asarray(a)[np.atleast_1d(idx)], thetas)
+
+
+def repeat_seeds(thetas: PyTree, n: int) -> PyTree:
+    """Each seed ``n`` times in a row: leaves (seeds, ...) -> (seeds * n, ...)."""
+    return jax.tree.map(lambda a: np.repeat(np.asarray(a), n, axis=0), thetas)
+
+
+def as_seeds(theta: PyTree, seeds: int) -> PyTree:
+    """One theta as ``seeds`` identical seeds: leaves (...) -> (seeds, ...)."""
+    return jax.tree.map(lambda a: np.broadcast_to(np.asarray(a), (seeds, *np.shape(a))), theta)
+
+
 def pd_theta(rows_p, rows_d, gains_p, gains_d, k: int, m: int) -> np.ndarray:
     """theta (k, m) of a decoupled PD controller u_j = -Kp_j e_j - Kd_j de_j.
 
