@@ -268,7 +268,8 @@ def test_scores_are_gymnasiums_returns_with_a_ci(reacher_problem):
 
 
 @pytest.mark.slow
-def test_pgsd_run_writes_gym_scores_beside_results(tmp_path):
+@pytest.mark.parametrize("kind", ["linear", "residual_mlp"])  # an array theta, a pytree
+def test_pgsd_run_writes_gym_scores_beside_results(tmp_path, kind):
     cfg = from_dict(
         {
             "task": "gym_reacher",
@@ -277,6 +278,7 @@ def test_pgsd_run_writes_gym_scores_beside_results(tmp_path):
             "methods": ["pgsd"],
             "env": {"score_episodes": 2},
             "method": {"pgsd": {"alpha": 0.03}},
+            "policy": {"kind": kind, "hidden": [4]},
         }
     )
     arrays = run_experiment(cfg, tmp_path)
@@ -286,7 +288,7 @@ def test_pgsd_run_writes_gym_scores_beside_results(tmp_path):
     # "start" is theta0 scored on the same episodes (score() itself is checked against
     # hand-looped Gymnasium episodes in test_steps_to_threshold_by_hand)
     problem = build_problem(cfg)
-    start = score.score(problem, cfg.env.id, {"s": np.stack([problem.theta0] * 2)}, 2)["s"]
+    start = score.score(problem, cfg.env.id, {"s": P.as_seeds(problem.theta0, 2)}, 2)["s"]
     assert scores["start"]["seed_returns"] == start["seed_returns"]
     assert scores["start"]["seed_returns"] != scores["pgsd"]["seed_returns"]  # theta moved
     assert (tmp_path / "results.npz").is_file()

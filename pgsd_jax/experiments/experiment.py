@@ -9,6 +9,7 @@ sequence (common random numbers across methods). Non-learning controllers (``lqr
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import time
 from pathlib import Path
@@ -23,7 +24,7 @@ from pgsd_jax.core import policy as policy_lib
 from pgsd_jax.core.problem import Problem, make_problem
 from pgsd_jax.experiments import provenance
 from pgsd_jax.experiments.config import ExperimentConfig, MethodConfig, is_controller
-from pgsd_jax.experiments.results import theta_arrays
+from pgsd_jax.experiments.results import theta_arrays, theta_from_arrays
 from pgsd_jax.learning import controllers, shard
 from pgsd_jax.learning.evaluation import (
     evaluate_controller_steps,
@@ -387,8 +388,12 @@ def run_experiment(cfg: ExperimentConfig, out: str | Path, mesh=None, progress_f
     scorer = getattr(envs.load(cfg.task), "benchmark_scores", None)
     if scorer is not None:  # the benchmark's own evaluator (Gymnasium's env and reward)
 
-        def logged(key):  # {method: its array}: the final theta, the per-update theta_hist
-            return {m: arrays[f"{m}_{key}"] for m in cfg.methods if f"{m}_{key}" in arrays}
+        def logged(key):  # {method: its theta}: the final theta, the per-update theta_hist
+            out = {}
+            for m in cfg.methods:  # a controller (lqr) logs none
+                with contextlib.suppress(KeyError):  # an array, or a pytree's dotted leaves
+                    out[m] = theta_from_arrays(arrays, f"{m}_{key}")
+            return out
 
         start = time.perf_counter()
         scored = scorer(cfg, problem, logged("theta"), logged("theta_hist"))
