@@ -3,6 +3,7 @@ the learner's step against Playground's own, its Jacobians against float64 centr
 differences of MuJoCo C, and the score against a hand loop over Playground's env."""
 
 import functools
+import types
 
 import jax
 import jax.numpy as jnp
@@ -186,3 +187,44 @@ def test_score_equals_a_hand_loop_over_playground():
     assert total > 0.9 * length  # the gain balances: the check is not of a fallen pole
     np.testing.assert_allclose(got[1], total, rtol=1e-5)
     assert abs(got[0] - got[1]) > 1e-3  # the two keys are two episodes
+
+
+def test_scores_take_a_network_policys_pytree(monkeypatch):
+    """The per-seed glue around score.returns with a pytree theta (leaves (seeds, ...)), the
+    episodes' returns replaced by a known function of each episode's theta and key: a seed's
+    return is the mean over its episodes, a seed with a non-finite leaf is NaN and left out,
+    theta_mean is each leaf's mean over the finite seeds; the learning curve's points read the
+    history's updates."""
+
+    def fake_returns(problem, env_id, thetas, keys, length):
+        leaves = jax.tree.leaves(thetas)
+        assert all(len(a) == len(keys) for a in leaves)  # one theta per episode
+        per_episode = sum(np.asarray(a).reshape(len(keys), -1).sum(1) for a in leaves)
+        return per_episode + np.asarray(keys)[:, 1] % 7  # the key: episodes differ
+
+    monkeypatch.setattr(pg_score, "returns", fake_returns)
+    monkeypatch.setattr(pg_score.load, "episode_length", lambda env_id: 10)
+    rng = np.random.default_rng(0)
+    theta = {"linear": rng.normal(size=(3, 4, 1)), "mlp": [{"w": rng.normal(size=(3, 4, 2))}]}
+    theta["mlp"][0]["w"][1, 0, 0] = np.nan  # seed 1 diverged
+    problem = types.SimpleNamespace(H=5)
+    out = pg_score.score(problem, "Any", {"net": theta}, episodes=2)["net"]
+
+    def by_hand(i):
+        total = theta["linear"][i].sum() + theta["mlp"][0]["w"][i].sum()
+        keys = np.asarray(pg_score.episode_keys(i, 2))
+        return np.mean(total + keys[:, 1] % 7)
+
+    assert out["seed_returns"][1] is None
+    np.testing.assert_allclose([out["seed_returns"][i] for i in (0, 2)], [by_hand(0), by_hand(2)])
+    np.testing.assert_allclose(out["return"], (by_hand(0) + by_hand(2)) / 2)
+    np.testing.assert_allclose(out["theta_mean"]["linear"], theta["linear"][[0, 2]].mean(0))
+    np.testing.assert_allclose(
+        out["theta_mean"]["mlp"][0]["w"], theta["mlp"][0]["w"][[0, 2]].mean(0)
+    )
+    hist = jax.tree.map(lambda a: np.stack([a, 2 * a], 1), theta)  # (seeds, 2 updates, ...)
+    curve = pg_score.score(problem, "Any", {"net": theta}, 2, {"net": hist}, every=5)["net"]
+    assert curve["eval_steps"] == [5, 10]
+    np.testing.assert_allclose(
+        np.asarray(curve["eval_returns"], float)[[0, 2], 0], [by_hand(0), by_hand(2)]
+    )

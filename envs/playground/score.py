@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pgsd_jax import stats
+from pgsd_jax.core import policy as P
 from pgsd_jax.core.problem import Problem, policy_of
 from pgsd_jax.envs.mjcf.model import ctrl_range
 from pgsd_jax.envs.playground import load
@@ -62,30 +63,31 @@ def episode_keys(seed: int, episodes: int) -> jax.Array:
 
 def seed_returns(problem: Problem, env_id: str, theta, episodes: int, length: int):
     """(seeds,) each seed's mean Playground return over ``episodes`` episodes, NaN for a seed
-    whose theta (seeds, k, m) is not finite."""
-    theta = np.asarray(theta)
-    seeds = len(theta)
-    ok = np.flatnonzero(np.all(np.isfinite(theta.reshape(seeds, -1)), 1))
-    out = np.full(seeds, np.nan)
+    whose theta (every leaf (seeds, ...): (seeds, k, m) for the linear policy) is not finite."""
+    finite = P.finite_seeds(theta)
+    ok = np.flatnonzero(finite)
+    out = np.full(len(finite), np.nan)
     if ok.size:
         keys = jnp.concatenate([episode_keys(int(i), episodes) for i in ok])
-        th = jnp.asarray(np.repeat(theta[ok], episodes, axis=0))
+        th = P.repeat_seeds(P.take_seeds(theta, ok), episodes)
         ret = np.asarray(returns(problem, env_id, th, keys, length))
         out[ok] = ret.reshape(len(ok), episodes).mean(1)
     return out
 
 
-def _mean_theta(theta) -> list | None:
-    """The mean (k, m) gain over the seeds whose theta is finite, as lists (None if none)."""
-    theta = np.asarray(theta, float)
-    ok = np.all(np.isfinite(theta.reshape(len(theta), -1)), 1)
-    return np.mean(theta[ok], 0).tolist() if ok.any() else None
+def _mean_theta(theta):
+    """The mean theta over the seeds whose theta is finite, as lists (for the linear policy the
+    (k, m) gain; a pytree's leaves likewise; None if no seed is finite)."""
+    ok = P.finite_seeds(theta)
+    if not ok.any():
+        return None
+    return jax.tree.map(lambda a: np.mean(np.asarray(a, float)[ok], 0).tolist(), theta)
 
 
 def score(problem: Problem, env_id: str, thetas: dict, episodes: int, hists=None, every=0):
     """{method: {"return": mean, "ci": [lo, hi], "episodes": n per seed, "seed_returns": [...],
     "episode_length": steps, "theta_mean": the linear gain's (k, m) mean over the seeds}}
-    for thetas {method: (seeds, k, m)} (diverged seeds, NaN, left
+    for thetas {method: every leaf (seeds, ...)} (diverged seeds, NaN, left
     out of the mean). With ``hists`` {method: (seeds, U, k, m)} and ``every`` > 0, also the
     learning curve by Playground's return: "eval_steps" (the learner's steps) and
     "eval_returns" (seeds, points), ``episodes`` episodes per seed at each point."""
@@ -103,10 +105,17 @@ def score(problem: Problem, env_id: str, thetas: dict, episodes: int, hists=None
             "theta_mean": _mean_theta(theta),
         }
         if hists and every and name in hists:
-            hist = np.asarray(hists[name])
-            steps = np.arange(every, hist.shape[1] * problem.H + 1, every)
+            hist = hists[name]  # every leaf (seeds, U, ...)
+            updates = np.shape(jax.tree.leaves(hist)[0])[1]
+            steps = np.arange(every, updates * problem.H + 1, every)
             curve = [
-                seed_returns(problem, env_id, hist[:, s // problem.H - 1], episodes, length)
+                seed_returns(
+                    problem,
+                    env_id,
+                    jax.tree.map(lambda a, u=s // problem.H - 1: np.asarray(a)[:, u], hist),
+                    episodes,
+                    length,
+                )
                 for s in steps
             ]
             out[name]["eval_steps"] = steps.tolist()
@@ -122,9 +131,8 @@ def benchmark_scores(cfg, problem: Problem, thetas: dict, hists: dict | None = N
     env = cfg.env
     if env.score_episodes == 0:
         return None
-    seeds = max((len(np.asarray(th)) for th in thetas.values()), default=cfg.seeds)
-    theta0 = np.asarray(problem.theta0)
-    start = {"start": np.broadcast_to(theta0, (seeds, *theta0.shape))}
+    seeds = max((P.seed_count(th) for th in thetas.values()), default=cfg.seeds)
+    start = {"start": P.as_seeds(problem.theta0, seeds)}
     return FILE, {
         "id": env.id,
         "methods": score(
