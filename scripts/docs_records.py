@@ -462,6 +462,36 @@ JOBS = {
             ("point_mass", "PointMass"),
         )
     },
+    # Reacher-v5 with the residual MLP policy (gym.md): the linear class's best found is just
+    # above the threshold (reacher_class), so the same features with a network on top; both
+    # methods tuned by the protocol for it (exact with the linear one's grid flags), not written
+    "tune_gym_reacher_v5_residual_pgsd": tune_job(
+        "configs/gym_reacher_v5.toml",
+        "pgsd",
+        "tune_gym_reacher_v5_residual_pgsd",
+        RESIDUAL,
+        write=False,
+    ),
+    "tune_gym_reacher_v5_residual_exact": tune_job(
+        "configs/gym_reacher_v5.toml",
+        "exact",
+        "tune_gym_reacher_v5_residual_exact",
+        (*RESIDUAL, "--factors=-5,-4,-3,-2,-1", "--set", "method.exact.alpha=0.0481941"),
+        write=False,
+    ),
+    "gym_reacher_v5_residual": {
+        "command": PGSD
+        + ["run", "configs/gym_reacher_v5.toml", *RESIDUAL]
+        + ["--out", f"{OUT}/gym_reacher_v5_residual"],
+        "extra": tuned(
+            ("pgsd", "tune_gym_reacher_v5_residual_pgsd"),
+            ("exact", "tune_gym_reacher_v5_residual_exact"),
+        ),
+        "figures": {"gym_reacher_v5_residual/curves.png": "gym_reacher_v5_residual_curves.png"},
+        "records": {"gym_reacher_v5_residual": gym_record("gym_reacher_v5_residual")},
+        "needs": ["tune_gym_reacher_v5_residual_pgsd", "tune_gym_reacher_v5_residual_exact"],
+        "slow": True,
+    },
     # Reacher's first setting (H = 5 and the step sizes tuned for it, configs/gym_reacher_v5.toml
     # before H = 50): what the window's length limited (gym.md)
     "gym_reacher_v5_before": {
@@ -615,6 +645,13 @@ JOBS = {
         "records": {"mjcf_ant_servo": run_record("mjcf_ant_servo")},
         "needs": ["tune_mjcf_ant_servo_pgsd"],
         "slow": True,
+    },
+    # Robot descriptions tried as a new user (mjcf.md): each six-line config at the step sizes
+    # its own tunes wrote (their costs in the config's comments), 10 seeds
+    **tune_jobs("mjcf_servo_arm", "mjcf_manipulator", "mjcf_finger", "mjcf_shadow_hand"),
+    **{
+        model: mjcf_run_job(model, model, seeds=10)
+        for model in ("mjcf_servo_arm", "mjcf_manipulator", "mjcf_finger", "mjcf_shadow_hand")
     },
     "car": {
         "command": PGSD + ["run", "configs/car.toml", "--out", f"{OUT}/car"],
