@@ -649,6 +649,7 @@ JOBS = {
     # Robot descriptions tried as a new user (mjcf.md): each six-line config at the step sizes
     # its own tunes wrote (their costs in the config's comments), 10 seeds
     **tune_jobs("mjcf_servo_arm", "mjcf_manipulator", "mjcf_finger", "mjcf_shadow_hand"),
+    **step_sizes_jobs("mjcf_servo_arm"),
     **{
         model: mjcf_run_job(model, model, seeds=10)
         for model in ("mjcf_servo_arm", "mjcf_manipulator", "mjcf_finger", "mjcf_shadow_hand")
