@@ -5,7 +5,7 @@ For each method and seed i, ``episodes`` episodes from ``env.reset(k_j)``, keys 
 ``split(PRNGKey(SEED0 + i), episodes)`` (keys the learner never draws: it splits its own from
 the run's seed), with the task's policy on the state Playground holds:
 
-    a_t = clip(theta^T phi(s_t), ctrlrange),  s_t = observe(qpos_t, qvel_t)
+    a_t = clip(theta^T phi(s_t), ctrlrange),  s_t = observe(qpos_t, qvel_t, *carried_t)
     return = sum_t reward_t  over the 1000 steps, a step's reward counted while no earlier
              step was done (Playground's done: a NaN state), as brax's EpisodeWrapper sums it
 
@@ -26,6 +26,7 @@ from pgsd_jax import stats
 from pgsd_jax.core.problem import Problem, policy_of
 from pgsd_jax.envs.mjcf.model import ctrl_range
 from pgsd_jax.envs.playground import load
+from pgsd_jax.envs.playground import task as pg_task
 
 SEED0 = 1_000_000
 FILE = "playground_scores.json"
@@ -38,11 +39,12 @@ def returns(problem: Problem, env_id: str, thetas, keys, length: int):
     env = load.load_env(env_id)
     task, apply = problem.task, policy_of(problem).apply
     low, high = ctrl_range(env.mj_model)
+    fields = pg_task.SPECS[env_id].carry
 
     def one(theta, key):
         def body(carry, t):
             state, total, dead = carry
-            s = task.observe(problem.params, (state.data.qpos, state.data.qvel), t)
+            s = task.observe(problem.params, pg_task.of_state(state, fields), t)
             u = jnp.clip(apply(theta, task.features(problem.params, s, t)), low, high)
             state = env.step(state, u.astype(state.data.qpos.dtype))
             total = total + jnp.where(dead, 0.0, state.reward)

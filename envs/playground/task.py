@@ -70,12 +70,22 @@ from pgsd_jax.envs.playground import load
 class Spec(NamedTuple):
     """What the learner needs of one Playground id (module docstring).
 
-    state: names of s's entries (n,); observe(qpos, qvel) -> s (n,), zero at the goal;
-    Q: default diagonal state weights (n,); R: default control weight; S: (n, m) signs; H:
-    default horizon; why: one line on where S comes from; fallen(s) -> () bool or None: where
-    the *learner's* episode ends early (a state no policy of the class recovers from, after
-    which its windows teach nothing); Playground's scoring episodes always run their full
-    length."""
+    state: names of s's entries (n,); observe(qpos, qvel, *carried) -> s (n,), zero at the
+    goal unless a residual says where the goal is; Q: default diagonal weights of the cost's
+    terms (n, or the residual's r); R: default control weight; S: (n, m) signs; H: default
+    horizon; why: one line on where S comes from; fallen(s) -> () bool or None: where the
+    *learner's* episode ends early (a state no policy of the class recovers from, after which
+    its windows teach nothing); Playground's scoring episodes always run their full length.
+
+    The optional rest, for a task whose goal varies per episode or whose good controller is
+    not linear in s (ReacherEasy):
+
+    carry: names of MJX Data fields, beyond qpos, qvel and qacc_warmstart, that the physics
+      state x holds and ``observe`` receives after qvel (what reset draws and the step
+      keeps: ReacherEasy's target, ``mocap_pos``); constants(env) -> pytree: numbers read
+      once off Playground's env (link lengths), passed to ``residual`` and ``features`` as c;
+    residual(c, s) -> r: the cost's terms, 1/2 r^T diag(Q) r (None: r = s); terms: their
+      names; features(c, s) -> phi (k,): the policy's features (None: phi = s)."""
 
     state: tuple[str, ...]
     observe: Callable
@@ -85,6 +95,16 @@ class Spec(NamedTuple):
     H: int
     why: str
     fallen: Callable | None = None
+    carry: tuple[str, ...] = ()
+    constants: Callable | None = None
+    residual: Callable | None = None
+    terms: tuple[str, ...] = ()
+    features: Callable | None = None
+
+    @property
+    def cost_terms(self) -> tuple[str, ...]:
+        """Names of the entries Q weighs: ``terms`` with a residual, else ``state``."""
+        return self.terms if self.residual is not None else self.state
 
 
 def _qpos_qvel(qpos, qvel):
@@ -92,6 +112,52 @@ def _qpos_qvel(qpos, qvel):
 
 
 FALL_ANGLE = 0.5  # rad: the cart-pole's learner episode ends here (module docstring)
+
+REACHER_V = 0.1  # s/rad: ReacherEasy's velocity features are REACHER_V dq (module docstring)
+
+
+def _reacher_observe(qpos, qvel, mocap_pos):
+    """ReacherEasy's s = (shoulder, wrist, their rates, the target's x, y): the target is
+    Playground's one mocap body, placed by reset."""
+    return jnp.concatenate([qpos, qvel, mocap_pos[0, :2]])
+
+
+def _reacher_constants(env):
+    """The planar arm off Playground's model: link lengths l1, l2 (the hand's and the
+    finger's body offsets along their parent's x) and the shoulder's xy; REACHER_V."""
+    m = env.mj_model
+    links = [m.body_pos[m.body(name).id, 0] for name in ("hand", "finger")]
+    return {"links": np.array(links), "base": m.body_pos[m.body("arm").id, :2], "v": REACHER_V}
+
+
+def reacher_fingertip(c, q):
+    """(2,) the fingertip's xy at joint angles q (2,): base + l1 (cos q1, sin q1) + l2
+    (cos(q1 + q2), sin(q1 + q2))."""
+    l1, l2 = c["links"][0], c["links"][1]
+    a, b = q[0], q[0] + q[1]
+    return c["base"] + jnp.stack(
+        [l1 * jnp.cos(a) + l2 * jnp.cos(b), l1 * jnp.sin(a) + l2 * jnp.sin(b)]
+    )
+
+
+def _reacher_residual(c, s):
+    """r = (fingertip - target (2,), dq (2,))."""
+    return jnp.concatenate([reacher_fingertip(c, s[:2]) - s[4:6], s[2:4]])
+
+
+def _reacher_features(c, s):
+    """phi = (J(q)^T (target - fingertip) / (l1 + l2)^2 (2,), v dq (2,)), J = d tip / d q."""
+    q, e = s[:2], s[4:6] - reacher_fingertip(c, s[:2])
+    l1, l2 = c["links"][0], c["links"][1]
+    a, b = q[0], q[0] + q[1]
+    J = jnp.stack(
+        [
+            jnp.stack([-l1 * jnp.sin(a) - l2 * jnp.sin(b), -l2 * jnp.sin(b)]),
+            jnp.stack([l1 * jnp.cos(a) + l2 * jnp.cos(b), l2 * jnp.cos(b)]),
+        ]
+    )
+    return jnp.concatenate([J.T @ e / (l1 + l2) ** 2, c["v"] * s[2:4]])
+
 
 SPECS: dict[str, Spec] = {
     "CartpoleBalance": Spec(
@@ -105,6 +171,15 @@ SPECS: dict[str, Spec] = {
         ((1.0, 0.0), (0.0, 1.0), (1.0, 0.0), (0.0, 1.0)), 25,
         "each tendon motor pushes its own coordinate forward (coefficient 1, gear +0.1)",
     ),
+    "ReacherEasy": Spec(
+        ("shoulder", "wrist", "dshoulder", "dwrist", "target_x", "target_y"), _reacher_observe,
+        (1.0, 1.0, 0.0, 0.0), 0.0,
+        ((1.0, 0.0), (0.0, 1.0), (1.0, 0.0), (0.0, 1.0), (0.0, 0.0), (0.0, 0.0)), 25,
+        "each motor (gear +0.05) turns its own joint forward; no control moves the target",
+        carry=("mocap_pos",), constants=_reacher_constants, residual=_reacher_residual,
+        terms=("tip_x - target_x", "tip_y - target_y", "dshoulder", "dwrist"),
+        features=_reacher_features,
+    ),
 }  # fmt: skip
 
 
@@ -114,13 +189,15 @@ def add_spec(env_id: str, spec: Spec, *, replace: bool = False) -> None:
     ``replace``) or the spec is malformed."""
     if env_id in SPECS and not replace:
         raise ValueError(f"add_spec: {env_id!r} has a spec; pass replace=True to replace it")
-    n = len(spec.state)
+    n, n_r = len(spec.state), len(spec.cost_terms)
     S = np.asarray(spec.S, float)
-    if len(spec.Q) != n or S.ndim != 2 or S.shape[0] != n:
+    if len(spec.Q) != n_r or S.ndim != 2 or S.shape[0] != n:
         raise ValueError(
-            f"add_spec: expected Q ({n},) and S ({n}, m) for the state {spec.state}, got Q"
-            f" {len(spec.Q)} entries and S {S.shape}"
+            f"add_spec: expected Q ({n_r},) for the cost's terms {spec.cost_terms} and S ({n},"
+            f" m) for the state {spec.state}, got Q {len(spec.Q)} entries and S {S.shape}"
         )
+    if (spec.residual is None) != (not spec.terms):
+        raise ValueError("add_spec: expected a residual with its terms' names, or neither")
     SPECS[env_id] = spec
     make_task.cache_clear()  # a task built from the old spec is stale
 
@@ -154,7 +231,7 @@ class Config:
     def __post_init__(self):
         load.check_id(self.id, SPECS)
         spec = SPECS[self.id]
-        n = len(spec.state)
+        n = len(spec.cost_terms)
         object.__setattr__(self, "H", self.H or spec.H)
         object.__setattr__(self, "Q", tuple(self.Q) or spec.Q)
         object.__setattr__(self, "R", spec.R if self.R is None else self.R)
@@ -163,7 +240,7 @@ class Config:
             raise ValueError(f"env.R: expected a weight >= 0, got {self.R!r}")
         if len(self.Q) != n or not all(q >= 0 for q in self.Q):
             raise ValueError(
-                f"env.Q: expected {n} weights >= 0 ({', '.join(spec.state)}), got {self.Q}"
+                f"env.Q: expected {n} weights >= 0 ({', '.join(spec.cost_terms)}), got {self.Q}"
             )
         for name in ("noise_std", "dead_cost"):
             if not getattr(self, name) >= 0:
@@ -189,22 +266,32 @@ class Config:
 
 
 class Params(NamedTuple):
-    """state0: a Playground State from env.reset (its data the template of every step's)."""
+    """state0: a Playground State from env.reset (its data the template of every step's);
+    constants: the spec's ``constants(env)`` (None without)."""
 
     state0: object
+    constants: object = None
 
 
-def to_state(params: Params, x):
-    """Playground's State at the physics state x = (qpos, qvel, qacc_warmstart)."""
-    qpos, qvel, warm = x
-    data = params.state0.data.replace(qpos=qpos, qvel=qvel, qacc_warmstart=warm)
+def to_state(params: Params, x, carry: tuple[str, ...] = ()):
+    """Playground's State at the physics state x = (qpos, qvel, qacc_warmstart, *carried),
+    the carried Data fields named by ``carry``."""
+    qpos, qvel, warm, *rest = x
+    data = params.state0.data.replace(
+        qpos=qpos, qvel=qvel, qacc_warmstart=warm, **dict(zip(carry, rest, strict=True))
+    )
     return params.state0.replace(data=data)
 
 
-def of_state(state):
-    """x = (qpos, qvel, qacc_warmstart) of a Playground State."""
-    d = state.data
-    return d.qpos, d.qvel, d.qacc_warmstart
+def of_state(state, carry: tuple[str, ...] = ()):
+    """x = (qpos, qvel, qacc_warmstart, *the Data fields named by carry) of a Playground
+    State."""
+    return of_data(state.data, carry)
+
+
+def of_data(d, carry: tuple[str, ...] = ()):
+    """x of MJX Data (:func:`of_state`)."""
+    return (d.qpos, d.qvel, d.qacc_warmstart, *(getattr(d, name) for name in carry))
 
 
 def mjx_substeps(model, data, u, n_substeps: int):
@@ -223,7 +310,7 @@ def free_model(model):
     return model.replace(opt=model.opt.replace(disableflags=flags))
 
 
-def solver_safe_step(env, step):
+def solver_safe_step(env, step, carry: tuple[str, ...] = ()):
     """``step(params, x, u) -> x'`` (Playground's) with forward-mode tangents that MJX's
     constraint solver does not spoil: where no constraint acts in the step (MuJoCo's
     ``qfrc_constraint`` is 0), the tangent of the same step with the solver off, which then
@@ -245,9 +332,9 @@ def solver_safe_step(env, step):
     n_sub = env.n_substeps
 
     def physics(model, params, x, u):
-        data = to_state(params, x).data
+        data = to_state(params, x, carry).data
         d = mjx_substeps(model, data, jnp.clip(u, low, high).astype(data.qpos.dtype), n_sub)
-        return (d.qpos, d.qvel, d.qacc_warmstart), d.qfrc_constraint
+        return of_data(d, carry), d.qfrc_constraint
 
     safe = jax.custom_jvp(step)
 
@@ -271,35 +358,78 @@ def make_task(env_id: str, length: int, dead_cost: float) -> Task:
     """The Task of Playground's ``env_id`` (module docstring), episodes of ``length`` steps."""
     env, spec = load.load_env(env_id), SPECS[env_id]
     low, high = ctrl_range(env.mj_model)
-    n, m = len(spec.state), env.action_size
+    n, m, carry = len(spec.state), env.action_size, spec.carry
 
     def init(params, key):
-        return of_state(env.reset(key))
+        return of_state(env.reset(key), carry)
 
     def playground_step(params, x, u):
-        return of_state(env.step(to_state(params, x), jnp.clip(u, low, high)))
+        return of_state(env.step(to_state(params, x, carry), jnp.clip(u, low, high)), carry)
 
-    step = solver_safe_step(env, playground_step)
+    step = solver_safe_step(env, playground_step, carry)
 
     def observe(params, x, t):
-        return spec.observe(x[0], x[1])
+        return spec.observe(x[0], x[1], *x[3:])
 
     def reference(params, t):
         return jnp.zeros(n, x_dtype(params))
 
-    def features(params, s, t):
-        return s
+    if spec.features is None:
+        k = n
+
+        def features(params, s, t):
+            return s
+    else:
+        c = spec_constants(env_id)
+        k = jax.eval_shape(spec.features, c, jax.ShapeDtypeStruct((n,), jnp.float32)).shape[0]
+
+        def features(params, s, t):
+            return spec.features(params.constants, s)
 
     def terminated(params, s):
         bad = ~jnp.all(jnp.isfinite(s))
         return bad if spec.fallen is None else bad | spec.fallen(s)
 
-    task = Task(f"playground_{env_id}", n, m, n, init, step, observe, reference, features)
+    task = Task(f"playground_{env_id}", n, m, k, init, step, observe, reference, features)
     return task._replace(episode=Episode(length, terminated, dead_cost))
 
 
 def x_dtype(params: Params):
     return params.state0.data.qpos.dtype
+
+
+def spec_constants(env_id: str):
+    """The spec's ``constants(env)`` of ``env_id`` as float arrays (None without)."""
+    spec = SPECS[env_id]
+    if spec.constants is None:
+        return None
+    f = float_dtype()
+    return jax.tree.map(lambda a: jnp.asarray(a, f), spec.constants(load.load_env(env_id)))
+
+
+@functools.cache
+def residual_cost(residual) -> costs.Cost:
+    """The one-step cost 1/2 r^T diag(Q) r + 1/2 u^T diag(R) u on the spec's residual r =
+    residual(c, e) (e = s - s* = s), cost_params {"Q": (n_r,), "R": (m,), "c": constants}
+    (cached: one Cost per residual, so Problems built alike share compiled programs)."""
+
+    def state(cp, t, e):
+        return 0.5 * jnp.sum(cp["Q"] * residual(cp["c"], e) ** 2)
+
+    def control(cp, t, u, u_prev):
+        return 0.5 * jnp.sum(cp["R"] * u**2)
+
+    def check(cp, n, m):
+        Q, R = jnp.asarray(cp["Q"]), jnp.asarray(cp["R"])
+        if Q.ndim != 1 or R.shape != (m,):
+            raise ValueError(
+                f"Q, R: expected diagonals (n_r,) and ({m},), got shapes {Q.shape} and {R.shape}"
+            )
+        for name, w in (("Q", Q), ("R", R)):
+            if not bool(jnp.all(jnp.isfinite(w))) or bool(jnp.any(w < 0)):
+                raise ValueError(f"{name}: expected finite entries >= 0, got {w.tolist()}")
+
+    return costs.Cost(state, control, check)
 
 
 @functools.cache
@@ -317,12 +447,18 @@ def build(cfg: Config) -> Problem:
         jitted_reset(cfg.id)(jax.random.PRNGKey(0)),
     )
     task = make_task(cfg.id, cfg.length, float(cfg.dead_cost))
+    c = spec_constants(cfg.id)
+    cost_params = {"Q": jnp.asarray(cfg.Q, f), "R": jnp.full(task.m, cfg.R, f)}
+    if spec.residual is None:
+        cost = costs.quadratic()
+    else:
+        cost, cost_params = residual_cost(spec.residual), {**cost_params, "c": c}
     return make_problem(
         task,
-        costs.quadratic(),
+        cost,
         H=cfg.H,
-        params=Params(state0),
-        cost_params={"Q": jnp.asarray(cfg.Q, f), "R": jnp.full(task.m, cfg.R, f)},
+        params=Params(state0, c),
+        cost_params=cost_params,
         S=np.asarray(spec.S, np.float32),
         noise_std=cfg.noise_std,
         diverge_cost=1e3,
