@@ -432,8 +432,10 @@ JOBS = {
         )
     },
     # MuJoCo Playground's control suite scored by Playground's return (docs/tasks/playground.md)
-    **tune_jobs("playground_cartpole_balance", "playground_point_mass"),
-    **step_sizes_jobs("playground_cartpole_balance", "playground_point_mass"),
+    **tune_jobs("playground_cartpole_balance", "playground_point_mass", "playground_reacher_easy"),
+    **step_sizes_jobs(
+        "playground_cartpole_balance", "playground_point_mass", "playground_reacher_easy"
+    ),
     **{
         model: {
             "command": PGSD + ["run", f"configs/{model}.toml", "--out", f"{OUT}/{model}"],
@@ -442,7 +444,11 @@ JOBS = {
             "needs": [f"tune_{model}_pgsd", f"tune_{model}_exact"],
             "slow": True,
         }
-        for model in ("playground_cartpole_balance", "playground_point_mass")
+        for model in (
+            "playground_cartpole_balance",
+            "playground_point_mass",
+            "playground_reacher_easy",
+        )
     },
     # brax PPO at Playground's own settings on Playground's envs, the reference of
     # docs/tasks/playground.md: 5 of its training steps (4.9M env steps; Playground's "60M" runs
@@ -460,6 +466,7 @@ JOBS = {
         for name, env_id in (
             ("cartpole_balance", "CartpoleBalance"),
             ("point_mass", "PointMass"),
+            ("reacher_easy", "ReacherEasy"),
         )
     },
     # Reacher's first setting (H = 5 and the step sizes tuned for it, configs/gym_reacher_v5.toml
