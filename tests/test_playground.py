@@ -28,6 +28,8 @@ from pgsd_jax.envs.playground import task as pg_task
         ({"noise_std": -0.1}, "env.noise_std: expected >= 0"),
         ({"R": -1.0}, "env.R: expected a weight >= 0"),  # not read as "the spec's"
         ({"R": "0.1"}, "env.R: expected a weight >= 0"),
+        # ReacherEasy's Q weighs its residual's 4 terms, not its 6 states
+        ({"id": "ReacherEasy", "Q": (1.0,) * 6}, r"env.Q: expected 4 weights >= 0 \(tip_x"),
     ],
 )
 def test_config_refuses_bad_fields(fields, message):
@@ -61,8 +63,12 @@ def test_add_spec_checks_its_shapes():
     spec = playground.SPECS["PointMass"]
     with pytest.raises(ValueError, match="has a spec"):
         playground.add_spec("PointMass", spec)
-    with pytest.raises(ValueError, match=r"expected Q \(4,\) and S \(4, m\)"):
+    with pytest.raises(
+        ValueError, match=r"expected Q \(4,\) for the cost's terms .* and S \(4, m\)"
+    ):
         playground.add_spec("Mine", spec._replace(S=((1.0, 0.0),)))
+    with pytest.raises(ValueError, match="a residual with its terms' names, or neither"):
+        playground.add_spec("Mine", spec._replace(terms=("d",) * 4))
     assert "Mine" not in playground.SPECS
 
 
@@ -186,3 +192,77 @@ def test_score_equals_a_hand_loop_over_playground():
     assert total > 0.9 * length  # the gain balances: the check is not of a fallen pole
     np.testing.assert_allclose(got[1], total, rtol=1e-5)
     assert abs(got[0] - got[1]) > 1e-3  # the two keys are two episodes
+
+
+@pytest.mark.slow
+def test_reacher_steps_as_playground_does_and_its_surrogate_is_the_tip_distance():
+    """ReacherEasy: the task's x chain (qpos, qvel, the carried mocap_pos) from task.init
+    equals Playground's own reset and step chain (same key, same actions); the observed
+    target is the one Playground's reset draws (its key split by hand, as reacher.reset
+    does), and stays Playground's target (its observation's finger-to-target vector plus the
+    finger); the surrogate's cost and the features against MuJoCo C's kinematics and
+    Jacobian of the finger at the same qpos and mocap_pos."""
+    env_id = "ReacherEasy"
+    Qv, R = (0.3, 0.7), 0.2
+    problem = playground.build(playground.Config(id=env_id, Q=(1.0, 1.0, *Qv), R=R))
+    env, task = playground.load_env(env_id), problem.task
+    key = jax.random.PRNGKey(5)
+    actions = 1.5 * jax.random.normal(jax.random.PRNGKey(6), (12, task.m))
+    low, high = ctrl_range(env.mj_model)
+
+    @jax.jit
+    def chains(key, us):
+        def ours(x, u):
+            x = task.step(problem.params, x, u)
+            return x, x
+
+        def theirs(state, u):
+            state = env.step(state, jnp.clip(u, low, high))
+            d = state.data
+            return state, (d.qpos, d.qvel, d.mocap_pos, state.obs, d.geom_xpos)
+
+        x0 = task.init(problem.params, key)
+        return x0, jax.lax.scan(ours, x0, us)[1], jax.lax.scan(theirs, env.reset(key), us)[1]
+
+    x0, xs, (qpos, qvel, mocap, obs, geom_xpos) = jax.tree.map(np.asarray, chains(key, actions))
+    np.testing.assert_array_equal(xs[0], qpos)
+    np.testing.assert_array_equal(xs[1], qvel)
+    np.testing.assert_array_equal(xs[3], mocap)
+
+    # the target reset draws: reacher.Reacher.reset's keys, angle and radius, by hand
+    _, _, _, k_angle, k_radius = jax.random.split(key, 5)
+    angle = 2 * np.pi * float(jax.random.uniform(k_angle, ()))
+    radius = float(jax.random.uniform(k_radius, (), minval=0.05, maxval=0.2))
+    drawn = radius * np.array([np.sin(angle), np.cos(angle)])
+    finger = env.mj_model.geom("finger").id
+    target = env.mj_model.geom("target").id
+    states = [task.observe(problem.params, x0, 0)] + [
+        task.observe(problem.params, jax.tree.map(lambda a, i=i: a[i], xs), i + 1)
+        for i in range(len(actions))
+    ]
+    s = np.asarray(states)
+    np.testing.assert_allclose(s[:, 4:6], np.broadcast_to(drawn, (len(s), 2)), atol=1e-7)
+    seen = obs[:, 2:4] + geom_xpos[:, finger, :2]  # Playground's obs: target - finger
+    np.testing.assert_allclose(s[1:, 4:6], seen, atol=1e-6)
+
+    # the surrogate and the features by MuJoCo C at each state's qpos and target
+    mj = env.mj_model
+    data = mujoco.MjData(mj)
+    jacp = np.zeros((3, mj.nv))
+    for t, s_t in enumerate(s):
+        data.qpos[:], data.qvel[:] = s_t[:2], s_t[2:4]
+        data.mocap_pos[0, :2] = s_t[4:6]
+        mujoco.mj_forward(mj, data)  # kinematics and the dofs mj_jac reads
+        tip, goal = data.geom_xpos[finger], data.geom_xpos[target]
+        want = 0.5 * (np.sum((tip[:2] - goal[:2]) ** 2) + Qv @ s_t[2:4] ** 2)
+        got = problem.cost.state(problem.cost_params, t, jnp.asarray(s_t))
+        np.testing.assert_allclose(float(got), want, rtol=1e-5, atol=1e-9)
+        mujoco.mj_jac(mj, data, jacp, None, tip, mj.body("finger").id)
+        L = 0.12 + 0.12  # the XML's link offsets: hand at 0.12 on the arm, finger on the hand
+        phi = np.concatenate([jacp[:2].T @ (goal[:2] - tip[:2]) / L**2, 0.1 * s_t[2:4]])
+        got = task.features(problem.params, jnp.asarray(s_t), t)
+        np.testing.assert_allclose(np.asarray(got), phi, rtol=1e-4, atol=1e-7)
+    u = np.array([0.4, -2.0])
+    got = problem.cost.control(problem.cost_params, 0, jnp.asarray(u), jnp.zeros(2))
+    np.testing.assert_allclose(float(got), 0.5 * R * u @ u, rtol=1e-6)
+    assert np.ptp(s[:, 4:6], 0).max() == 0 and np.ptp(s[:, 0]) > 0.05  # the arm moved, not the goal
