@@ -1,9 +1,10 @@
 """A MuJoCo Playground control-suite environment as an episodic pgsd task (``task =
-"playground"``, ``env.id = "CartpoleBalance"`` or ``"PointMass"``), on Playground's own reset
-and step (MJX, ``impl = "jax"``), scored by Playground's own episode return
-(:mod:`pgsd_jax.envs.playground.score`).
+"playground"``, ``env.id = "CartpoleBalance"``, ``"PointMass"`` or ``"ReacherEasy"``), on
+Playground's own reset and step (MJX, ``impl = "jax"``), scored by Playground's own episode
+return (:mod:`pgsd_jax.envs.playground.score`).
 
-    x  = (qpos (nq,), qvel (nv,), qacc_warmstart (nv,))   MuJoCo's physics state: with the
+    x  = (qpos (nq,), qvel (nv,), qacc_warmstart (nv,), *carried)   MuJoCo's physics state
+         (and the Data fields the id's spec carries, ReacherEasy's target): with the
          solver's warm start kept, a step from x is bit for bit Playground's own step from the
          MJX data it holds (the constraint solver runs one iteration on these models)
     x' = env.step(State(data(x)), clip(u, ctrlrange))     Playground's step (its action
@@ -13,7 +14,8 @@ and step (MJX, ``impl = "jax"``), scored by Playground's own episode return
 
 Playground's rewards are products of ``tolerance`` terms in [0, 1] (a Gaussian or quadratic
 bump around the goal). The learner's cost is a quadratic surrogate on the state s (the
-:class:`Spec` of the id; reference 0, features s, u = theta^T s):
+:class:`Spec` of the id; reference 0, features s, u = theta^T s; ReacherEasy's spec weighs a
+residual of s instead and gives its own features, below):
 
     cost = 1/2 s^T diag(Q) s + 1/2 R |u|^2
 
@@ -44,8 +46,40 @@ sign of each motor on its own coordinate (tendon coefficient 1, gear +0.1: a pos
 moves the mass towards +x, resp. +y, and speeds it so): [[1, 0], [0, 1], [1, 0], [0, 1]]; H =
 25 steps (0.5 s, longer than the mass's 0.3 s velocity time constant under its joint damping).
 
-Another id: :func:`add_spec` (its state from (qpos, qvel), Q, R, S, H, why); ``pgsd
-suggest-s`` ranks S candidates on it as on any task.
+``ReacherEasy`` (a planar two-link arm, motors of gear 0.05 on the shoulder and the wrist,
+ctrl_dt 20 ms, 4 substeps of 5 ms; the target a mocap body that reset places at radius U(0.05,
+0.2) m and angle U(0, 2 pi), a fresh one per episode): Playground's reward is tolerance(|target
+- finger|, (0, 0.06)) with no margin, 1 within 6 cm (the target's 5 cm plus the finger's 1 cm)
+and 0 elsewhere: no gradient anywhere. The target varies per episode, so x carries the Data
+field it lives in (``carry = ("mocap_pos",)``: reset sets it, the step keeps it) and
+
+    s   = (q1, q2, dq1, dq2, p_x, p_y)       the joint angles, their rates, the target p
+    f(q) = b + l1 (cos q1, sin q1) + l2 (cos(q1 + q2), sin(q1 + q2))   the fingertip, l1 = l2 =
+          0.12 m and the shoulder's b read off Playground's model (``constants``)
+    cost = 1/2 r^T diag(Q) r + 1/2 R |u|^2,  r = (f(q) - p, dq),  Q = (1, 1, 0, 0), R = 0
+    phi  = (J(q)^T (p - f(q)) / (l1 + l2)^2, v dq),  J = d f / d q,  v = REACHER_V = 0.1 s/rad
+    S    = [[1, 0], [0, 1], [1, 0], [0, 1], [0, 0], [0, 0]],  H = 25 steps (0.5 s)
+
+The cost is the squared fingertip-to-target distance (Gymnasium's Reacher weighs the distance
+itself and |a|^2; the square is smooth at the target, and R = 0 because Playground's reward
+does not count the action, which is clipped to [-1, 1] anyway). Why the error is not a state
+entry with its own S row: how a motor moves the world-frame vector f - p depends on the arm's
+configuration (d f / d u is J times a positive gain), so no constant sign fits it. On the joint
+angles the sign is constant, and grad_q cost = J^T (f - p): through S, PGSD's step 2 becomes the
+Jacobian-transpose direction. S is then the paper's rule for its arm: each motor (gear +0.05
+about its joint's +z) turns its own joint forward, angle and rate; the coupling through the
+mass matrix (off-diagonal 4.6e-4 kg m^2 against 1.5e-3 and 1.9e-4 at q2 = 0) is left out, as the
+rule leaves it; no control moves the target (rows 0). The features make a good controller
+linear: u = theta^T phi with theta = (K I; -D I) is the Jacobian-transpose PD law; the scales
+keep both blocks near 0.1-1 (|J^T e| <= (l1 + l2) |e|), so one step size serves them. H = 0.5 s
+is longer than the arm's velocity time constant (inertia about 1.5e-3 kg m^2 over the joint
+damping 0.01: 0.15 s). Playground's reward measures the finger where the step's last
+kinematics put it (one 5 ms substep before the step's end); the learner's f(q) is at the
+step's end.
+
+Another id: :func:`add_spec` (its state from (qpos, qvel, *carried), Q, R, S, H, why, and
+optionally constants, a residual and features); ``pgsd suggest-s`` ranks S candidates on it
+as on any task.
 """
 
 from __future__ import annotations
@@ -208,11 +242,14 @@ class Config:
     :class:`Spec` or Playground's own value."""
 
     id: str = "CartpoleBalance"
-    """Playground's environment id (one with a :class:`Spec`: CartpoleBalance, PointMass)."""
+    """Playground's environment id (one with a :class:`Spec`: CartpoleBalance, PointMass,
+    ReacherEasy)."""
     H: int = 0
     """Horizon: control steps per update (0: the spec's; windows never cross an episode)."""
     Q: tuple[float, ...] = ()
-    """Diagonal of the surrogate's state weights, one per state entry (empty: the spec's)."""
+    """Diagonal of the surrogate's weights, one per state entry, or per term of the spec's
+    residual where it has one (ReacherEasy: tip - target x, y, dshoulder, dwrist; empty: the
+    spec's)."""
     R: float | None = None
     """Weight of 1/2 |u|^2 (>= 0; left out: the spec's)."""
     episode_length: int = 0
