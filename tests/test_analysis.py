@@ -6,6 +6,8 @@ d s_t'/d u_t = A^(t'-t-1) B, so D, E and epsilon have closed forms.
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -287,3 +289,15 @@ def test_suggest_s_warns_when_a_control_gets_no_cost_row():
     with pytest.warns(UserWarning, match=r"u\[0\]: no state the cost weighs"):
         sug = analysis.suggest_s(J)
     assert sug.S.tolist() == [[0.0, 1.0], [0.0, 1.0]]
+
+
+def test_cost_rows_reads_q_only_where_it_weighs_the_states():
+    """Q of the state's size gives its positive rows; Q of another size weighs a function of
+    s (Playground ReacherEasy's fingertip residual): every state counts."""
+
+    def problem(Q):
+        return SimpleNamespace(task=SimpleNamespace(n=6), cost_params={"Q": np.asarray(Q)})
+
+    rows = analysis.cost_rows(problem([1.0, 0.0, 0.0, 2.0, 0.0, 0.0]))
+    assert rows.tolist() == [True, False, False, True, False, False]
+    assert analysis.cost_rows(problem([1.0, 1.0, 0.0, 0.0])).tolist() == [True] * 6

@@ -77,14 +77,17 @@ def pairs(ds_du) -> tuple[np.ndarray, np.ndarray]:
 
 
 def cost_rows(problem) -> np.ndarray:
-    """(n,) bool: states the cost weighs. For costs with diagonal weights "Q" (or "W" for l1),
-    the states with a positive weight at some time; every state otherwise."""
+    """(n,) bool: states the cost weighs. For costs with diagonal weights "Q" (or "W" for l1)
+    on the states, the states with a positive weight at some time; every state otherwise (also
+    where the weights are of another size: a cost on a function of s, such as Playground
+    ReacherEasy's fingertip residual)."""
+    n = problem.task.n
     for key in ("Q", "W"):
         w = problem.cost_params.get(key) if isinstance(problem.cost_params, dict) else None
-        if w is not None:
+        if w is not None and np.shape(w)[-1:] == (n,):
             w = np.asarray(w)
             return (w.reshape(-1, w.shape[-1]) > 0).any(axis=0)
-    return np.ones(problem.task.n, bool)
+    return np.ones(n, bool)
 
 
 class Decomposition(NamedTuple):
