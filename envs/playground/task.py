@@ -445,31 +445,6 @@ def spec_constants(env_id: str):
 
 
 @functools.cache
-def residual_cost(residual) -> costs.Cost:
-    """The one-step cost 1/2 r^T diag(Q) r + 1/2 u^T diag(R) u on the spec's residual r =
-    residual(c, e) (e = s - s* = s), cost_params {"Q": (n_r,), "R": (m,), "c": constants}
-    (cached: one Cost per residual, so Problems built alike share compiled programs)."""
-
-    def state(cp, t, e):
-        return 0.5 * jnp.sum(cp["Q"] * residual(cp["c"], e) ** 2)
-
-    def control(cp, t, u, u_prev):
-        return 0.5 * jnp.sum(cp["R"] * u**2)
-
-    def check(cp, n, m):
-        Q, R = jnp.asarray(cp["Q"]), jnp.asarray(cp["R"])
-        if Q.ndim != 1 or R.shape != (m,):
-            raise ValueError(
-                f"Q, R: expected diagonals (n_r,) and ({m},), got shapes {Q.shape} and {R.shape}"
-            )
-        for name, w in (("Q", Q), ("R", R)):
-            if not bool(jnp.all(jnp.isfinite(w))) or bool(jnp.any(w < 0)):
-                raise ValueError(f"{name}: expected finite entries >= 0, got {w.tolist()}")
-
-    return costs.Cost(state, control, check)
-
-
-@functools.cache
 def jitted_reset(env_id: str):
     """``jax.jit(env.reset)`` of Playground's ``env_id``, one per id (compiled once)."""
     return jax.jit(load.load_env(env_id).reset)
@@ -489,7 +464,7 @@ def build(cfg: Config) -> Problem:
     if spec.residual is None:
         cost = costs.quadratic()
     else:
-        cost, cost_params = residual_cost(spec.residual), {**cost_params, "c": c}
+        cost, cost_params = costs.quadratic_residual(spec.residual), {**cost_params, "c": c}
     return make_problem(
         task,
         cost,

@@ -77,6 +77,26 @@ def quadratic() -> Cost:
 
 
 @functools.cache
+def quadratic_residual(residual: Callable) -> Cost:
+    """The quadratic form on a residual of the error: 1/2 r^T diag(Q_t) r + 1/2 u^T diag(R_t) u
+    with r = residual(c, e) (n_r,), for a goal that is a function of s rather than a reference
+    state (Playground ReacherEasy's fingertip-to-target vector). cost_params {"Q": (n_r,),
+    "R": (m,), "c": whatever ``residual`` reads}. Cached per residual function."""
+    base = quadratic()
+
+    def state(cp, t, e):
+        return base.state(cp, t, residual(cp["c"], e))
+
+    def check(cp, n, m):
+        e = jax.ShapeDtypeStruct((n,), jnp.float32)
+        n_r = jax.eval_shape(residual, cp["c"], e).shape[0]
+        _check_diag("Q", cp["Q"], n_r, f"the residual's {n_r} terms")
+        _check_diag("R", cp["R"], m, f"m={m} controls")
+
+    return Cost(state, base.control, check)
+
+
+@functools.cache
 def l1() -> Cost:
     """sum_i W_i |e_i|: the quadruped's pitch error. cost_params {"W": (n,)}; no control cost.
 
