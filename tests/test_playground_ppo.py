@@ -136,12 +136,19 @@ def test_tiny_run_scores_by_hand_rollout(monkeypatch, capsys, tmp_path):
     monkeypatch.setattr(
         pg, "run_playground_ppo", lambda *a, **k: runs.append(real(*a, **k)) or runs[-1]
     )
+    evaluators, evaluator = [], brax_training().acting.Evaluator
+    init = evaluator.__init__
+    monkeypatch.setattr(
+        evaluator, "__init__", lambda self, *a, **k: evaluators.append(self) or init(self, *a, **k)
+    )
     options = [f"--option={k}={v}" for k, v in {**TINY, "episode_length": TINY_EPISODE}.items()]
     argv = ["playground-ppo", "--id", ENV, "--budget", str(TINY_STEPS), "--num-evals", "2",
             "--num-eval-envs", str(EVAL_ENVS), *options, "--out", str(tmp_path)]  # fmt: skip
     assert cli.main(argv) == 0
     assert capsys.readouterr().err.count(f"{ENV} seed 0: eval") == 2  # a line per evaluation
     (run,) = runs
+    (unroll,) = (e._generate_eval_unroll for e in evaluators)
+    assert unroll._cache_size() == 1  # both evaluations ran one compiled unroll (brax_jax_compat)
     record = json.loads((tmp_path / "playground_ppo.json").read_text())
     np.testing.assert_array_equal(run.steps, [0, TINY_STEPS])
     assert record["per_seed"]["0"]["steps"] == [0, TINY_STEPS] == [0, record["env_steps"]]
