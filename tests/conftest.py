@@ -44,6 +44,14 @@ os.environ["XLA_FLAGS"] = _flags
 
 import sys  # noqa: E402
 
+# A machine may set PYTHONDONTWRITEBYTECODE=1 (this one does, and CI's is built like it): then
+# no process keeps the project's compiled bytecode, and every process the suite starts compiles
+# pgsd_jax's sources again (measured here: `import pgsd_jax.cli` 2.6 -> 2.0 s with __pycache__
+# kept; the suite starts about 35 Python processes). The test processes and theirs write and
+# read __pycache__ (ignored by git) as Python does by default.
+sys.dont_write_bytecode = False
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+
 # MJX imports its Warp implementation (mujoco_warp, and warp itself) whenever warp-lang is
 # installed, as it is here as a dependency of MuJoCo Playground: 2.4 s of every process that
 # imports MJX (measured here: `import mujoco.mjx` 4.75 -> 2.6 s without it). The suite never
