@@ -28,12 +28,14 @@ pytestmark = pytest.mark.skipif(
 
 ENV = "CartpoleBalance"
 # Tiny batches (compiling dominates): one training step is 4 * 30 * 2 = 240 env steps (30:
-# Playground's unroll_length), Playground's 10 resets per evaluation, 2 evaluations: 2,400.
-TINY = dict(num_envs=4, batch_size=4, num_minibatches=2)
+# Playground's unroll_length), 2 evaluations, no resets between them (brax compiles its
+# between-epoch reset as a second program beside the first reset's: 5 s here): 240.
+TINY_BATCHES = dict(num_envs=4, batch_size=4, num_minibatches=2)
+TINY = {**TINY_BATCHES, "num_resets_per_eval": 0}
 # and 200-step episodes, training and evaluation alike (the evaluation's unroll is sequential:
 # at Playground's 1000 steps it was half the test's time)
 TINY_EPISODE = 200
-TINY_STEPS = 1 * 10 * 1 * 4 * 30 * 2
+TINY_STEPS = 1 * 1 * 1 * 4 * 30 * 2
 EVAL_ENVS = 3
 
 
@@ -48,7 +50,7 @@ def test_schedule_published_by_hand():
     assert plan.steps_run == 9 * 10 * 983_040 == 88_473_600
     assert load.ppo_config(ENV).num_timesteps == 60_000_000  # the cached config is untouched
     # 2 intervals x 10 resets x ceil(4801 / (2 * 10 * 240)) = 2 training steps of 240
-    tiny, _ = pg.train_settings(load.ppo_config(ENV), 4_801, num_evals=3, overrides=TINY)
+    tiny, _ = pg.train_settings(load.ppo_config(ENV), 4_801, num_evals=3, overrides=TINY_BATCHES)
     assert pg.schedule(tiny)[:5] == (240, 2, 10, 2, 2 * 10 * 2 * 240)
     assert pg.schedule(tiny).least == 2 * 10 * 240
 
@@ -155,6 +157,7 @@ def test_tiny_run_scores_by_hand_rollout(monkeypatch, capsys, tmp_path):
     assert record["settings"]["ppo"]["unroll_length"] == 30  # Playground's, unchanged
     assert record["settings"]["network"]["policy_hidden_layer_sizes"] == [32, 32, 32, 32]
     assert record["changed_from_published"]["num_envs"] == [2048, 4]
+    assert record["changed_from_published"]["num_resets_per_eval"] == [10, 0]
     assert record["published"]["env_steps"] == 88_473_600
     assert run.train_s[0] == 0.0 and run.train_s[1] > 0.0
     returns = hand_return(load.load_env(ENV), run.params, 0, 1, EVAL_ENVS, TINY_EPISODE)
