@@ -73,6 +73,7 @@ def test_tuned_cells_run_with_the_chosen_step_and_record_it(store):
     assert sweeps_run.run_sweep(sw, root).skipped == 3
 
 
+@pytest.mark.slow  # its store is a tuned sweep: learning curves, 7 s of the fast subset
 def test_versus_lines_references_and_text(store, tmp_path):
     root, _ = store
     path, data = versus.figure(root, "scale.B", tmp_path / "v.png")
