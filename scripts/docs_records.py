@@ -450,6 +450,17 @@ JOBS = {
             "playground_reacher_easy",
         )
     },
+    # PointMass: PGSD's signs against the true Jacobians along its own run (why it ends below
+    # the exact gradient there; docs/tasks/playground.md)
+    "playground_point_mass_compare": {
+        "command": PGSD
+        + ["compare", "configs/playground_point_mass.toml", "--estimators", "pgsd,exact"]
+        + ["--out", f"{OUT}/playground_point_mass_compare"],
+        "records": {
+            "playground_point_mass_compare": compare_record("playground_point_mass_compare")
+        },
+        "slow": True,
+    },
     # brax PPO at Playground's own settings on Playground's envs, the reference of
     # docs/tasks/playground.md: 5 of its training steps (4.9M env steps; Playground's "60M" runs
     # 88.5M, about 7 h a seed on one core here), one seed, scored by its episode return
