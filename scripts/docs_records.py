@@ -461,6 +461,34 @@ JOBS = {
         },
         "slow": True,
     },
+    # PointMass with shorter windows (H = 5, 10 steps), PGSD only, each step size tuned by the
+    # protocol for its H (not written): does PGSD's return rise where S holds over the window?
+    **{
+        job: spec
+        for H in (5, 10)
+        for job, spec in {
+            f"tune_playground_point_mass_h{H}_pgsd": tune_job(
+                "configs/playground_point_mass.toml",
+                "pgsd",
+                f"tune_playground_point_mass_h{H}_pgsd",
+                ("--set", f"env.H={H}"),
+                write=False,
+            ),
+            f"playground_point_mass_h{H}": {
+                "command": PGSD
+                + ["run", "configs/playground_point_mass.toml", "--set", f"env.H={H}"]
+                + ["--methods", "pgsd", "--out", f"{OUT}/playground_point_mass_h{H}"],
+                "extra": tuned(("pgsd", f"tune_playground_point_mass_h{H}_pgsd")),
+                "records": {
+                    f"playground_point_mass_h{H}": scores_record(
+                        f"playground_point_mass_h{H}", "playground_scores.json", "playground"
+                    )
+                },
+                "needs": [f"tune_playground_point_mass_h{H}_pgsd"],
+                "slow": True,
+            },
+        }.items()
+    },
     # brax PPO at Playground's own settings on Playground's envs, the reference of
     # docs/tasks/playground.md: 5 of its training steps (4.9M env steps; Playground's "60M" runs
     # 88.5M, about 7 h a seed on one core here), one seed, scored by its episode return
