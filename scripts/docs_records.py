@@ -238,6 +238,25 @@ def tune_jobs(*models, methods=("pgsd", "exact"), extra=()):
     }
 
 
+def point_mass_window_jobs(H):
+    """PointMass at horizon H, PGSD only: its tune (not written into the config) and the run at
+    the step the tune chose, into the records tune_playground_point_mass_hH_pgsd and
+    playground_point_mass_hH (docs/tasks/playground.md)."""
+    name, tune = f"playground_point_mass_h{H}", f"tune_playground_point_mass_h{H}_pgsd"
+    config, window = "configs/playground_point_mass.toml", ("--set", f"env.H={H}")
+    return {
+        tune: tune_job(config, "pgsd", tune, window, write=False),
+        name: {
+            "command": PGSD
+            + ["run", config, *window, "--methods", "pgsd", "--out", f"{OUT}/{name}"],
+            "extra": tuned(("pgsd", tune)),
+            "records": {name: scores_record(name, "playground_scores.json", "playground")},
+            "needs": [tune],
+            "slow": True,
+        },
+    }
+
+
 def mjcf_run_job(model, folder, *extra, seeds=20):
     """PGSD and the exact gradient on configs/MODEL.toml, ``seeds`` seeds, into
     runs/docs/FOLDER: the record MODEL and the figure MODEL_curves.png (docs/tasks/mjcf.md)."""
@@ -463,32 +482,8 @@ JOBS = {
     },
     # PointMass with shorter windows (H = 5, 10 steps), PGSD only, each step size tuned by the
     # protocol for its H (not written): does PGSD's return rise where S holds over the window?
-    **{
-        job: spec
-        for H in (5, 10)
-        for job, spec in {
-            f"tune_playground_point_mass_h{H}_pgsd": tune_job(
-                "configs/playground_point_mass.toml",
-                "pgsd",
-                f"tune_playground_point_mass_h{H}_pgsd",
-                ("--set", f"env.H={H}"),
-                write=False,
-            ),
-            f"playground_point_mass_h{H}": {
-                "command": PGSD
-                + ["run", "configs/playground_point_mass.toml", "--set", f"env.H={H}"]
-                + ["--methods", "pgsd", "--out", f"{OUT}/playground_point_mass_h{H}"],
-                "extra": tuned(("pgsd", f"tune_playground_point_mass_h{H}_pgsd")),
-                "records": {
-                    f"playground_point_mass_h{H}": scores_record(
-                        f"playground_point_mass_h{H}", "playground_scores.json", "playground"
-                    )
-                },
-                "needs": [f"tune_playground_point_mass_h{H}_pgsd"],
-                "slow": True,
-            },
-        }.items()
-    },
+    **point_mass_window_jobs(5),
+    **point_mass_window_jobs(10),
     # brax PPO at Playground's own settings on Playground's envs, the reference of
     # docs/tasks/playground.md: 5 of its training steps (4.9M env steps; Playground's "60M" runs
     # 88.5M, about 7 h a seed on one core here), one seed, scored by its episode return

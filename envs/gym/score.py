@@ -114,13 +114,12 @@ def steps_to_threshold(
     ...): (seeds, U, k, m) for the linear policy),
     update u ending at learner step (u + 1) H, and each seed's final-policy mean return
     ``final`` (seeds,). Points every ``every`` steps (a multiple of H), the last at most U H."""
-    seeds, updates = np.shape(jax.tree.leaves(hist)[0])[:2]
+    seeds, updates = P.seed_count(hist), P.update_count(hist)
     steps = np.arange(every, updates * H + 1, every)
     threshold = common.threshold(env_id)
     curve = np.full((seeds, len(steps)), np.nan)
     for p, step in enumerate(steps):
-        # each seed's theta after the update ending at `step`
-        th = jax.tree.map(lambda a, u=step // H - 1: np.asarray(a)[:, u], hist)
+        th = P.at_update(hist, step // H - 1)  # each seed's after the update ending there
         ok = np.flatnonzero(P.finite_seeds(th))
         if not ok.size:
             continue

@@ -108,15 +108,10 @@ def score(problem: Problem, env_id: str, thetas: dict, episodes: int, hists=None
         }
         if hists and every and name in hists:
             hist = hists[name]  # every leaf (seeds, U, ...)
-            updates = np.shape(jax.tree.leaves(hist)[0])[1]
-            steps = np.arange(every, updates * problem.H + 1, every)
+            steps = np.arange(every, P.update_count(hist) * problem.H + 1, every)
             curve = [
                 seed_returns(
-                    problem,
-                    env_id,
-                    jax.tree.map(lambda a, u=s // problem.H - 1: np.asarray(a)[:, u], hist),
-                    episodes,
-                    length,
+                    problem, env_id, P.at_update(hist, s // problem.H - 1), episodes, length
                 )
                 for s in steps
             ]

@@ -180,17 +180,11 @@ def _reacher_residual(c, s):
 
 
 def _reacher_features(c, s):
-    """phi = (J(q)^T (target - fingertip) / (l1 + l2)^2 (2,), v dq (2,)), J = d tip / d q."""
-    q, e = s[:2], s[4:6] - reacher_fingertip(c, s[:2])
-    l1, l2 = c["links"][0], c["links"][1]
-    a, b = q[0], q[0] + q[1]
-    J = jnp.stack(
-        [
-            jnp.stack([-l1 * jnp.sin(a) - l2 * jnp.sin(b), -l2 * jnp.sin(b)]),
-            jnp.stack([l1 * jnp.cos(a) + l2 * jnp.cos(b), l2 * jnp.cos(b)]),
-        ]
-    )
-    return jnp.concatenate([J.T @ e / (l1 + l2) ** 2, c["v"] * s[2:4]])
+    """phi = (J(q)^T (target - fingertip) / (l1 + l2)^2 (2,), v dq (2,)), J = d tip / d q (2, 2)
+    by forward mode through :func:`reacher_fingertip`."""
+    q = s[:2]
+    tip, J = reacher_fingertip(c, q), jax.jacfwd(reacher_fingertip, argnums=1)(c, q)
+    return jnp.concatenate([J.T @ (s[4:6] - tip) / jnp.sum(c["links"]) ** 2, c["v"] * s[2:4]])
 
 
 SPECS: dict[str, Spec] = {

@@ -281,6 +281,16 @@ def repeat_seeds(thetas: PyTree, n: int) -> PyTree:
     return jax.tree.map(lambda a: np.repeat(np.asarray(a), n, axis=0), thetas)
 
 
+def update_count(hists: PyTree) -> int:
+    """The updates of per-seed, per-update thetas (every leaf (seeds, U, ...))."""
+    return np.shape(jax.tree.leaves(hists)[0])[1]
+
+
+def at_update(hists: PyTree, u: int) -> PyTree:
+    """Each seed's theta after update ``u``: leaves (seeds, U, ...) -> (seeds, ...)."""
+    return jax.tree.map(lambda a: np.asarray(a)[:, u], hists)
+
+
 def as_seeds(theta: PyTree, seeds: int) -> PyTree:
     """One theta as ``seeds`` identical seeds: leaves (...) -> (seeds, ...)."""
     return jax.tree.map(lambda a: np.broadcast_to(np.asarray(a), (seeds, *np.shape(a))), theta)
