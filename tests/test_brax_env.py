@@ -12,8 +12,10 @@ pytest.importorskip("brax")  # the [peers] extra (installed by [dev])
 
 from pgsd_jax import envs
 from pgsd_jax.core.rollout import rollout, trace_costs
-from pgsd_jax.experiments import config, experiment, tasks
+from pgsd_jax.envs import linear
+from pgsd_jax.experiments import tasks
 from pgsd_jax.interop import brax as pgsd_brax
+from pgsd_jax.learning import evaluation
 
 
 def policy_rollout(env, theta, key, steps):
@@ -110,13 +112,6 @@ def test_tasks_are_registered_with_brax_by_name():
         tasks.brax_env("nope")
     with pytest.raises(ValueError, match="problem: expected a pgsd_jax.Problem"):
         pgsd_brax.make_env("linear")
-    # an episodic task (here the linear one with episodes) has no brax Env yet: refused, not
-    # run on without its terminations
-    raw = {"task": "linear", "env": {"episodic": True}, "methods": ["pgsd"]}
-    raw["method"] = {"pgsd": {"alpha": 0.05}}
-    cfg = config.from_dict(raw)
-    with pytest.raises(ValueError, match="problem: an episodic task"):
-        pgsd_brax.make_env(experiment.build_problem(cfg))
 
 
 @pytest.mark.slow
@@ -193,3 +188,60 @@ def test_every_task_conforms_to_brax_through_its_training_wrappers(task, backend
     assert np.all(np.isfinite(costs)) and np.any(costs != 0)
     np.testing.assert_allclose(-rewards[:episode], costs, rtol=2e-5, atol=1e-7)
     np.testing.assert_allclose(-rewards[episode:], costs, rtol=2e-5, atol=1e-7)  # same again
+
+
+L, THRESHOLD, DEAD = 12, 1.2, 7.0
+
+
+def test_a_terminal_state_ends_the_episode_and_its_reward_carries_the_dead_cost():
+    """The linear task made episodic, with a termination at |s_i| > 1.2 and no noise: the env
+    sets ``done`` at the first terminal state and only there; that step's reward is -(its cost
+    + DEAD x the L - tau steps it no longer runs), the costs written out by hand from the
+    states the env observes; under the wrappers brax's trainers use (episodes of L steps) the
+    return up to ``done`` is the same and the next step restarts where the episode began; and
+    it is -L times the learner's evaluation cost of the same start (``learning.evaluation``,
+    masked after the termination)."""
+    from brax.envs.wrappers import training as wrappers  # brax is optional: after importorskip
+
+    cfg = linear.Config(episodic=True, episode_length=L, start_std=0.8, terminate_at=THRESHOLD,
+                        dead_cost=DEAD, noise_std=0.0)  # fmt: skip
+    problem = linear.build(cfg)
+    theta = -problem.theta0  # falls from some starts (tests/test_episodic.py)
+    env = pgsd_brax.make_env(problem, observation="state")
+    wrapped = wrappers.AutoResetWrapper(wrappers.EpisodeWrapper(env, L, 1))
+    task, params = problem.task, problem.params
+
+    def scan(e, key, steps):
+        def body(state, _):
+            u = task.features(params, state.obs, state.pipeline_state["t"]) @ theta
+            nxt = e.step(state, u)
+            return nxt, (nxt.reward, nxt.done, nxt.obs, u)
+
+        first = e.reset(key)
+        return first.obs, jax.lax.scan(body, first, None, length=steps)[1]
+
+    @jax.jit
+    def run(key):
+        return scan(env, key, L), scan(wrapped, key, L + 1)
+
+    Q, R = np.asarray(problem.cost_params["Q"]), np.asarray(problem.cost_params["R"])
+    ref = np.stack([np.asarray(task.reference(params, j)) for j in range(1, L + 1)])
+    cut = 0
+    for i in range(8):
+        key = jax.random.PRNGKey(20 + i)
+        (s0, (reward, done, s, u)), (w_s0, (w_reward, w_done, w_s, _)) = jax.device_get(run(key))
+        c = 0.5 * np.sum(Q * (s - ref) ** 2, 1) + 0.5 * np.sum(R * u**2, 1)  # step j: s_{j+1}
+        far = np.max(np.abs(s), 1) > THRESHOLD
+        tau = int(np.argmax(far)) + 1 if far.any() else L  # live steps
+        np.testing.assert_array_equal(done[:tau], np.r_[np.zeros(tau - 1), float(tau < L)])
+        np.testing.assert_allclose(-reward[: tau - 1], c[: tau - 1], rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(-reward[tau - 1], c[tau - 1] + DEAD * (L - tau), rtol=1e-5)
+        cut += tau < L
+        # brax's wrappers: done at tau (the episode's end when it does not fall), the same
+        # rewards, then the start again
+        np.testing.assert_array_equal(w_done[:tau], np.r_[np.zeros(tau - 1), 1.0])
+        np.testing.assert_allclose(w_reward[:tau], reward[:tau], rtol=1e-6)
+        np.testing.assert_allclose(w_s[tau - 1], w_s0, rtol=1e-6)
+        evaluated = evaluation.evaluate(problem, np.asarray(theta)[None], key[None], L)[0]
+        np.testing.assert_allclose(-reward[:tau].sum() / L, float(evaluated[0]), rtol=1e-5)
+    assert 0 < cut < 8  # some starts fall, some do not

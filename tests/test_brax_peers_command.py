@@ -16,6 +16,7 @@ import pytest
 pytest.importorskip("brax")  # the [peers] extra (installed by [dev])
 
 from pgsd_jax import cli, files
+from pgsd_jax.envs.gym import score as gym_score
 from pgsd_jax.experiments import config, experiment
 from pgsd_jax.experiments.procedures import peers, peers_brax
 from pgsd_jax.interop.brax import TrainerRun
@@ -161,12 +162,44 @@ def test_bad_input_is_an_error_before_anything_compiles(cfg_path, capsys):
         assert message in capsys.readouterr().err, extra
 
 
-@pytest.mark.parametrize("config", ["gym_inverted_pendulum_v5", "playground_point_mass"])
-def test_an_episodic_task_is_refused_before_anything_runs(config, capsys):
-    """brax's Env of a task does not model terminations yet: an episodic task is refused."""
-    path = Path(__file__).resolve().parents[1] / "configs" / f"{config}.toml"
-    assert cli.main(["peers", str(path), "--methods", "ars"]) == 2
-    assert "is episodic (env.episode_length)" in capsys.readouterr().err
+@pytest.mark.slow  # trains brax's ARS on two seeds through MuJoCo C and scores it in Gymnasium
+def test_an_episodic_task_is_scored_over_its_episode_and_by_gymnasium(tmp_path, capsys):
+    """Gymnasium's InvertedPendulum (episodes cut to L = 100 steps here): brax's Evaluator of
+    ARS's returned theta, over episodes that end at the pole's fall with the dead cost of the
+    rest, equals the learner's evaluation of that theta over one episode (masked after the
+    fall); and each final theta, and the start, is scored by Gymnasium itself
+    (gym_scores.json beside peers.json, the seeds' env seeds as ``pgsd run``'s)."""
+    path = Path(__file__).resolve().parents[1] / "configs" / "gym_inverted_pendulum_v5.toml"
+    out = tmp_path / "peers"
+    args = ["peers", str(path), "--methods", "ars", "--budget", "ars=400", "--seeds", "2",
+            "--fixed", "ars", "--alpha0", "ars=0.05", "--eval-keys", "3", "--num-evals", "2",
+            "--grid", "ars.exploration_noise_std=0.05", "--option", "ars.number_of_directions=2",
+            "--option", "ars.top_directions=1", "--set", "env.episode_length=100",
+            "--set", "env.score_episodes=2", "--out", str(out)]  # fmt: skip
+    assert cli.main(args) == 0
+    assert "gym_scores.json" in capsys.readouterr().out
+    record = json.loads((out / "peers.json").read_text())
+    arrays = files.load_npz(out / "peers.npz")
+    cfg = config.load(path, ("env.episode_length=100", "env.score_episodes=2", "seeds=2"))
+    problem = experiment.build_problem(cfg)
+    assert record["episode"] == 100 == problem.task.episode.length
+    eval_keys = jax.random.split(jax.random.PRNGKey(cfg.seed + 1), 3)
+    thetas = arrays["ars_theta"]
+    dead = 0
+    for i in range(2):
+        th = np.broadcast_to(thetas[i], (3, *thetas[i].shape))
+        cost, _ = evaluation.evaluate_steps(problem, th, eval_keys, 100)
+        dead += int(np.sum(np.asarray(cost) == cfg.env.dead_cost))
+        want = float(np.mean(cost))
+        np.testing.assert_allclose(record["methods"]["ars"]["final_cost_seeds"][i], want, rtol=1e-4)
+    assert dead > 0  # the passes end at a fall: the Evaluator's dead cost is what is compared
+    scores = json.loads((out / "gym_scores.json").read_text())
+    assert scores == record["benchmark"]["scores"] and set(scores) == {"start", "ars"}
+    for i in range(2):
+        ret, _ = gym_score.returns(problem, cfg.env.id, thetas[i], 2, seed=i)
+        assert scores["ars"]["seed_returns"][i] == pytest.approx(float(np.mean(ret)))
+    ret, _ = gym_score.returns(problem, cfg.env.id, np.asarray(problem.theta0), 2, seed=0)
+    assert scores["start"]["seed_returns"][0] == pytest.approx(float(np.mean(ret)))
 
 
 @pytest.mark.slow  # learns (tuned) on the linear task and trains brax's ARS on two seeds

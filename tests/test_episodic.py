@@ -14,6 +14,7 @@ from pgsd_jax import estimators
 from pgsd_jax.core.problem import Episode, make_problem
 from pgsd_jax.core.rollout import replay, rollout
 from pgsd_jax.envs import linear
+from pgsd_jax.learning import evaluation
 from pgsd_jax.learning.learn import make_learner
 
 L, H, U, THRESHOLD, DEAD, ALPHA = 12, 5, 24, 1.2, 7.0, 0.2
@@ -171,3 +172,39 @@ def test_bad_episodes_are_refused_naming_the_field():
     wrong = p.task._replace(episode=Episode(10), init=lambda params, key: jnp.zeros(3))
     with pytest.raises(ValueError, match="env.reset"):
         make_problem(wrong, p.cost, H=5, params=p.params, cost_params=p.cost_params, S=p.S)
+
+
+def _hand_pass(problem, theta, key, steps):
+    """One evaluation pass by hand: the pass's states and controls from the rollout, the
+    quadratic cost written out, and every step after the first state beyond the threshold
+    (from s_1 on; that step counts) set to DEAD. Returns (costs (steps,), terminal step or
+    None)."""
+    k_init, k_noise = jax.random.split(key)
+    x0 = problem.task.init(problem.params, k_init)
+    trace, _ = _rollout(problem, theta, x0, jnp.int32(0), jnp.zeros(problem.task.m), k_noise, steps)
+    s, ref, u = (np.asarray(a, np.float64) for a in (trace.s, trace.ref, trace.u))
+    Q, R = np.asarray(problem.cost_params["Q"]), np.asarray(problem.cost_params["R"])
+    c = 0.5 * np.sum(Q * (s[1:] - ref[1:]) ** 2, 1) + 0.5 * np.sum(R * u**2, 1)
+    for j in range(steps):
+        if np.max(np.abs(s[j + 1])) > THRESHOLD:
+            c[j + 1 :] = DEAD
+            return c, j
+    return c, None
+
+
+def test_an_evaluation_pass_stops_counting_at_a_termination(problem):
+    """``learning.evaluation`` scores an episodic pass as the learner logs it: the step that
+    reaches a terminal state counts, the ones after it read the dead cost."""
+    theta = -np.asarray(problem.theta0)  # falls from some of these starts, not from all
+    keys = jax.random.split(jax.random.PRNGKey(11), 6)
+    thetas = np.broadcast_to(theta, (6, *theta.shape)).astype(np.float32)
+    cost, _ = evaluation.evaluate_steps(problem, thetas, keys, L)
+    ends = []
+    for i, key in enumerate(keys):
+        want, end = _hand_pass(problem, thetas[i], key, L)
+        np.testing.assert_allclose(np.asarray(cost[i]), want, rtol=2e-5, atol=1e-6)
+        ends.append(end)
+    assert any(e is not None and e < L - 1 for e in ends), ends  # a pass cut short
+    assert any(e is None for e in ends), ends  # and one that runs its whole episode
+    mean, _ = evaluation.evaluate(problem, thetas, keys, L)
+    np.testing.assert_allclose(np.asarray(mean), np.asarray(cost).mean(1), rtol=1e-6)

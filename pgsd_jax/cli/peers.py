@@ -12,7 +12,9 @@ budgets, every method tuned by one procedure and scored by the learner's evaluat
 
 Writes DIR/peers.json (per method: budget in env steps, tuning cost in env steps and seconds,
 final cost with its 95% CI over seeds, chosen hyperparameters, the tuning grid; provenance),
-DIR/peers.npz (the curves) and DIR/peers.png (default DIR: runs/peers-<config name>).
+DIR/peers.npz (the curves) and DIR/peers.png (default DIR: runs/peers-<config name>); for a
+task with a benchmark's own score (Gymnasium's, Playground's) also its scores file
+(gym_scores.json, playground_scores.json) of every final linear policy.
 brax is the optional [peers] extra.
 """
 
@@ -165,6 +167,8 @@ def run(args) -> int:
     record["provenance"] = provenance.stamp(config={**cfg.to_dict(), "peers": s.to_dict()})
     files.save_npz(out / "peers.npz", arrays)
     files.save_json(out / "peers.json", record)
+    if "benchmark" in record:  # beside it, as `pgsd run` writes it beside results.npz
+        files.save_json(out / record["benchmark"]["file"], record["benchmark"]["scores"])
     labels = {m: peers.LABELS.get(m, m) for m in s.methods}
     title = f"{cfg.task}: PGSD and peers, the same evaluation (95% CI over seeds)"
     peers_plot.plot(arrays, s.methods, out / "peers.png", labels, title)
@@ -184,5 +188,11 @@ def run(args) -> int:
     for name, steps in record.get("to_target", {}).items():
         reached = "not reached" if steps is None else f"{steps} env steps"
         print(f"{name}: PGSD's final cost {record['target']:.4e}: {reached}")
+    if "benchmark" in record:
+        scores = record["benchmark"]["scores"]
+        for name, sc in scores.get("methods", scores).items():  # Playground's are nested
+            lo, hi = sc["ci"]
+            print(f"{name}: the benchmark's return {sc['return']:.4g} (95% CI {lo:.4g}..{hi:.4g})")
+        print(f"benchmark scores: {out / record['benchmark']['file']}")
     print(f"wrote {out}/peers.json, peers.npz, peers.png in {time.perf_counter() - begin:.1f} s")
     return 0

@@ -6,6 +6,12 @@ For each seed, from the task's start state (its own key) and with the learners' 
 
 with theta fixed. Shapes: theta (seeds, k, m) (or a pytree with that leading axis), keys
 (seeds, 2), costs (seeds, steps), states (seeds, steps + 1, n).
+
+A task that can terminate (``Task.episode.terminated``: the Gymnasium pendulums) is scored as
+its episode is: the step that reaches the first terminal state s_j counts, and every step after
+it reads the constant ``episode.dead_cost``, as the learner logs a masked step (the states run
+on: the physics past the fall is not the task's). Without it a fallen pendulum's pass scored
+the angle it reached lying down.
 """
 
 from __future__ import annotations
@@ -29,7 +35,19 @@ def _evaluate_one(x, problem: Problem, steps: int):
     x0 = problem.task.init(problem.params, k_init)
     zero = jnp.zeros((), jnp.int32)
     trace, _ = rollout(problem, theta, x0, zero, jnp.zeros(problem.task.m), k_noise, steps)
-    return trace_costs(problem, trace), trace.s
+    return after_termination(problem, trace_costs(problem, trace), trace.s), trace.s
+
+
+def after_termination(problem: Problem, cost, s):
+    """One pass's one-step costs (steps,) with every step after the first terminal state of s
+    (steps + 1, n) (from s_1 on) read as ``episode.dead_cost`` (module docstring); unchanged
+    where the task cannot terminate."""
+    episode = problem.task.episode
+    if episode is None or episode.terminated is None:
+        return cost
+    term = jax.vmap(episode.terminated, (None, 0))(problem.params, s[1:]).astype(jnp.int32)
+    after = jnp.cumsum(term) - term > 0  # a terminal state earlier than this step's
+    return jnp.where(after, jnp.asarray(episode.dead_cost, cost.dtype), cost)
 
 
 @functools.partial(jax.jit, static_argnums=3)
@@ -57,7 +75,7 @@ def evaluate_controller_steps(problem: Problem, controller, gains, keys, steps: 
         x0 = problem.task.init(problem.params, k_init)
         w, _ = sample_noise(problem, k_noise, steps)
         cost, s, _ = controller.run(problem, gains, x0, jnp.zeros((), jnp.int32), w)
-        return cost, s
+        return after_termination(problem, cost, s), s
 
     return jax.vmap(one)(keys)
 

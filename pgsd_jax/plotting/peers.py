@@ -14,17 +14,19 @@ import numpy as np
 def figure(arrays: dict, methods, labels: dict | None = None, title: str = ""):
     """Two panels (cost vs env steps; vs wall time, compile excluded) for ``methods``, the
     start cost (``start_cost``) and PGSD's final mean (``target``) as lines where present.
-    Points at step 0 are left out (log x). Returns the figure."""
+    Points at x = 0 are left out (log x). Returns the figure."""
     labels = labels or {}
     fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.6), sharey=True)
+    plotted = {a: False, b: False}
     for name in methods:
-        steps = np.asarray(arrays[f"{name}_steps"])
-        keep = steps > 0
-        mean, lo, hi = (np.asarray(arrays[f"{name}_{k}"])[keep] for k in ("mean", "lo", "hi"))
+        mean, lo, hi = (np.asarray(arrays[f"{name}_{k}"]) for k in ("mean", "lo", "hi"))
         label = f"{labels.get(name, name)} ({np.shape(arrays[f'{name}_cost'])[0]} seeds)"
-        for ax, x in ((a, steps[keep]), (b, np.asarray(arrays[f"{name}_wall"])[keep])):
-            (line,) = ax.plot(x, mean, ".-", ms=4, label=label)
-            ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
+        for ax, key in ((a, "steps"), (b, "wall")):
+            x = np.asarray(arrays[f"{name}_{key}"])
+            keep = x > 0  # log x: a run of one brax epoch has no steady wall time after it
+            plotted[ax] |= bool(keep.any())
+            (line,) = ax.plot(x[keep], mean[keep], ".-", ms=4, label=label)
+            ax.fill_between(x[keep], lo[keep], hi[keep], color=line.get_color(), alpha=0.2, lw=0)
     for ax, xlabel in (
         (a, "environment steps (simulated, per learner)"),
         (b, "wall time (s) per learner, compile excluded"),
@@ -33,7 +35,7 @@ def figure(arrays: dict, methods, labels: dict | None = None, title: str = ""):
             ax.axhline(float(arrays["start_cost"]), color="gray", ls="--", lw=1, label="start")
         if "target" in arrays:
             ax.axhline(float(arrays["target"]), color="k", ls=":", lw=1, label="PGSD's final")
-        ax.set_xscale("log")
+        ax.set_xscale("log" if plotted[ax] else "linear")
         ax.set_yscale("log")
         ax.set_xlabel(xlabel)
         ax.grid(True, which="both", alpha=0.3)

@@ -25,6 +25,16 @@ budgets, every method tuned by one procedure and scored by one evaluation.
              --seeds S``), brax seed i
     to target  if pgsd ran: the first evaluation step where a method's seed-mean cost is at or
              below PGSD's final mean
+    benchmark  a task with its benchmark's own score (Gymnasium's tasks, Playground's: their
+             module's ``benchmark_scores``, what ``pgsd run`` writes) also scores every final
+             linear policy (a learner's, ARS's, PPO's and APG's linear ones; not PPO's MLPs)
+             and the start there, ``env.score_episodes`` episodes per seed
+
+An episodic task (``Task.episode``) is evaluated over one episode (E passes of L steps, the
+steps after a termination at its dead cost: ``learning.evaluation``), and brax's trainers run
+episodes of L steps whose terminating reward carries the same dead cost
+(:mod:`pgsd_jax.interop.brax.env`), so both read the same cost. brax restarts each of its envs
+at the start it first drew for it; the learner draws a new start per episode.
 
 Wall time per method, compile excluded: a learner's steady jitted call of one seed (the
 median over seeds after the first), spread over the run by steps; brax's ``training/walltime``
@@ -39,7 +49,7 @@ import time
 import jax
 import numpy as np
 
-from pgsd_jax import estimators, files, stats
+from pgsd_jax import envs, estimators, files, stats
 from pgsd_jax.experiments import experiment
 from pgsd_jax.experiments.config import is_controller
 from pgsd_jax.experiments.procedures import peers_brax, tune
@@ -293,6 +303,24 @@ def budgets_of(cfg, problem, s: Settings) -> dict:
     return out
 
 
+def evaluation_steps(cfg, problem) -> int:
+    """The steps of an evaluation pass and of brax's episodes: ``experiment.eval_steps(cfg)``,
+    or an episodic task's episode length L (one episode; brax's return is then minus L times
+    the evaluation cost, :mod:`pgsd_jax.interop.brax.env`)."""
+    episode = problem.task.episode
+    return experiment.eval_steps(cfg) if episode is None else int(episode.length)
+
+
+def benchmark(cfg, problem, thetas: dict) -> dict | None:
+    """{"file": name, "scores": ...}: the task's own benchmark score (``benchmark_scores`` of
+    its module: Gymnasium's or Playground's return, as ``pgsd run`` writes it) of each method's
+    final linear policy ``thetas`` {method: (S, k, m)} and of the start; None for a task
+    without one (or with ``env.score_episodes = 0``)."""
+    scorer = getattr(envs.load(cfg.task), "benchmark_scores", None)
+    scored = None if scorer is None else scorer(cfg, problem, thetas, None)
+    return None if scored is None else {"file": scored[0], "scores": scored[1]}
+
+
 def run_peers(cfg, s: Settings, progress_fn=None) -> tuple[dict, dict]:
     """Every method of ``s`` on ``cfg``'s task (module docstring). progress_fn(line), if given,
     gets a line of text per tuning setting and per method.
@@ -301,19 +329,14 @@ def run_peers(cfg, s: Settings, progress_fn=None) -> tuple[dict, dict]:
     method {"kind", "seeds", "budget_env_steps" (of the final runs), "hyperparameters", "tuning"
     (:func:`tuning_record`; None when fixed), "final_cost" {"mean", "lo", "hi"} (95% CI over
     seeds), "final_cost_seeds", "diverged" (seeds), "method_wall_s" (tuning and final runs),
-    timings}, and "target" (PGSD's final mean) and "to_target" (env steps) when pgsd ran.
-    arrays, per method M: M_steps (E,), M_cost (S, E), M_mean, M_lo, M_hi, M_wall (E,),
+    timings}, "target" (PGSD's final mean) and "to_target" (env steps) when pgsd ran, and
+    "benchmark" (:func:`benchmark`) for a task scored by its benchmark. arrays, per method
+    M: M_steps (E,), M_cost (S, E), M_mean, M_lo, M_hi, M_wall (E,),
     M_theta (S, k, m) the final linear policies (not of PPO's MLPs); start_cost (), target ()
     when pgsd ran."""
     check(cfg, s)
     problem = experiment.build_problem(cfg)  # compiles nothing
-    if problem.task.episode is not None:
-        raise ValueError(
-            f"task: {cfg.task} is episodic (env.episode_length); pgsd peers runs brax's trainers "
-            "on continuing tasks only (the brax Env does not model terminations yet): on "
-            "Playground's tasks use pgsd playground-ppo / playground-ars"
-        )
-    episode = experiment.eval_steps(cfg)
+    episode = evaluation_steps(cfg, problem)
     budgets = budgets_of(cfg, problem, s)  # before anything compiles
     eval_keys = jax.random.split(jax.random.PRNGKey(cfg.seed + 1), s.eval_keys)
     score = scorer(problem, eval_keys, episode)
@@ -321,6 +344,7 @@ def run_peers(cfg, s: Settings, progress_fn=None) -> tuple[dict, dict]:
     record = {"task": cfg.task, "seeds": cfg.seeds, "eval_keys": s.eval_keys,
               "episode": episode, "start_cost": start_cost, "methods": {}}  # fmt: skip
     arrays = {"start_cost": np.float64(start_cost)}
+    thetas = {}  # method -> (S, k, m): its final policies, for the benchmark's own score
     for name in s.methods:
         begin = time.perf_counter()
         n_seeds = int(s.seeds.get(name, cfg.seeds))
@@ -343,6 +367,7 @@ def run_peers(cfg, s: Settings, progress_fn=None) -> tuple[dict, dict]:
         arrays.update({f"{name}_{k}": curve[k] for k in ("steps", "cost", "wall")})
         if curve["theta"] is not None:
             arrays.update(theta_arrays(f"{name}_theta", curve["theta"]))
+            thetas[name] = curve["theta"]
         arrays.update({f"{name}_mean": mean, f"{name}_lo": lo, f"{name}_hi": hi})
         final = curve["cost"][:, -1]
         m, lo_f, hi_f = stats.mean_ci_floats(final)
@@ -367,4 +392,9 @@ def run_peers(cfg, s: Settings, progress_fn=None) -> tuple[dict, dict]:
             for name in s.methods
         }
         arrays["target"] = np.float64(target)
+    scored = benchmark(cfg, problem, thetas)
+    if scored is not None:
+        record["benchmark"] = scored
+        if progress_fn is not None:
+            progress_fn(f"scored {sorted(thetas)} by the benchmark ({scored['file']})")
     return record, arrays

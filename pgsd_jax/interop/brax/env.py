@@ -7,11 +7,19 @@ For a task's Problem (dynamics, reference, features, cost, noise), one environme
     obs     = phi(s_{t+1}, t+1)  (observation="features", the default)   or  s_{t+1} ("state")
 
 which is exactly the one-step cost the PGSD learner logs (``costs.step_costs``), so returns are
-comparable with its curves. ``done`` is always 0: the tasks have no terminal state (brax's
-EpisodeWrapper ends episodes). An episodic task (``Task.episode``: Gymnasium's and
-Playground's) is refused: its terminations and the learner's dead cost after them are not
-modelled here yet. ``pipeline_state`` holds x, t and the last action, so brax's
-AutoResetWrapper restarts all three; the noise key lives in ``info`` and keeps running.
+comparable with its curves. ``done`` is 0 for a task without a terminal state (brax's
+EpisodeWrapper ends episodes). A task that can terminate (``Task.episode.terminated``: the
+Gymnasium pendulums) sets ``done`` at its first terminal state s_{t+1}, and that step's reward
+also carries the learner's dead cost of the steps the episode no longer runs:
+
+    reward = -(cost + dead_cost * max(L - (t+1), 0))    at a terminal s_{t+1}, L = episode.length
+
+so over an episode of L steps (brax's ``episode_length`` = L; brax stops adding rewards after
+``done``) the return is minus the episode cost the learner logs (masked steps at dead_cost
+each) and minus L times its evaluation cost (``learning.evaluation``). ``pipeline_state`` holds
+x, t and the last action, so brax's AutoResetWrapper restarts all three (at the start it drew
+for that env: brax's wrapper replays the first reset, it does not draw a new one); the noise
+key lives in ``info`` and keeps running.
 
 The evaluation env (:func:`eval_env`) is the same env with the learner's evaluation noise: at
 reset it draws the start from key_init and the whole noise sequence w (steps, m) from key_noise,
@@ -50,11 +58,6 @@ def _env_class():
                 )
             if not isinstance(problem, Problem):
                 raise ValueError(f"problem: expected a pgsd_jax.Problem, got {problem!r}")
-            if problem.task.episode is not None:
-                raise ValueError(
-                    "problem: an episodic task (Task.episode: resets and terminations) has no "
-                    "brax Env yet; this one would run on without its terminations"
-                )
             self.problem, self.observation = problem, observation
 
         def _obs(self, s, t):
@@ -98,14 +101,25 @@ def _env_class():
             cost = p.cost.state(p.cost_params, t, e) + p.cost.control(
                 p.cost_params, ps["t"], action, ps["u_prev"]
             )
+            cost, done = self._terminal(cost, s, t)
             return state.replace(
                 pipeline_state={"x": x, "t": t, "u_prev": action},
                 obs=self._obs(s, t),
                 reward=-cost,
-                done=jnp.zeros_like(state.done),
+                done=done.astype(state.done.dtype),
                 metrics={**state.metrics, "cost": cost},
                 info=info,
             )
+
+        def _terminal(self, cost, s, t):
+            """(cost with the dead cost of the steps left after a terminal s at step t, done
+            ()): the module docstring's rule; (cost, False) where the task cannot end."""
+            episode = self.problem.task.episode
+            if episode is None or episode.terminated is None:
+                return cost, jnp.zeros((), bool)
+            term = episode.terminated(self.problem.params, s)
+            left = jnp.maximum(episode.length - t, 0).astype(cost.dtype)
+            return jnp.where(term, cost + episode.dead_cost * left, cost), term
 
         @property
         def observation_size(self) -> int:
