@@ -223,6 +223,8 @@ def test_bad_double_pendulum_input_names_the_field():
         idp.Config(dead_cost=-1.0)
     with pytest.raises(ValueError, match=r"env.xml: expected InvertedDoublePendulum's model \(nq"):
         idp.build(idp.Config(xml=pendulum.Config.DEFAULT_XML))
+    with pytest.raises(ValueError, match=r"env.xml: expected Reacher's model \(nq = 4, nv = 4"):
+        reacher.build(reacher.Config(xml=pendulum.Config.DEFAULT_XML))
     with pytest.raises(ValueError, match="env.id: unknown Gymnasium id"):
         idp.Config(id="InvertedDoublePendulum-v0")
 

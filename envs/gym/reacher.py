@@ -183,11 +183,7 @@ def build(cfg: Config) -> Problem:
     """The Reacher Problem (module docstring); its reset checked against the model's target
     joints (ValueError ``env.goal_radius`` for a goal outside their range or the arm's reach)."""
     mj_model, model, data0 = common.load(cfg)
-    if mj_model.nq != 4 or mj_model.nv != 4 or mj_model.nu != 2:
-        raise ValueError(
-            f"env.xml: expected Reacher's model (nq = nv = 4, nu = 2), got nq = {mj_model.nq}, "
-            f"nv = {mj_model.nv}, nu = {mj_model.nu}"
-        )
+    common.check_model(mj_model, "Reacher", nq=4, nv=4, nu=2)
     links = np.array([mj_model.body("body1").pos[0], mj_model.body("fingertip").pos[0]])
     reach = float(links.sum())
     slide_range = np.abs(mj_model.jnt_range[2:4]).min()  # the goal is set as their qpos
