@@ -83,6 +83,12 @@ def pct(x, fmt: str = ".1f") -> str:
     return "n/a" if x is None else f"{format(100 * x, fmt)}%"
 
 
+RECORD_VARIABLES = ("rec", "ran")
+"""The page variables keyed by record name (tests/test_records.py reads them as reads)."""
+RECORD_MACROS = ("command", "pending", "provenance", "table", "ranking")
+"""The macros whose first argument is a record's name (likewise)."""
+
+
 def define_env(env):
     records = _records()
     env.variables["rec"] = {k: v["values"] for k, v in records.items()}

@@ -17,6 +17,8 @@ not checked.
 
 from __future__ import annotations
 
+import importlib.util
+import inspect
 import json
 import math
 import re
@@ -108,10 +110,18 @@ def unbacked(text: str, values) -> list[str]:
     return [tok for tok, value, sig in stated_numbers(text) if not backed_by(values, value, sig)]
 
 
-_READS = re.compile(
-    r"\b(?:rec|ran)\.(\w+)|\b(?:command|pending|provenance|table|ranking)\(\s*[\"'](\w+)[\"']"
-)
-_SET = re.compile(r"\{%-?\s*set\s+(\w+)\s*=\s*(?:rec|ran)\.(\w+)")
+def _macros():
+    """docs/macros.py (not a package: loaded from its path, as mkdocs-macros loads it)."""
+    spec = importlib.util.spec_from_file_location("doc_macros", REPO / "docs" / "macros.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_M = _macros()
+_VARS, _NAMED = "|".join(_M.RECORD_VARIABLES), "|".join(_M.RECORD_MACROS)
+_READS = re.compile(rf"\b(?:{_VARS})\.(\w+)|\b(?:{_NAMED})\(\s*[\"'](\w+)[\"']")
+_SET = re.compile(rf"\{{%-?\s*set\s+(\w+)\s*=\s*(?:{_VARS})\.(\w+)")
 
 
 def paragraphs(text: str):
@@ -285,3 +295,28 @@ def test_the_suite_record_sums_each_files_durations(monkeypatch):
         "tests/test_a.py": 13.5, "tests/test_b.py": 5.3, "tests/test_c.py": 0.5
     }  # fmt: skip
     assert list(time_suite.slowest_files(report, most=1)) == ["tests/test_a.py"]
+
+
+def test_the_macros_read_as_record_reads_are_those_that_take_a_record_name():
+    """tests/test_records.py counts a paragraph's reads by docs/macros.py's RECORD_MACROS: every
+    macro ``define_env`` registers whose first parameter is a record's ``name`` is one."""
+    registered = {}
+
+    class Env:  # the part of mkdocs-macros' env object define_env uses
+        variables: dict = {}
+
+        @staticmethod
+        def filter(fn):
+            return fn
+
+        @staticmethod
+        def macro(fn):
+            registered[fn.__name__] = fn
+            return fn
+
+    _M.define_env(Env)
+    named = {
+        n for n, fn in registered.items() if next(iter(inspect.signature(fn).parameters)) == "name"
+    }
+    assert named == set(_M.RECORD_MACROS)
+    assert set(_M.RECORD_VARIABLES) <= set(Env.variables)
