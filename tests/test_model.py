@@ -8,6 +8,7 @@ along the executed trace (at = "trace") or along the window replayed in the mode
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -378,3 +379,16 @@ def test_a_config_naming_a_model_xml_loads_without_starting_jax():
     traced, so `pgsd` can still set JAX's runtime flags (device count, XLA flags) after it."""
     (proc,) = JOBS.result("model xml without jax", _no_jax_yet, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
+
+
+def test_the_panda_model_error_sweep_runs_the_model_gradient_at_the_exact_gradients_step():
+    """configs/sweeps/model_error_panda.toml does not tune per cell: its model cells run at the
+    exact gradient's tuned step, which it copies from configs/mjcf_panda.toml; a re-tune there
+    (``pgsd tune --write``) must be copied here too, or the sweep compares other steps."""
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    sweep = spec.load(configs / "sweeps" / "model_error_panda.toml")
+    base = config_lib.load(configs / "mjcf_panda.toml")
+    assert not sweep.options.tune
+    exact = base.method["exact"].alpha
+    alphas = {c.method: c.config.method[c.method].alpha for c in sweep.cells}
+    assert alphas["model"] == exact and alphas["exact"] == exact
