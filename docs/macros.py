@@ -7,6 +7,7 @@
     {{ pending("car_run", "car") }}                    the line shown while a record is missing
     {{ table("tune_arm_pgsd") }}                       a record's "table" (head + rows) as Markdown
     {{ ranking("arm_step_sizes") }}                    the order across step sizes, in words
+    {{ tuned("tune_arm_pgsd", "pgsd") }}               a list item: what a tune ran, cost, chose
     {{ cfg.quadruped.env.t_jump }}                     a setting of configs/quadruped.toml (its
                                                        defaults included), as the code loads it
     {{ sweep.mjcf_defaults.base.method.pgsd.alpha }}   a setting of configs/sweeps/NAME.toml, as
@@ -85,7 +86,7 @@ def pct(x, fmt: str = ".1f") -> str:
 
 RECORD_VARIABLES = ("rec", "ran")
 """The page variables keyed by record name (tests/test_records.py reads them as reads)."""
-RECORD_MACROS = ("command", "pending", "provenance", "table", "ranking")
+RECORD_MACROS = ("command", "pending", "provenance", "table", "ranking", "tuned")
 """The macros whose first argument is a record's name (likewise)."""
 
 
@@ -143,6 +144,23 @@ def define_env(env):
         text = "; ".join(pairs)
         best = f"At each method's best stable step the order is {at_best}, {same}."
         return f"{text[:1].upper()}{text[1:]}. {best}"
+
+    @env.macro
+    def tuned(name: str, method: str) -> str:
+        """One list item: what ``pgsd tune --method METHOD`` (record ``name``) ran, cost and
+        chose, or the pending line while the record is missing."""
+        head = f"- `pgsd tune --method {method}`:"
+        if name not in records:
+            return f"{head} {pending(name, name)}"
+        t = records[name]["values"]
+        c = t["cost"]
+        return (
+            f"{head} {c['cells']} cells x {c['seeds']} seeds x {c['steps']} steps and the "
+            f"validation ({num(c['sim_steps'])} simulator steps in all), "
+            f"{num(c['wall_s'], '.0f')} s on this machine ({c['calls']} compiled calls, "
+            f"compiles included), chose alpha = {num(t['alpha'])} (mean cost "
+            f"{num(t['score'])}; made by {provenance(name)})."
+        )
 
     @env.macro
     def table(name: str, key: str = "table") -> str:
