@@ -48,8 +48,9 @@ def pd_cost(linear_problem, keys):
     return learner_cost(linear_problem, linear_problem.theta0, keys)
 
 
-def _recorded(train, problem, steps, keys, options):
-    """A 3-evaluation run of a brax trainer wrapper, with the progress it reported."""
+def _recorded(train, problem, steps, keys, options, num_evals=3):
+    """A run of a brax trainer wrapper asked for ``num_evals`` evaluations, with the progress
+    it reported."""
     seen = []
     run = train(
         problem,
@@ -57,7 +58,7 @@ def _recorded(train, problem, steps, keys, options):
         steps,
         eval_keys=keys,
         episode_length=EPISODE,
-        num_evals=3,
+        num_evals=num_evals,
         progress_fn=lambda step, m: seen.append((step, m)),
         **options,
     )
@@ -71,7 +72,10 @@ def ppo_run(linear_problem, keys):
 
 @pytest.fixture(scope="module")
 def ars_run(linear_problem, keys):
-    return _recorded(pgsd_brax.run_ars, linear_problem, ARS_STEPS, keys, ARS)
+    # asked for 5: brax's ARS evaluates after the epoch that reaches each of its marks, 320 / 4
+    # steps apart here, and each epoch is 160 steps, so it would pass two marks at once;
+    # run_ars asks brax for the 3 that fit (ars_evaluations)
+    return _recorded(pgsd_brax.run_ars, linear_problem, ARS_STEPS, keys, ARS, num_evals=5)
 
 
 @pytest.fixture(scope="module")
@@ -120,6 +124,9 @@ def test_ars_trains_and_is_scored_by_the_learners_evaluation(
 ):
     run, seen = ars_run
     check_run(run, seen, linear_problem, ARS_STEPS, keys, pd_cost, FELL_TO)
+    # the count peers allocates for before the run is the one brax made
+    assert pgsd_brax.ars_evaluations(ARS_STEPS, EPISODE, 5, ARS) == len(run.steps) == 3
+    np.testing.assert_array_equal(run.steps, [0, ARS_STEPS // 2, ARS_STEPS])  # epochs of 160
 
 
 @pytest.mark.slow  # trains APG (reverse mode through the linear task)

@@ -112,7 +112,8 @@ def test_brax_methods_are_tuned_by_tunes_search(cfg_path, monkeypatch):
         rule="octaves",
     )
     keys = jax.random.split(jax.random.PRNGKey(1), 2)
-    hyper, info, res = peers_brax.tune_method("ars", cfg, problem, s, 800, keys, 20, None)
+    # 960 steps: three ARS epochs of 2 x 8 directions x 20 steps, so four evaluations fit
+    hyper, info, res = peers_brax.tune_method("ars", cfg, problem, s, 960, keys, 20, None)
     tried = [c for setting in res["cells"] for c in setting["cells"]]
     alphas = np.array([c["alpha"] for c in tried])
     unstable = np.array([c["unstable"] for c in tried])  # per tuning seed
@@ -132,7 +133,7 @@ def test_brax_methods_are_tuned_by_tunes_search(cfg_path, monkeypatch):
     # tuning seeds 1000, 1001 (cfg.seed + 1000 + i); each cell one run per seed; brax's steps
     assert {seed for seed, _, _ in calls} == {1000, 1001}
     assert len(calls) == 2 * len(tried) == info["runs"]
-    assert info["env_steps"] == len(calls) * 800 and info["steps_per_run"] == 800
+    assert info["env_steps"] == len(calls) * 960 and info["steps_per_run"] == 960
     # the fixed settings and the option reach the trainer
     assert all(kw["number_of_directions"] == 8 and kw["exploration_noise_std"] == 0.05
                for _, _, kw in calls)  # fmt: skip

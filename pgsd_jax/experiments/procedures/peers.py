@@ -356,6 +356,12 @@ def run_peers(cfg, s: Settings, progress_fn=None) -> tuple[dict, dict]:
                 name, problem, n_seeds, budgets[name], eval_keys, episode, s, hyper
             )
             kind = "brax"
+            if curve["evaluations"] < s.num_evals and progress_fn is not None:
+                progress_fn(
+                    f"[{name}] {curve['evaluations']} evaluations, not {s.num_evals}: an epoch "
+                    "runs up to 2 x directions x an episode, more than the budget's spacing of "
+                    "them (pgsd_jax.interop.brax.ars_evaluations)"
+                )
         else:
             method, info, res = tune_learner(name, cfg, problem, s, budgets[name], progress_fn)
             steps = executed_steps(problem, method, budgets[name], f"budget.{name}")

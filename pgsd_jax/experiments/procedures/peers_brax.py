@@ -100,12 +100,26 @@ def diverged(cost, diverge_cost: float) -> bool:
     return bool(not np.all(np.isfinite(cost)) or np.any(cost[1:] > max(diverge_cost, cost[0])))
 
 
+def _settings(name: str, s, hyper: dict) -> dict:
+    """Method ``name``'s trainer settings: its fixed ones, ``s.options[name]`` over them and
+    ``hyper`` (step size and options) over both."""
+    return {**BRAX[name].fixed, **s.options.get(name, {}), **hyper}
+
+
+def evaluations(name: str, steps: int, episode: int, s, hyper: dict) -> int:
+    """The evaluations a run of ``name`` makes: ``s.num_evals``, or for ARS fewer where its
+    epochs are longer than their spacing (``pgsd_jax.interop.brax.ars_evaluations``)."""
+    if BRAX[name].trainer != "ars":
+        return s.num_evals
+    return pgsd_brax.ars_evaluations(steps, episode, s.num_evals, _settings(name, s, hyper))
+
+
 def run(name: str, problem, seed: int, steps: int, eval_keys, episode: int, s, hyper: dict):
-    """One run of method ``name``: its fixed settings, ``s.options[name]`` (``s``: the
-    ``peers.Settings``) over them and ``hyper`` (step size and options) over both, for
-    ``steps`` env steps with ``s.num_evals`` evaluations on eval_keys (E, 2): a TrainerRun."""
+    """One run of method ``name`` at :func:`_settings` for ``steps`` env steps with
+    :func:`evaluations` evaluations on eval_keys (E, 2) (``s``: the ``peers.Settings``): a
+    TrainerRun."""
     spec = BRAX[name]
-    kwargs = {**spec.fixed, **s.options.get(name, {}), **hyper}
+    kwargs = _settings(name, s, hyper)
     return TRAINERS[spec.trainer](
         problem, seed, steps, eval_keys=eval_keys, episode_length=episode,
         num_evals=s.num_evals, **kwargs,
@@ -114,10 +128,10 @@ def run(name: str, problem, seed: int, steps: int, eval_keys, episode: int, s, h
 
 def grid(name, problem, steps: int, eval_keys, episode: int, s, count: dict):
     """``make_run`` for :func:`tune.search`: options -> run(alphas (A,), seeds (S,)) ->
-    (cost (A, S, num_evals), diverged (A, S)), one trainer run per nonzero step size and seed,
-    alpha = 0 each seed's start held (module docstring); a cell asked for again is not run
-    again. Adds each run's environment steps to count["env_steps"] and one to
-    count["runs"]."""
+    (cost (A, S, :func:`evaluations`), diverged (A, S)), one trainer run per nonzero step
+    size and seed, alpha = 0 each seed's start held (module docstring); a cell asked for
+    again is not run again. Adds each run's environment steps to count["env_steps"] and one
+    to count["runs"]."""
     alpha_name = BRAX[name].alpha
     limit = float(problem.diverge_cost)
 
@@ -126,7 +140,8 @@ def grid(name, problem, steps: int, eval_keys, episode: int, s, count: dict):
 
         def cells(alphas, seeds):
             alphas = np.asarray(alphas, np.float64)
-            cost = np.full((len(alphas), len(seeds), s.num_evals), np.nan)
+            n_evals = evaluations(name, steps, episode, s, options)  # the step size: not in it
+            cost = np.full((len(alphas), len(seeds), n_evals), np.nan)
             bad = np.zeros((len(alphas), len(seeds)), bool)
             live = np.flatnonzero(alphas != 0)
             for i in live:
@@ -175,8 +190,8 @@ def tune_method(name, cfg, problem, s, budget: int, eval_keys, episode: int, pro
 def curve(name, problem, seeds: int, budget: int, eval_keys, episode: int, s, hyper) -> dict:
     """Method ``name`` at ``hyper`` on seeds 0..seeds-1: {"steps" (E,), "cost" (S, E) as
     measured, "wall" (E,) (the seeds' mean :func:`steady_wall`), "theta" (S, k, m) or None
-    (PPO's MLPs), "diverged" (seeds), and per seed "compile_s", "total_s" (the whole
-    call)}."""
+    (PPO's MLPs), "diverged" (seeds), "evaluations" (E: :func:`evaluations`), and per seed
+    "compile_s", "total_s" (the whole call)}."""
     runs = [run(name, problem, i, budget, eval_keys, episode, s, hyper) for i in range(seeds)]
     steps = runs[0].steps
     walls, compiles = zip(*(steady_wall(steps, r.train_s) for r in runs), strict=True)
@@ -189,6 +204,7 @@ def curve(name, problem, seeds: int, budget: int, eval_keys, episode: int, s, hy
         "wall": np.mean(walls, axis=0),
         "theta": theta,
         "diverged": sum(diverged(c, limit) for c in cost),
+        "evaluations": len(steps),
         "compile_s": list(compiles),
         "total_s": [r.total_s for r in runs],
     }

@@ -28,7 +28,15 @@ from pgsd_jax.interop.brax.playground_ars import (
     ars_settings,
     run_playground_ars,
 )
-from pgsd_jax.interop.brax.train import TrainerRun, run_apg, run_ars, run_ppo, start_cost
+from pgsd_jax.interop.brax.train import (
+    TrainerRun,
+    ars_epoch_steps,
+    ars_evaluations,
+    run_apg,
+    run_ars,
+    run_ppo,
+    start_cost,
+)
 
 __all__ = [
     "ArsSchedule",
@@ -37,6 +45,8 @@ __all__ = [
     "PlaygroundRun",
     "Schedule",
     "TrainerRun",
+    "ars_epoch_steps",
+    "ars_evaluations",
     "ars_schedule",
     "ars_settings",
     "brax_envs",

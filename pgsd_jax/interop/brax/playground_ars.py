@@ -42,6 +42,7 @@ from pgsd_jax.interop.brax.playground import (
     playground_wrapper,
     recorder,
 )
+from pgsd_jax.interop.brax.train import ars_epoch_steps
 
 SET_HERE = (
     "environment", "wrap_env", "wrap_env_fn", "num_timesteps", "num_evals", "num_eval_envs",
@@ -105,8 +106,9 @@ class ArsSchedule(NamedTuple):
 def ars_schedule(ars: Mapping) -> ArsSchedule:
     """The :class:`ArsSchedule` of ``ars.train`` keyword arguments ``ars`` (as
     :func:`ars_settings` returns them), by brax 0.14.2's arithmetic."""
-    length = (int(ars["episode_length"]) // int(ars["action_repeat"])) * int(ars["action_repeat"])
-    per_epoch = 2 * int(ars["number_of_directions"]) * length
+    per_epoch = ars_epoch_steps(
+        ars["number_of_directions"], ars["episode_length"], ars["action_repeat"]
+    )
     epochs = math.ceil(int(ars["num_timesteps"]) / per_epoch)
     return ArsSchedule(per_epoch, epochs, epochs * per_epoch)
 

@@ -27,6 +27,7 @@ excluded).
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -201,6 +202,34 @@ def run_ppo(
     return _finish(points, metrics, params, theta, start)
 
 
+def ars_epoch_steps(number_of_directions: int, episode_length: int, action_repeat: int = 1):
+    """The most environment steps one brax ARS epoch takes: an episode for each sign of each
+    direction, (episode_length // action_repeat) * action_repeat steps each (brax 0.14.2; fewer
+    where episodes end early: brax counts the steps run)."""
+    length = (int(episode_length) // int(action_repeat)) * int(action_repeat)
+    return 2 * int(number_of_directions) * length
+
+
+def ars_evaluations(num_timesteps: int, episode_length: int, num_evals: int, ars_kwargs) -> int:
+    """The evaluations :func:`run_ars` makes of ``num_evals`` asked for, with ``ars_kwargs``
+    its settings for ``ars.train``: at most num_timesteps // :func:`ars_epoch_steps` + 1, and
+    at least 2.
+
+    brax's ARS evaluates after the first epoch that reaches each of its num_evals - 1 step
+    marks, num_timesteps // (num_evals - 1) apart; an epoch (both signs of every direction,
+    an episode each: up to 2 * number_of_directions * episode_length steps, fewer where
+    episodes end early) longer than that spacing passes two marks at once, and brax then makes
+    fewer evaluations than asked (a task whose episodes run their whole length at its start:
+    the double pendulum's stabilising theta0). Asking for no more than fit keeps the count
+    certain (number_of_directions and action_repeat: brax's defaults where not given)."""
+    defaults = inspect.signature(brax_training().ars.train).parameters
+    directions, repeat = (
+        ars_kwargs.get(k, defaults[k].default) for k in ("number_of_directions", "action_repeat")
+    )
+    epoch = ars_epoch_steps(directions, episode_length, repeat)
+    return max(2, min(int(num_evals), int(num_timesteps) // epoch + 1))
+
+
 def run_ars(
     problem: Problem,
     seed: int,
@@ -217,8 +246,11 @@ def run_ars(
     """brax ARS from theta0 on ``problem`` for ``num_timesteps`` environment steps (module
     docstring). ars_kwargs go to ``ars.train`` (number_of_directions, top_directions, ...).
     brax's ARS evaluates only after training epochs, so the start (theta0, step 0) is evaluated
-    here by the same Evaluator path (a zero-step point, wall time 0) and prepended."""
+    here by the same Evaluator path (a zero-step point, wall time 0) and prepended. It makes
+    :func:`ars_evaluations` evaluations (num_evals, or fewer where an epoch is longer than
+    their spacing)."""
     _check(problem, num_timesteps, eval_keys, episode_length, num_evals)
+    num_evals = ars_evaluations(num_timesteps, episode_length, num_evals, ars_kwargs)
     b = brax_training()
     points, metrics, record = _recorder(episode_length, progress_fn)
     theta0_cost = start_cost(problem, eval_keys, episode_length)
