@@ -469,6 +469,28 @@ JOBS = {
             "gym_inverted_double_pendulum_v5",
         )
     },
+    # brax's ARS and PPO on the Gymnasium tasks at the learners' budget (20,000 env steps), every
+    # method tuned by the peers procedure, every final linear policy scored by Gymnasium
+    # (docs/tasks/gym.md). Five evaluations: PPO's epochs at CPU batches are 5,120 steps, and
+    # brax runs at least one per evaluation (4 x 5,120 = 20,480; with 11 it would run 51,200)
+    **{
+        f"peers_{model}": {
+            "command": PGSD
+            + ["peers", f"configs/{model}.toml", "--methods", "pgsd,exact,ars,ppo_linear"]
+            + ["--budget", "ars=20000,ppo_linear=20000", "--num-evals", "5", "--eval-keys", "10"]
+            + ["--out", f"{OUT}/peers_{model}"],
+            "figures": {f"peers_{model}/peers.png": f"peers_{model}.png"},
+            "records": {
+                f"peers_{model}": json_record(f"peers_{model}/peers.json"),
+            },
+            "slow": True,
+        }
+        for model in (
+            "gym_inverted_pendulum_v5",
+            "gym_reacher_v5",
+            "gym_inverted_double_pendulum_v5",
+        )
+    },
     # MuJoCo Playground's control suite scored by Playground's return (docs/tasks/playground.md)
     **tune_jobs("playground_cartpole_balance", "playground_point_mass", "playground_reacher_easy"),
     **step_sizes_jobs(

@@ -160,7 +160,8 @@ def score(
     "seed_returns": [...], "mean_length": steps, "max_abs_qpos": [nq] (the largest |qpos| in any of
     its episodes: the pendulum's cart against its rail's +-1 m), "seed_max_abs_qpos": [per seed
     [nq], None for a diverged one]}} for thetas {method: every leaf (seeds, ...)}
-    (NaN rows, diverged seeds, left out). With ``hists`` {method: (seeds, U, k, m)} and ``every`` >
+    (a seed whose theta is not finite is left out; one the learner froze at its divergence is
+    scored at the theta it froze with). With ``hists`` {method: (seeds, U, k, m)} and ``every`` >
     0, each method's entry also holds :func:`steps_to_threshold`'s, ``every_episodes`` episodes per
     seed at each point. ``progress(method)`` after each method."""
     gym = common.gymnasium()

@@ -89,8 +89,9 @@ def _mean_theta(theta):
 def score(problem: Problem, env_id: str, thetas: dict, episodes: int, hists=None, every=0):
     """{method: {"return": mean, "ci": [lo, hi], "episodes": n per seed, "seed_returns": [...],
     "episode_length": steps, "theta_mean": the linear gain's (k, m) mean over the seeds}}
-    for thetas {method: every leaf (seeds, ...)} (diverged seeds, NaN, left
-    out of the mean). With ``hists`` {method: (seeds, U, k, m)} and ``every`` > 0, also the
+    for thetas {method: every leaf (seeds, ...)} (a seed whose theta is not finite is left
+    out of the mean; one the learner froze at its divergence is scored at the theta it froze
+    with). With ``hists`` {method: (seeds, U, k, m)} and ``every`` > 0, also the
     learning curve by Playground's return: "eval_steps" (the learner's steps) and
     "eval_returns" (seeds, points), ``episodes`` episodes per seed at each point."""
     length = load.episode_length(env_id)
