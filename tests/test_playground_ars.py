@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from playground_hand import episode_returns, evaluator_env_keys
 
 from pgsd_jax import cli
 from pgsd_jax.envs.playground import load
@@ -97,22 +98,8 @@ def hand_return(env, W, seed: int, eval_index: int, num_eval_envs: int, length: 
     env.step, Playground's reward summed until the env's done or ``length`` steps, on the reset
     keys brax 0.14.2's Evaluator uses at evaluation ``eval_index`` of ``ars.train(seed=seed)``."""
     _, _, eval_key, _ = jax.random.split(jax.random.PRNGKey(seed), 4)  # ars.train's key chain
-    for _ in range(eval_index + 1):  # Evaluator.run_evaluation, once per evaluation
-        eval_key, unroll_key = jax.random.split(eval_key)
-    reset_keys = jax.random.split(unroll_key, num_eval_envs)
-    # Playground's BraxAutoResetWrapper.reset: the env's key is the second word of each half
-    env_keys = jax.vmap(jax.random.split)(reset_keys)[..., 1]
-
-    def episode(key):
-        def step(carry, _):
-            state, alive, total = carry
-            state = env.step(state, state.obs @ W)
-            return (state, alive * (1.0 - state.done), total + alive * state.reward), None
-
-        (_, _, total), _ = jax.lax.scan(step, (env.reset(key), 1.0, 0.0), None, length=length)
-        return total
-
-    return np.asarray(jax.jit(jax.vmap(episode))(env_keys))
+    env_keys = evaluator_env_keys(eval_key, eval_index, num_eval_envs)
+    return episode_returns(env, lambda obs: obs @ W, env_keys, length)
 
 
 @pytest.mark.slow  # trains ARS on MJX (compiling the epoch and the evaluation)

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from playground_hand import episode_returns, evaluator_env_keys
 
 from pgsd_jax import cli
 from pgsd_jax.envs.playground import load
@@ -104,12 +105,7 @@ def hand_return(
     0.14.2's Evaluator uses at evaluation ``eval_index`` of ``ppo.train(seed=seed)``."""
     _, local_key = jax.random.split(jax.random.PRNGKey(seed))  # ppo.train's key chain
     _, _, eval_key = jax.random.split(jax.random.fold_in(local_key, 0), 3)
-    for _ in range(eval_index + 1):  # Evaluator.run_evaluation, once per evaluation
-        eval_key, unroll_key = jax.random.split(eval_key)
-    reset_keys = jax.random.split(unroll_key, num_eval_envs)
-    # Playground's BraxAutoResetWrapper.reset: split(rng)[..., 1] of raw (2,) uint32 keys takes
-    # the last axis, so the env's key is the second word of each of the two halves
-    env_keys = jax.vmap(jax.random.split)(reset_keys)[..., 1]
+    env_keys = evaluator_env_keys(eval_key, eval_index, num_eval_envs)
     from brax.training.acme import running_statistics  # deferred import: brax is optional
 
     network = brax_training().ppo_networks.make_ppo_networks(
@@ -117,17 +113,11 @@ def hand_return(
     )
     normalizer, policy, _ = params
 
-    def episode(key):
-        def step(carry, _):
-            state, alive, total = carry
-            logits = network.policy_network.apply(normalizer, policy, state.obs)
-            state = env.step(state, jnp.tanh(logits[: env.action_size]))
-            return (state, alive * (1.0 - state.done), total + alive * state.reward), None
+    def act(obs):  # the policy's mode
+        logits = network.policy_network.apply(normalizer, policy, obs)
+        return jnp.tanh(logits[: env.action_size])
 
-        (_, _, total), _ = jax.lax.scan(step, (env.reset(key), 1.0, 0.0), None, length=length)
-        return total
-
-    return np.asarray(jax.jit(jax.vmap(episode))(env_keys))
+    return episode_returns(env, act, env_keys, length)
 
 
 @pytest.mark.slow  # trains PPO on MJX (compiling the trainer and the evaluation)
